@@ -1,6 +1,7 @@
 <!--
   DEEP Robotics Lite3 for MuJoCo, written from the vendor URDF facts in the reference notes (lite3.md):
-  link masses, CoM, diagonal inertias, joint origins, axes and ranges; primitive collision geoms only.
+  link masses, CoM, diagonal inertias (the corrected table of 2026-12-15: thigh CoM y inward, per-leg
+  hip CoMs with Ixx/Izz swapped on the right hips; the shank's ~1e-6 m CoM y is left 0), joint origins, axes and ranges; primitive collision geoms only.
   Angles are radians (the compiler line says so). Joints and actuators are in SDK order with the SDK names.
 
   Added by code (hal/sim/model.py build_model): the depth-camera frame from the robot profile, the terrain,
@@ -38,15 +39,15 @@
       <geom name="torso_wide" type="box" size="0.125 0.1 0.06" pos="0 0 0.01"/>
       <site name="imu" pos="0 0 0" size="0.01" group="1"/>
       <body name="FL_HIP" pos="0.1745 0.062 0">
-        <inertial pos="0.008 0.009 0.0005" mass="0.55" diaginertia="3.95e-4 4.03e-4 4.47e-4"/>
+        <inertial pos="-0.00601 -0.0066532 0.00034295" mass="0.55" diaginertia="3.949e-4 4.028e-4 4.472e-4"/>
         <joint name="FL_HipX" axis="-1 0 0" range="-0.523 0.523"/>
         <geom name="FL_hip" type="cylinder" size="0.04 0.075" quat="0.7071068 0 0.7071068 0"/>
         <body name="FL_THIGH" pos="0 0.09735 0">
-          <inertial pos="-0.0039 0.0146 -0.0251" mass="0.86" diaginertia="0.005736 0.00496 0.001436"/>
+          <inertial pos="-0.0039245 -0.014632 -0.025146" mass="0.86" diaginertia="0.005736 0.00496 0.001436"/>
           <joint name="FL_HipY" axis="0 -1 0" range="-2.67 0.314"/>
           <geom name="FL_thigh" type="box" size="0.02 0.0225 0.1" pos="-0.015 0 -0.08"/>
           <body name="FL_SHANK" pos="0 0 -0.2">
-            <inertial pos="0.0065 0 -0.1216" mass="0.153" diaginertia="8.904e-4 9.067e-4 3.127e-5"/>
+            <inertial pos="0.0064794 0 -0.12157" mass="0.153" diaginertia="8.9039e-4 9.0672e-4 3.1266e-5"/>
             <joint name="FL_Knee" axis="0 -1 0" range="0.524 2.792"/>
             <geom name="FL_shank" type="capsule" size="0.015" fromto="0 0 -0.02 0 0 -0.19"/>
             <body name="FL_FOOT" pos="0 0 -0.21012">
@@ -57,15 +58,15 @@
         </body>
       </body>
       <body name="FR_HIP" pos="0.1745 -0.062 0">
-        <inertial pos="0.008 -0.009 0.0005" mass="0.55" diaginertia="3.95e-4 4.03e-4 4.47e-4"/>
+        <inertial pos="-0.010579 0.011358 0.00048546" mass="0.55" diaginertia="4.472e-4 4.028e-4 3.949e-4"/>
         <joint name="FR_HipX" axis="-1 0 0" range="-0.523 0.523"/>
         <geom name="FR_hip" type="cylinder" size="0.04 0.075" quat="0.7071068 0 0.7071068 0"/>
         <body name="FR_THIGH" pos="0 -0.09735 0">
-          <inertial pos="-0.0039 -0.0146 -0.0251" mass="0.86" diaginertia="0.005736 0.00496 0.001436"/>
+          <inertial pos="-0.0039245 0.014632 -0.025146" mass="0.86" diaginertia="0.005736 0.00496 0.001436"/>
           <joint name="FR_HipY" axis="0 -1 0" range="-2.67 0.314"/>
           <geom name="FR_thigh" type="box" size="0.02 0.0225 0.1" pos="-0.015 0 -0.08"/>
           <body name="FR_SHANK" pos="0 0 -0.2">
-            <inertial pos="0.0065 0 -0.1216" mass="0.153" diaginertia="8.904e-4 9.067e-4 3.127e-5"/>
+            <inertial pos="0.0064794 0 -0.12157" mass="0.153" diaginertia="8.9039e-4 9.0672e-4 3.1266e-5"/>
             <joint name="FR_Knee" axis="0 -1 0" range="0.524 2.792"/>
             <geom name="FR_shank" type="capsule" size="0.015" fromto="0 0 -0.02 0 0 -0.19"/>
             <body name="FR_FOOT" pos="0 0 -0.21012">
@@ -76,15 +77,15 @@
         </body>
       </body>
       <body name="HL_HIP" pos="-0.1745 0.062 0">
-        <inertial pos="-0.008 0.009 0.0005" mass="0.55" diaginertia="3.95e-4 4.03e-4 4.47e-4"/>
+        <inertial pos="0.010905 -0.012636 0.001051" mass="0.55" diaginertia="3.949e-4 4.028e-4 4.472e-4"/>
         <joint name="HL_HipX" axis="-1 0 0" range="-0.523 0.523"/>
         <geom name="HL_hip" type="cylinder" size="0.04 0.075" quat="0.7071068 0 0.7071068 0"/>
         <body name="HL_THIGH" pos="0 0.09735 0">
-          <inertial pos="-0.0039 0.0146 -0.0251" mass="0.86" diaginertia="0.005736 0.00496 0.001436"/>
+          <inertial pos="-0.0039245 -0.014632 -0.025146" mass="0.86" diaginertia="0.005736 0.00496 0.001436"/>
           <joint name="HL_HipY" axis="0 -1 0" range="-2.67 0.314"/>
           <geom name="HL_thigh" type="box" size="0.02 0.0225 0.1" pos="-0.015 0 -0.08"/>
           <body name="HL_SHANK" pos="0 0 -0.2">
-            <inertial pos="0.0065 0 -0.1216" mass="0.153" diaginertia="8.904e-4 9.067e-4 3.127e-5"/>
+            <inertial pos="0.0064794 0 -0.12157" mass="0.153" diaginertia="8.9039e-4 9.0672e-4 3.1266e-5"/>
             <joint name="HL_Knee" axis="0 -1 0" range="0.524 2.792"/>
             <geom name="HL_shank" type="capsule" size="0.015" fromto="0 0 -0.02 0 0 -0.19"/>
             <body name="HL_FOOT" pos="0 0 -0.21012">
@@ -95,15 +96,15 @@
         </body>
       </body>
       <body name="HR_HIP" pos="-0.1745 -0.062 0">
-        <inertial pos="-0.008 -0.009 0.0005" mass="0.55" diaginertia="3.95e-4 4.03e-4 4.47e-4"/>
+        <inertial pos="0.010354 0.011423 0.00049498" mass="0.55" diaginertia="4.472e-4 4.028e-4 3.949e-4"/>
         <joint name="HR_HipX" axis="-1 0 0" range="-0.523 0.523"/>
         <geom name="HR_hip" type="cylinder" size="0.04 0.075" quat="0.7071068 0 0.7071068 0"/>
         <body name="HR_THIGH" pos="0 -0.09735 0">
-          <inertial pos="-0.0039 -0.0146 -0.0251" mass="0.86" diaginertia="0.005736 0.00496 0.001436"/>
+          <inertial pos="-0.0039245 0.014632 -0.025146" mass="0.86" diaginertia="0.005736 0.00496 0.001436"/>
           <joint name="HR_HipY" axis="0 -1 0" range="-2.67 0.314"/>
           <geom name="HR_thigh" type="box" size="0.02 0.0225 0.1" pos="-0.015 0 -0.08"/>
           <body name="HR_SHANK" pos="0 0 -0.2">
-            <inertial pos="0.0065 0 -0.1216" mass="0.153" diaginertia="8.904e-4 9.067e-4 3.127e-5"/>
+            <inertial pos="0.0064794 0 -0.12157" mass="0.153" diaginertia="8.9039e-4 9.0672e-4 3.1266e-5"/>
             <joint name="HR_Knee" axis="0 -1 0" range="0.524 2.792"/>
             <geom name="HR_shank" type="capsule" size="0.015" fromto="0 0 -0.02 0 0 -0.19"/>
             <body name="HR_FOOT" pos="0 0 -0.21012">
