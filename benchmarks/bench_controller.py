@@ -1,14 +1,14 @@
 """Controller speed on one core: compute per control period with the reference PIE policy, the observation + guard
 overhead as a ratio of policy inference, and the scheduler's period error next to a sleep-after-work loop.
 
-1. **Compute per period.** The real :class:`~pie_deploy.runtime.Controller` runs ``--periods`` POLICY periods
+1. **Compute per period.** The real :class:`~pie_deploy.control.controller.Controller` runs ``--periods`` POLICY periods
    against a bus whose ``read_state`` returns a recorded MuJoCo state (fresh stamp) and whose ``send`` does nothing,
    and a camera handing over a recorded 106x60 z16 frame at 10 Hz: what is timed is exactly what runs on the
    robot's computer per period (read, depth stack, observation, policy, guard, send), without the simulator.
    Reported: p50/p99 of the total and of each part. For reference the same controller on SimRobot +
    SimDepthCamera (physics and ray casting included) is reported too.
 2. **Overhead ratio.** (observation + guard) / policy inference, medians from the same periods.
-3. **Scheduler.** :class:`~pie_deploy.loop.RateLoop` on the monotonic clock at ``--rate`` Hz with work of
+3. **Scheduler.** :class:`~pie_deploy.control.loop.RateLoop` on the monotonic clock at ``--rate`` Hz with work of
    varying length, against ``work(); sleep(period)`` on the same work. Period error two ways: each start against
    the ideal grid ``t0 + k * period`` (a sleep-after-work loop drifts by the work time every period), and each
    period's length against the nominal period.
@@ -31,11 +31,11 @@ from hal.clock import MonotonicClock, SimClock
 from hal.sim.camera import SimDepthCamera
 from hal.sim.robot import SimRobot
 from hal.types import DepthFrame, JointCommand, RobotState
-from pie_deploy.commands_input import ConstantCommand
-from pie_deploy.loop import RateLoop
-from pie_deploy.policy import PolicyRunner
-from pie_deploy.profile import load_profile
-from pie_deploy.runtime import Controller, Mode
+from pie_deploy.config.profile import load_profile
+from pie_deploy.control.controller import Controller, Mode
+from pie_deploy.control.loop import RateLoop
+from pie_deploy.control.velocity import ConstantCommand
+from pie_deploy.policy.runner import PolicyRunner
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,7 +1,7 @@
 """Depth pipeline speed: one 848x480 z16 frame -> the 58x87 network input, on one core.
 
-Compares :class:`pie_deploy.depth.DepthPipeline` (preallocated, vectorised) with
-:func:`pie_deploy.depth.reference_preprocess` (the same definition written plainly, allocating per step) in the
+Compares :class:`pie_deploy.control.depth.DepthPipeline` (preallocated, vectorised) with
+:func:`pie_deploy.control.depth.reference_preprocess` (the same definition written plainly, allocating per step) in the
 same run, on the same frames, after checking both give identical output. Target: median <= 1 ms.
 
     python benchmarks/bench_depth.py [--frames 500]
@@ -17,8 +17,8 @@ import time
 import cv2
 import numpy as np
 
-from pie_deploy.card import DepthSpec
-from pie_deploy.depth import DepthPipeline, reference_preprocess
+from pie_deploy.control.depth import DepthPipeline, reference_preprocess
+from pie_deploy.policy.card import DepthSpec
 
 
 def median_ms(fn, frames: list[np.ndarray]) -> float:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from pie_deploy.policy import PolicyRunner, session_options
+from pie_deploy.policy.runner import PolicyRunner, session_options
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from hal.clock import MonotonicClock
 from hal.types import CameraIntrinsics, DepthFrame, JointCommand, RobotState
-from pie_deploy.recorder import GroundTruthSample, Recorder, RecorderConfig
+from pie_deploy.recording.recorder import GroundTruthSample, Recorder, RecorderConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 NAMES = [f"{leg}_{j}" for leg in ("FL", "FR", "HL", "HR") for j in ("HipX", "HipY", "Knee")]
@@ -38,8 +38,8 @@ class Timings:
 
 def _workload():
     """One period of controller work: the blind reference policy plus observation-sized numpy."""
-    from pie_deploy.policy import PolicyRunner
-    from pie_deploy.profile import load_profile
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.runner import PolicyRunner
 
     runner = PolicyRunner.load(ROOT / "policies" / "blind_reference.onnx", profile=load_profile())
     obs = np.zeros(runner.card.proprio_input_shape, dtype=np.float32)

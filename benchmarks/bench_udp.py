@@ -20,7 +20,7 @@ import time
 
 from hal.lite3_udp import Lite3UdpBus
 from hal.types import JointCommand
-from pie_deploy.profile import load_profile
+from pie_deploy.config.profile import load_profile
 
 
 def _serve(state_port: int, physics: str, seconds: float, port_q, result_q) -> None:

@@ -29,8 +29,8 @@ import numpy as np
 from hal.base import DepthCamera
 from hal.clock import Clock, MonotonicClock
 from hal.types import CameraIntrinsics, DepthFrame
+from pie_deploy.config.profile import CameraConfig
 from pie_deploy.errors import UserError
-from pie_deploy.profile import CameraConfig
 
 
 def _rs() -> Any:

@@ -28,7 +28,7 @@ from hal.base import DepthCamera
 from hal.sim.model import build_terrain_model, optical_rotation
 from hal.sim.robot import SimRobot
 from hal.types import CameraIntrinsics, DepthFrame
-from pie_deploy.profile import CameraMount
+from pie_deploy.config.profile import CameraMount
 
 
 @dataclass(frozen=True)

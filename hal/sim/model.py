@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from pie_deploy.profile import CameraMount, RobotProfile
+from pie_deploy.config.profile import CameraMount, RobotProfile
 
 if TYPE_CHECKING:
     from hal.sim.terrain import Terrain

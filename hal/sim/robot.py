@@ -45,7 +45,7 @@ from hal.sim.model import (
 )
 from hal.sim.terrain import Terrain
 from hal.types import NUM_JOINTS, ImuReading, JointCommand, RobotState
-from pie_deploy.profile import RobotProfile
+from pie_deploy.config.profile import RobotProfile
 
 
 @dataclass(frozen=True)

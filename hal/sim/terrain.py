@@ -35,8 +35,8 @@ from typing import Literal
 
 import numpy as np
 
+from pie_deploy.config.schema import FieldError, build, read_yaml
 from pie_deploy.errors import UserError
-from pie_deploy.schema import FieldError, build, read_yaml
 
 Kind = Literal["flat", "gap", "step", "hurdle", "stairs", "ramp"]
 KINDS: tuple[str, ...] = ("flat", "gap", "step", "hurdle", "stairs", "ramp")

@@ -26,8 +26,8 @@ from hal.sim.model import OPTICAL_FROM_BODY, optical_rotation
 from hal.types import DepthFrame, JointCommand, RobotState
 from pie_deploy.calibrate.geometry import pitch_roll_aligning
 from pie_deploy.calibrate.sampling import sample
+from pie_deploy.config.profile import CameraMount
 from pie_deploy.errors import UserError
-from pie_deploy.profile import CameraMount
 
 #: Forward kinematics: joint positions (12, SDK order, rad) -> foot-sphere centres (4, 3) in the base frame (m).
 FootKinematics = Callable[[np.ndarray], np.ndarray]

@@ -24,7 +24,7 @@ from hal.clock import Clock
 from hal.types import JointCommand, RobotState
 from pie_deploy.calibrate.operator import MotionObservation, Operator
 from pie_deploy.calibrate.sampling import sample
-from pie_deploy.profile import JointLimits
+from pie_deploy.config.profile import JointLimits
 
 
 @dataclass(frozen=True)

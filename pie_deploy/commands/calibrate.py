@@ -25,9 +25,9 @@ from pie_deploy.calibrate.imu import calibrate_imu
 from pie_deploy.calibrate.joints import MotionConfig, calibrate_joints
 from pie_deploy.calibrate.operator import ConsoleOperator, Operator
 from pie_deploy.calibrate.writer import camera_updates, imu_updates, joint_updates, write_calibration
-from pie_deploy.card import DepthSpec
+from pie_deploy.config.profile import CameraMount, RobotProfile, load_profile
 from pie_deploy.errors import CheckFailed, UserError
-from pie_deploy.profile import CameraMount, RobotProfile, load_profile
+from pie_deploy.policy.card import DepthSpec
 
 calibrate_app = typer.Typer(
     help="Measure the robot instead of trusting the config: camera mount, IMU, joints.",
@@ -79,8 +79,8 @@ def _clock(bus: JointBus) -> Clock:
 def _card_depth(policy: Path | None, card: Path | None) -> tuple[DepthSpec | None, str]:
     if policy is None and card is None:
         return None, ""
-    from pie_deploy.card import load_card_yaml
-    from pie_deploy.policy import read_onnx, resolve_card
+    from pie_deploy.policy.card import load_card_yaml
+    from pie_deploy.policy.runner import read_onnx, resolve_card
 
     if policy is None:
         c, source = load_card_yaml(card), str(card)

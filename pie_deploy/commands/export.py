@@ -24,7 +24,7 @@ def export_command(
 ) -> None:
     """Export a policy to ONNX with its card embedded, then check torch against onnxruntime."""
     try:
-        from pie_deploy.model.export import PARITY_TOLERANCE, run_export
+        from pie_deploy.policy.export import PARITY_TOLERANCE, run_export
     except ImportError as exc:
         raise UserError(f"export needs torch ({exc.name} is missing): pip install 'pie-deploy[torch]'") from None
     report = run_export(output, checkpoint, card, kind=kind, seed=seed, key_map=key_map, steps=steps)

@@ -14,8 +14,8 @@ from pathlib import Path
 import typer
 
 from hal.sim.fake_lite3 import FakeLite3, LinkFaults
+from pie_deploy.config.profile import load_profile
 from pie_deploy.errors import UserError
-from pie_deploy.profile import load_profile
 
 
 def _probability(name: str, value: float) -> float:

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import typer
 
-from pie_deploy.policy import PolicyRunner
+from pie_deploy.policy.runner import PolicyRunner
 
 
 def measure_latency(runner: PolicyRunner, runs: int, depth_every: int, seed: int = 0) -> dict[str, float]:

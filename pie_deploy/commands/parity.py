@@ -6,10 +6,10 @@ from pathlib import Path
 
 import typer
 
-from pie_deploy.card import load_card_yaml
+from pie_deploy.config.profile import load_profile
 from pie_deploy.errors import CheckFailed
-from pie_deploy.parity import ParityLog, check_parity
-from pie_deploy.profile import load_profile
+from pie_deploy.parity.compare import ParityLog, check_parity
+from pie_deploy.policy.card import load_card_yaml
 
 
 def parity_command(
@@ -33,7 +33,7 @@ def parity_command(
     runner = None
     card_obj = None
     if policy is not None:
-        from pie_deploy.policy import PolicyRunner
+        from pie_deploy.policy.runner import PolicyRunner
 
         runner = PolicyRunner.load(policy, card_yaml=card, profile=robot)
         card_obj = runner.card

@@ -1,6 +1,6 @@
 """``pie-deploy record trial``: run one trial through the controller and record it as a ROS 2 bag.
 
-In simulation the trial runs in lockstep through :func:`pie_deploy.trials.run_trial` (the same code as
+In simulation the trial runs in lockstep through :func:`pie_deploy.simcheck.trials.run_trial` (the same code as
 ``sim-check``) and is judged there: success means the base crossed the track's finish line within the time limit
 with no fall and no body collision; the reason is stored. On the real Lite3 the run goes through ``pie-deploy run``
 and the operator is asked for the outcome at the end.
@@ -38,8 +38,8 @@ def expected_bag_bytes(duration_s: float, depth_pixels: int = 0, state_hz: float
 
 def parse_scenario(name: str, level: int) -> Any:
     """``gap`` + level -> TerrainRef(gap, level); ``gap-column`` -> the column of ten levels; ``flat``."""
-    from pie_deploy.schema import FieldError
-    from pie_deploy.trials import TERRAIN_KINDS, TerrainRef
+    from pie_deploy.config.schema import FieldError
+    from pie_deploy.simcheck.trials import TERRAIN_KINDS, TerrainRef
 
     m = _SCENARIO.match(name.strip().lower())
     if m is None or m["kind"] not in TERRAIN_KINDS:
@@ -56,11 +56,11 @@ def _sim_trial(
     out: Path, storage: str, randomise: bool,
 ) -> None:  # fmt: skip
     from pie_deploy import __version__
-    from pie_deploy.policy import PolicyRunner
-    from pie_deploy.profile import load_profile
-    from pie_deploy.randomisation import Randomisation, draw
-    from pie_deploy.recorder import Recorder, RecorderConfig, TrialInfo, preflight
-    from pie_deploy.trials import Phase, TrialSpec, build_terrain, run_trial, trial_id
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.runner import PolicyRunner
+    from pie_deploy.recording.recorder import Recorder, RecorderConfig, TrialInfo, preflight
+    from pie_deploy.simcheck.randomisation import Randomisation, draw
+    from pie_deploy.simcheck.trials import Phase, TrialSpec, build_terrain, run_trial, trial_id
 
     ref = parse_scenario(scenario, level)
     if not (math.isfinite(time_limit) and time_limit > 0):
@@ -145,7 +145,7 @@ def _report_bag(bag: Path, rec: Any, stats: Any) -> None:
 
 def profile_summary(profile: Any) -> dict[str, Any]:
     """The profile values a reader of the bag needs to interpret it (joint names, stand pose, camera mount)."""
-    from pie_deploy.schema import to_dict
+    from pie_deploy.config.schema import to_dict
 
     try:
         return to_dict(profile)
@@ -161,8 +161,8 @@ def _lite3_trial(
     the operator's verdict goes into the bag's ``metadata.yaml`` (custom data ``pie_deploy.trial_info``)."""
     from pie_deploy import __version__
     from pie_deploy.commands.run import run_command
-    from pie_deploy.recorder import TrialInfo, preflight
-    from pie_deploy.trials import file_sha256
+    from pie_deploy.recording.recorder import TrialInfo, preflight
+    from pie_deploy.simcheck.trials import file_sha256
 
     ref = parse_scenario(scenario, level)
     name = f"lite3-{ref.label}-{_timestamp()}"
@@ -201,7 +201,7 @@ def store_outcome(bag: Path, info: Any) -> None:
     """Write the trial info with the operator's outcome into a closed bag's ``metadata.yaml`` custom data."""
     import yaml
 
-    from pie_deploy.recorder import trial_info_json
+    from pie_deploy.recording.recorder import trial_info_json
 
     meta = bag / "metadata.yaml"
     if not meta.exists():
@@ -257,7 +257,7 @@ def recover_command(
     out: Path | None = typer.Option(None, "--out", help="Where to write the recovered bag (default BAG-recovered)."),
 ) -> None:
     """Rewrite the readable part of an unclosed MCAP recording (up to its last flushed chunk) as a proper bag."""
-    from pie_deploy.bag import is_unclosed, open_bag, recover
+    from pie_deploy.recording.bag import is_unclosed, open_bag, recover
 
     if not bag.exists():
         raise UserError(f"{bag}: no such bag")

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import typer
 
-from pie_deploy.bag import find_bags, load_trial
 from pie_deploy.errors import UserError
-from pie_deploy.report import format_tables, tables, write_html
+from pie_deploy.recording.bag import find_bags, load_trial
+from pie_deploy.recording.report import format_tables, tables, write_html
 
 
 def report_command(

@@ -1,7 +1,7 @@
 """``pie-deploy run``: drive the simulated or the real Lite3 with a policy through the controller.
 
 Everything is validated (profile, policy and card, command source, video file, robot/host) before the bus is
-opened; nothing moves on bad input. The same :class:`~pie_deploy.runtime.Controller` runs both robots.
+opened; nothing moves on bad input. The same :class:`~pie_deploy.control.controller.Controller` runs both robots.
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ class StatusDisplay:
 
 
 def _command_source(cmd: str | None, cmd_profile: Path | None, teleop: Any) -> Any:
-    from pie_deploy.commands_input import CommandProfile, ConstantCommand
+    from pie_deploy.control.velocity import CommandProfile, ConstantCommand
 
     given = [x for x in (cmd, cmd_profile) if x is not None]
     if len(given) > 1:
@@ -134,11 +134,11 @@ def run_command(
     w/s a/d q/e change vx/vy/wz, 0 zero.
     """
     from hal.clock import MonotonicClock
-    from pie_deploy.commands_input import KeyboardCommand
-    from pie_deploy.operator import KEY_HELP, KeyboardOperator, TerminalKeys
-    from pie_deploy.policy import PolicyRunner
-    from pie_deploy.profile import load_profile
-    from pie_deploy.runtime import Controller
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.control.controller import Controller
+    from pie_deploy.control.operator import KEY_HELP, KeyboardOperator, TerminalKeys
+    from pie_deploy.control.velocity import KeyboardCommand
+    from pie_deploy.policy.runner import PolicyRunner
 
     # ---- validate everything first ----
     if robot not in ROBOTS:
@@ -224,7 +224,7 @@ def run_command(
     recorder = None
     try:
         if record is not None:
-            from pie_deploy.recorder import Recorder
+            from pie_deploy.recording.recorder import Recorder
 
             terrain_heights = getattr(bus, "terrain_heights", None)
             recorder = Recorder(
@@ -233,7 +233,7 @@ def run_command(
             closers.append(recorder.close)
             controller.observers.append(recorder.observe)
         if video is not None:
-            from pie_deploy.video import SimVideo
+            from pie_deploy.recording.video import SimVideo
 
             vid = SimVideo(bus.model, bus.data, video, period_s=period)
             closers.append(vid.close)

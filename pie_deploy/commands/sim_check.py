@@ -52,11 +52,11 @@ def sim_check(
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from pie_deploy.simcheck import contract_stage, run_trials
-    from pie_deploy.simreport import print_contract, print_summary, write_report
-    from pie_deploy.simsummary import summarise
-    from pie_deploy.suites import expand, load_suite, with_overrides
-    from pie_deploy.trials import spec_from_id
+    from pie_deploy.simcheck.check import contract_stage, run_trials
+    from pie_deploy.simcheck.report import print_contract, print_summary, write_report
+    from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
+    from pie_deploy.simcheck.summary import summarise
+    from pie_deploy.simcheck.trials import spec_from_id
 
     console = Console(stderr=as_json)
     # Everything the user gave is checked before anything runs.

@@ -1,0 +1,657 @@
+"""The controller: the state machine that wires bus, camera, policy, observation, depth, guard and command source.
+
+Modes::
+
+    CONNECT -> WAIT_STATE -> STAND_UP -> POLICY -> DAMP -> RELEASE
+                  ^                                 |
+                  +------------ operator reset -----+
+
+* ``CONNECT``: ``bus.connect()`` and ``camera.connect()`` (each blocks for its own timeout and raises
+  :class:`~pie_deploy.errors.UserError` when nothing arrives). Nothing is sent.
+* ``WAIT_STATE``: until the state is fresh and finite, the IMU is not all zero, every joint reads inside its range
+  and the attitude is inside the cutoff (and, when stand-up is skipped, the policy's depth is fresh). Sends
+  damping (kp 0), which moves nothing. Times out with a one-line :class:`UserError` naming what failed.
+* ``STAND_UP``: smooth spline from the measured pose to a crouch (leg IK at ``profile.stand.crouch_height``) over
+  ``crouch_duration_s``, then to the policy's stand pose over ``rise_duration_s``, at the profile's stand gains;
+  then holds. Automatic mode goes on to ``POLICY`` by itself; otherwise an operator ``START_POLICY`` does.
+* ``POLICY``: the card's gains and rate: o_t -> history -> policy (+ depth stack) -> target
+  ``stand + clip(action) * scale`` (policy order, mapped to SDK order by name) -> guard -> send.
+* ``DAMP``: kp 0, the profile's damping kd. Entered on any guard fault (latched: an operator ``RESET`` is needed),
+  an operator stop or e-stop. ``auto_release_s`` (if set) releases after that long in damping.
+* ``RELEASE``: damping at the release kd, ``bus.disconnect()`` (the Lite3 bus waits and hands control back), done.
+
+Every period runs the same code whatever the bus: read state, operator events, depth, mode logic, guard, send, and
+a :class:`StepRecord` handed to each observer (callables; the recorder's ``observe`` queues without blocking).
+Every mode change is a :class:`Transition` in :attr:`Controller.transitions` and a log line with its reason.
+
+Programmatic use (what ``sim-check`` does)::
+
+    ctrl = Controller(bus, camera, policy, profile, bus.clock, ConstantCommand(0.5), observers=[rec.observe])
+    summary = ctrl.run(duration_s=10.0)        # connect, run 500 periods, release; lockstep in simulation
+
+or ``with ctrl: ctrl.step()`` period by period (``with`` connects and always releases).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from hal.base import DepthCamera, JointBus
+from hal.clock import Clock
+from hal.types import DepthFrame, JointCommand, RobotState
+from pie_deploy.config.profile import RobotProfile
+from pie_deploy.control.loop import RateLoop, TimingSummary
+from pie_deploy.control.operator import OperatorEvent, OperatorInput
+from pie_deploy.control.safety import (
+    DepthStatus,
+    Fault,
+    GuardLimits,
+    GuardResult,
+    SafetyLatch,
+    check_faults,
+    damping_command,
+    guard,
+)
+from pie_deploy.control.velocity import CommandSource, ConstantCommand
+from pie_deploy.errors import ConfigError, UserError
+
+log = logging.getLogger("pie_deploy.control.controller")
+
+#: Joint readings this far (rad) outside the hard range still count as "inside" for WAIT_STATE (encoder slack).
+WAIT_JOINT_TOLERANCE = 0.05
+
+
+class Mode(StrEnum):
+    CONNECT = "CONNECT"
+    WAIT_STATE = "WAIT_STATE"
+    STAND_UP = "STAND_UP"
+    POLICY = "POLICY"
+    DAMP = "DAMP"
+    RELEASE = "RELEASE"
+
+
+@dataclass(frozen=True)
+class Transition:
+    stamp: float
+    previous: Mode
+    mode: Mode
+    reason: str
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    """What the guard did in one period: ``kind`` a fault name, ``clipped`` or ``depth_hold``."""
+
+    kind: str
+    detail: str
+
+
+@dataclass
+class PeriodTimings:
+    """Wall-clock seconds spent in each part of one period (``time.perf_counter``)."""
+
+    read_s: float = 0.0
+    depth_s: float = 0.0
+    observation_s: float = 0.0
+    policy_s: float = 0.0
+    guard_s: float = 0.0
+    send_s: float = 0.0
+    period_error_s: float = 0.0  # wake-up minus deadline on the loop clock
+
+    @property
+    def compute_s(self) -> float:
+        return self.read_s + self.depth_s + self.observation_s + self.policy_s + self.guard_s + self.send_s
+
+
+@dataclass
+class StepRecord:
+    """Everything about one control period (SDK order unless said otherwise). Arrays are copies: keep them."""
+
+    stamp: float  # the period's deadline on the controller clock (s)
+    index: int  # period number since connect
+    mode: Mode
+    mode_reason: str  # why the controller is in this mode
+    state: RobotState
+    command: JointCommand  # what was sent
+    safety: GuardResult
+    safety_events: list[SafetyEvent]
+    timings: PeriodTimings
+    velocity_command: np.ndarray | None = None  # vx, vy, wz given to the policy (clipped to the card's ranges)
+    observation: np.ndarray | None = None  # o_t, float32
+    action: np.ndarray | None = None  # raw network output, policy order
+    estimates: dict[str, np.ndarray] | None = None
+    latency_s: float = math.nan  # policy inference wall time
+    step: int = 0  # policy steps since the policy phase began
+    depth_frame: DepthFrame | None = None  # the camera frame, only in the period it first appeared
+    depth_input: np.ndarray | None = None  # network depth input (1, H2, H, W) float32
+    depth_changed: bool = False
+    depth_age_s: float | None = None
+    ground_truth: Any = None
+    #: Every mode change during this period, in order (``mode`` is where the period ended up).
+    transitions: list[Transition] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    periods: int
+    policy_steps: int
+    final_mode: Mode
+    transitions: tuple[Transition, ...]
+    timing: TimingSummary
+    fault: Fault | None
+    fault_reason: str
+
+
+Observer = Callable[[StepRecord], None]
+
+
+def crouch_pose(profile: RobotProfile) -> np.ndarray:
+    """Leg IK for a body height of ``stand.crouch_height`` (SDK order): HipX 0,
+    HipY = -acos((l1^2 + h^2 - l2^2) / (2 h l1)), Knee = pi - acos((l1^2 + l2^2 - h^2) / (2 l1 l2))."""
+    s = profile.stand
+    l1, l2, h = s.thigh_length, s.shank_length, s.crouch_height
+    hip_y = -math.acos(max(-1.0, min(1.0, (l1 * l1 + h * h - l2 * l2) / (2 * h * l1))))
+    knee = math.pi - math.acos(max(-1.0, min(1.0, (l1 * l1 + l2 * l2 - h * h) / (2 * l1 * l2))))
+    return np.tile([0.0, hip_y, knee], 4)
+
+
+def _smoothstep(x: float) -> float:
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+class StandUpSpline:
+    """start -> crouch over ``t1`` s, then crouch -> stand over ``t2`` s (cubic ease, zero speed at the ends)."""
+
+    def __init__(self, start: np.ndarray, crouch: np.ndarray, stand: np.ndarray, t1: float, t2: float) -> None:
+        self.start, self.crouch, self.stand = start.copy(), crouch.copy(), stand.copy()
+        self.t1, self.t2 = max(t1, 1e-6), max(t2, 1e-6)
+        self._out = np.zeros_like(start)
+
+    @property
+    def duration_s(self) -> float:
+        return self.t1 + self.t2
+
+    def __call__(self, t: float) -> np.ndarray:
+        if t < self.t1:
+            a, b, x = self.start, self.crouch, _smoothstep(t / self.t1)
+        else:
+            a, b, x = self.crouch, self.stand, _smoothstep((t - self.t1) / self.t2)
+        np.multiply(b - a, x, out=self._out)
+        self._out += a
+        return self._out
+
+
+class Controller:
+    """See the module docstring. ``policy`` is a :class:`~pie_deploy.policy.runner.PolicyRunner` (or anything with
+    ``card``, ``reset()`` and ``step(proprio, depth, depth_changed)``) or None (stand only).
+
+    Options: ``dry_run`` computes everything and sends only damping; ``auto`` goes STAND_UP -> POLICY without an
+    operator; ``skip_stand_up`` goes WAIT_STATE -> POLICY (robot spawned standing); ``operator`` supplies
+    events; ``auto_release_s`` releases after that long in DAMP; ``record_ground_truth`` adds the simulator's
+    ``bus.ground_truth()`` to every record; ``rt_priority``/``cpus`` ask for real-time scheduling;
+    ``wait_state_timeout_s`` bounds WAIT_STATE.
+    """
+
+    def __init__(
+        self,
+        bus: JointBus,
+        camera: DepthCamera | None,
+        policy: Any,
+        profile: RobotProfile,
+        clock: Clock,
+        command_source: CommandSource | None = None,
+        *,
+        observers: Iterable[Observer] = (),
+        dry_run: bool = False,
+        auto: bool = True,
+        skip_stand_up: bool = False,
+        operator: OperatorInput | None = None,
+        auto_release_s: float | None = None,
+        record_ground_truth: bool = False,
+        period_s: float | None = None,
+        rt_priority: int | None = None,
+        cpus: set[int] | None = None,
+        wait_state_timeout_s: float = 2.0,
+    ) -> None:
+        self.bus, self.camera, self.policy, self.profile, self.clock = bus, camera, policy, profile, clock
+        self.command_source: CommandSource = command_source or ConstantCommand()
+        self.observers: list[Observer] = list(observers)
+        self.dry_run, self.auto, self.skip_stand_up = dry_run, auto, skip_stand_up
+        self.operator = operator
+        self.auto_release_s = auto_release_s
+        self.record_ground_truth = record_ground_truth and hasattr(bus, "ground_truth")
+        self.wait_state_timeout_s = wait_state_timeout_s
+        self.card = getattr(policy, "card", None)
+
+        # ---- validate everything before anything can move ----
+        if self.card is not None:
+            period = self.card.control.period_s
+            if period_s is not None and abs(period_s - period) > 1e-9:
+                raise UserError(f"period {period_s} s differs from the policy card's {period} s")
+        else:
+            period = period_s if period_s is not None else 0.02
+        self.period_s = period
+        bus_dt = getattr(bus, "control_dt", None)
+        if isinstance(bus_dt, float) and abs(bus_dt - period) > 1e-6:
+            raise UserError(f"the simulated robot steps {bus_dt} s per command, the controller runs at {period} s")
+        self.limits = GuardLimits.from_profile(profile, period)
+        self._stand_sdk = profile.stand.pose_array
+        self._joint_map = None
+        self._depth_spec = None
+        if self.card is not None:
+            from pie_deploy.control.observation import JointMap, ObservationBuilder, ProprioHistory
+
+            ctl = self.card.control
+            self._joint_map = JointMap.from_card(self.card, profile)
+            self._stand_sdk = self._joint_map.to_sdk(ctl.stand_pose_array)
+            outside = (self._stand_sdk < self.limits.q_lower) | (self._stand_sdk > self.limits.q_upper)
+            if outside.any():
+                i = int(np.argmax(outside))
+                raise ConfigError(
+                    f"card {self.card.name!r}",
+                    "control.stand_pose",
+                    f"joint {profile.joints.names[i]} lies outside the robot's soft joint limits",
+                )
+            self._builder = ObservationBuilder(self.card, profile)
+            self._history = ProprioHistory(self.card)
+            self._kp_sdk = self._joint_map.to_sdk(ctl.kp_array)
+            self._kd_sdk = self._joint_map.to_sdk(ctl.kd_array)
+            self._stand_pol = ctl.stand_pose_array
+            self._scale_pol = ctl.action_scale_array
+            self._clip = ctl.action_clip
+            self._ranges_lo = np.array([r[0] for r in self.card.command_ranges], dtype=np.float64)
+            self._ranges_hi = np.array([r[1] for r in self.card.command_ranges], dtype=np.float64)
+            self._depth_spec = self.card.depth if getattr(policy, "uses_depth", self.card.depth is not None) else None
+            if self._depth_spec is not None and camera is None:
+                raise UserError(f"policy {self.card.name!r} needs a depth camera and none was given")
+        self._stack = None
+        if self._depth_spec is not None:
+            from pie_deploy.control.depth import DepthStack
+
+            self._stack = DepthStack(self._depth_spec)
+        self._crouch = crouch_pose(profile)
+
+        self.loop = RateLoop(clock, period, rt_priority=rt_priority, cpus=cpus)
+        self.latch = SafetyLatch()
+        self.transitions: list[Transition] = []
+        self.mode = Mode.CONNECT
+        self.mode_reason = "start"
+        self.finished = False
+        self.last_record: StepRecord | None = None
+        self.policy_steps = 0
+        self._periods = 0
+        self._t_start = math.nan
+        self._t_mode = math.nan
+        self._t_policy = math.nan
+        self._prev_target: np.ndarray | None = None
+        self._last_action = np.zeros(12, dtype=np.float32)
+        self._spline: StandUpSpline | None = None
+        self._stand_done = False
+        self._last_frame_index: int | None = None
+        self._depth_stale = self._depth_spec is not None  # until the first frame arrives
+        self._wait_problem = "no state yet"
+        self._loop_entered = False
+
+    # ---- lifecycle ----------------------------------------------------------------------------------------
+
+    def _set_mode(self, mode: Mode, reason: str, stamp: float) -> None:
+        if mode == self.mode:
+            return
+        self.transitions.append(Transition(stamp, self.mode, mode, reason))
+        log.info("%s -> %s: %s", self.mode.value, mode.value, reason)
+        self.mode, self.mode_reason, self._t_mode = mode, reason, stamp
+        if mode == Mode.STAND_UP:
+            self._spline, self._stand_done = None, False
+        elif mode == Mode.POLICY:
+            self._enter_policy(stamp)
+
+    def connect(self) -> None:
+        """CONNECT: open the bus and the camera (each raises a one-line UserError when nothing arrives)."""
+        if self.mode != Mode.CONNECT:
+            return
+        self.bus.connect()
+        if self.camera is not None:
+            try:
+                self.camera.connect()
+            except BaseException:
+                self.bus.disconnect()
+                raise
+        now = self.clock.now()
+        self._t_start = now
+        self._set_mode(Mode.WAIT_STATE, "link up", now)
+
+    def __enter__(self) -> Controller:
+        self.connect()
+        self.loop.__enter__()
+        self._loop_entered = True
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        reason = "run ended" if exc is None else f"{type(exc).__name__}: {exc}"
+        try:
+            self.shutdown(reason)
+        finally:
+            if self._loop_entered:
+                self._loop_entered = False
+                self.loop.__exit__(exc_type, exc, tb)
+
+    def run(self, duration_s: float | None = None, *, stop: Callable[[StepRecord], bool] | None = None) -> RunSummary:
+        """Connect, run periods until ``duration_s`` of controller-clock time (None: until released or ``stop``
+        returns True for a record), then release. Ctrl-C releases the robot the same way."""
+        n_periods = None if duration_s is None else max(1, round(duration_s / self.period_s))
+        with self:
+            try:
+                while not self.finished:
+                    record = self.step()
+                    if n_periods is not None and self._periods >= n_periods:
+                        break
+                    if stop is not None and stop(record):
+                        break
+            except KeyboardInterrupt:
+                self.shutdown("interrupted (Ctrl-C)")
+        return self.summary()
+
+    def summary(self) -> RunSummary:
+        return RunSummary(
+            periods=self._periods,
+            policy_steps=self.policy_steps,
+            final_mode=self.mode,
+            transitions=tuple(self.transitions),
+            timing=self.loop.stats.summary(),
+            fault=self.latch.fault,
+            fault_reason=self.latch.reason,
+        )
+
+    def request(self, event: OperatorEvent | str) -> None:
+        """Apply an operator event now (as if typed)."""
+        self._on_event(OperatorEvent(event), self.clock.now())
+
+    def shutdown(self, reason: str = "shutdown") -> None:
+        """DAMP -> RELEASE: one damping command at the release kd, then ``bus.disconnect()`` and the camera's.
+        Idempotent; safe after an exception anywhere."""
+        if self.finished:
+            return
+        self.finished = True
+        now = self.clock.now()
+        n_transitions = len(self.transitions)
+        try:
+            if self.mode != Mode.CONNECT:
+                if self.mode not in (Mode.DAMP, Mode.RELEASE):
+                    self._set_mode(Mode.DAMP, reason, now)
+                self._set_mode(Mode.RELEASE, reason, now)
+                state = self.bus.read_state()
+                cmd = damping_command(self.limits, state, now, kd=self.profile.damping.release_kd)
+                self.bus.send(cmd)
+                self._emit(
+                    StepRecord(
+                        now,
+                        self._periods,
+                        self.mode,
+                        reason,
+                        state.copy(),
+                        cmd,
+                        GuardResult(cmd, None, reason, True),
+                        [],
+                        PeriodTimings(),
+                        transitions=self.transitions[n_transitions:],
+                    )
+                )
+        finally:
+            try:
+                self.bus.disconnect()
+            finally:
+                if self.camera is not None:
+                    self.camera.disconnect()
+
+    # ---- one period ---------------------------------------------------------------------------------------
+
+    def step(self) -> StepRecord:
+        """Run one control period (blocks until its deadline on the controller clock) and return its record."""
+        if self.finished:
+            raise RuntimeError("the controller has released the robot")
+        if self.mode == Mode.CONNECT:
+            self.connect()
+        stamp = self.loop.tick()
+        n_transitions = len(self.transitions)
+        timings = PeriodTimings(period_error_s=self.loop.period_error_s)
+        t = time.perf_counter()
+        now = self.clock.now()
+        state = self.bus.read_state()
+        t, timings.read_s = _lap(t)
+
+        if self.operator is not None:
+            for event in self.operator.poll(now - self._t_start):
+                self._on_event(event, now)
+                if self.finished:
+                    break
+        if self.finished:  # operator quit: shutdown() sent the release command and emitted its record
+            return self._final_record()
+
+        frame, din = None, None
+        if self._stack is not None:
+            assert self.camera is not None
+            latest = self.camera.latest()
+            din = self._stack.update(latest, now)
+            self._depth_stale = din.stale
+            if latest is not None and latest.index != self._last_frame_index:
+                self._last_frame_index = latest.index
+                frame = latest
+        t, timings.depth_s = _lap(t)
+
+        self._mode_logic(state, now, din)
+        if self.finished:
+            return self._final_record()
+
+        record = StepRecord(stamp, self._periods, self.mode, self.mode_reason, state, None, None, [], timings)  # type: ignore[arg-type]
+        depth_status = None
+        if self.mode == Mode.POLICY:
+            q_req, kp, kd = self._policy_request(state, now, din, record)
+            t, timings.observation_s = _lap(t)
+            timings.observation_s -= record.latency_s if math.isfinite(record.latency_s) else 0.0
+            timings.policy_s = record.latency_s if math.isfinite(record.latency_s) else 0.0
+            if din is not None:
+                depth_status = DepthStatus(din.age_s, self._depth_spec.max_age_s, self._depth_spec.stale_fallback)
+        elif self.mode == Mode.STAND_UP:
+            q_req, kp, kd = self._stand_request(state, now), self.profile.stand.kp, self.profile.stand.kd
+        else:
+            q_req = None
+
+        if q_req is not None:
+            result = guard(
+                self.limits, state, now, q_req, kp, kd, self._prev_target, depth=depth_status, dry_run=self.dry_run
+            )
+            if result.fault is not None:
+                self.latch.trip(result.fault, result.reason)
+                self._set_mode(Mode.DAMP, f"safety: {result.reason}", now)
+                record.mode, record.mode_reason = self.mode, self.mode_reason
+                record.safety_events.append(SafetyEvent(result.fault.value, result.reason))
+            else:
+                if result.clipped_limit or result.clipped_step or result.clipped_torque:
+                    record.safety_events.append(
+                        SafetyEvent(
+                            "clipped",
+                            f"soft limit {result.clipped_limit}, step {result.clipped_step}, "
+                            f"torque {result.clipped_torque} joints",
+                        )
+                    )
+                if result.depth_fallback:
+                    record.safety_events.append(SafetyEvent("depth_hold", result.reason))
+        else:
+            reason = "dry run" if self.dry_run else self.mode_reason
+            result = GuardResult(damping_command(self.limits, state, now), self.latch.fault, reason, True)
+        self._prev_target = None if result.damping else result.command.q
+        t, timings.guard_s = _lap(t)
+
+        self.bus.send(result.command)
+        t, timings.send_s = _lap(t)
+
+        record.command, record.safety = result.command, result
+        record.transitions = self.transitions[n_transitions:]
+        record.state = state.copy()
+        if frame is not None:
+            record.depth_frame = frame
+        if din is not None:
+            record.depth_input, record.depth_changed, record.depth_age_s = din.array.copy(), din.changed, din.age_s
+        if self.record_ground_truth:
+            record.ground_truth = self.bus.ground_truth()  # type: ignore[attr-defined]
+        self._periods += 1
+        self._emit(record)
+        self.loop.done()
+        return record
+
+    def _final_record(self) -> StepRecord:
+        self._periods += 1
+        self.loop.done()
+        assert self.last_record is not None
+        return self.last_record
+
+    def _emit(self, record: StepRecord) -> None:
+        self.last_record = record
+        for observer in self.observers:
+            observer(record)
+
+    # ---- mode logic ---------------------------------------------------------------------------------------
+
+    def _on_event(self, event: OperatorEvent, now: float) -> None:
+        log.info("operator: %s (mode %s)", event.value, self.mode.value)
+        if event == OperatorEvent.QUIT:
+            self.shutdown("operator quit")
+        elif event == OperatorEvent.ESTOP:
+            self.latch.trip(Fault.OPERATOR_ESTOP, "emergency stop")
+            self._set_mode(Mode.DAMP, "operator emergency stop", now)
+        elif event == OperatorEvent.STOP:
+            if self.mode in (Mode.WAIT_STATE, Mode.STAND_UP, Mode.POLICY):
+                self._set_mode(Mode.DAMP, "operator stop", now)
+        elif event == OperatorEvent.RESET:
+            self.latch.reset()
+            if self.mode == Mode.DAMP:
+                self._set_mode(Mode.WAIT_STATE, "operator reset", now)
+        elif event == OperatorEvent.START_POLICY:
+            if self.mode == Mode.STAND_UP and self._stand_done and self.card is not None and not self._depth_stale:
+                self._set_mode(Mode.POLICY, "operator start", now)
+            else:
+                why = (
+                    "no policy"
+                    if self.card is None
+                    else "no fresh depth"
+                    if self._depth_stale and self.mode == Mode.STAND_UP and self._stand_done
+                    else f"not standing ({self.mode.value})"
+                )
+                log.info("start ignored: %s", why)
+
+    def _state_ready(self, state: RobotState, now: float, din: Any) -> str | None:
+        """Why the state is not good enough to leave WAIT_STATE (None when it is)."""
+        fault, reason, _ = check_faults(self.limits, state, now)
+        if fault is not None and fault != Fault.JOINT_RANGE:
+            return reason
+        if state.imu.is_all_zero():
+            return "IMU reads all zeros (is the robot sending state to this computer? check network.toml)"
+        lo, hi = self.limits.hard_lower - WAIT_JOINT_TOLERANCE, self.limits.hard_upper + WAIT_JOINT_TOLERANCE
+        out = (state.q < lo) | (state.q > hi)
+        if out.any():
+            i = int(np.argmax(out))
+            return f"joint {self.profile.joints.names[i]} reads {state.q[i]:.3f} rad, outside its range"
+        if self.skip_stand_up and din is not None and din.stale:
+            return "no fresh depth frame yet"
+        return None
+
+    def _mode_logic(self, state: RobotState, now: float, din: Any) -> None:
+        if self.mode == Mode.WAIT_STATE:
+            problem = self._state_ready(state, now, din)
+            if problem is None:
+                if self.skip_stand_up and self.card is not None and not self.latch.latched:
+                    self._set_mode(Mode.POLICY, "state valid; stand-up skipped", now)
+                else:
+                    self._set_mode(Mode.STAND_UP, "state valid", now)
+            elif now - self._t_mode > self.wait_state_timeout_s:
+                self._wait_problem = problem
+                self.shutdown(f"no valid state: {problem}")
+                raise UserError(f"no valid robot state within {self.wait_state_timeout_s:g} s: {problem}")
+        elif self.mode == Mode.STAND_UP:
+            if self._stand_done and self.auto and self.card is not None and (din is None or not din.stale):
+                self._set_mode(Mode.POLICY, "stand-up complete", now)
+        elif self.mode == Mode.DAMP and self.auto_release_s is not None and now - self._t_mode >= self.auto_release_s:
+            self.shutdown(f"{self.auto_release_s:g} s in damping")
+
+    def _stand_request(self, state: RobotState, now: float) -> np.ndarray:
+        if self._spline is None:
+            start = np.clip(state.q, self.limits.q_lower, self.limits.q_upper)
+            s = self.profile.stand
+            self._spline = StandUpSpline(start, self._crouch, self._stand_sdk, s.crouch_duration_s, s.rise_duration_s)
+            self._t_mode = now
+        elapsed = now - self._t_mode
+        if elapsed >= self._spline.duration_s:
+            self._stand_done = True
+        return self._spline(elapsed)
+
+    def _enter_policy(self, now: float) -> None:
+        self._history.reset()
+        self.policy.reset()
+        self._last_action[:] = 0.0
+        self._t_policy = now
+        self._policy_step = 0
+
+    def _policy_request(
+        self, state: RobotState, now: float, din: Any, record: StepRecord
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        cmd = np.clip(self.command_source.command(now - self._t_policy), self._ranges_lo, self._ranges_hi)
+        obs = self._builder.build(state, cmd, self._last_action)
+        history = self._history.push(obs)
+        out = self.policy.step(history, din.array, din.changed) if din is not None else self.policy.step(history)
+        action = out.action
+        clipped = action if self._clip is None else np.clip(action, -self._clip, self._clip)
+        self._last_action[:] = clipped
+        q_sdk = self._joint_map.to_sdk(self._stand_pol + clipped * self._scale_pol)
+        self.policy_steps += 1
+        self._policy_step += 1
+        record.velocity_command = cmd
+        record.observation = obs.copy()
+        record.action = np.array(action, dtype=np.float32)
+        record.estimates = {k: np.array(v) for k, v in out.estimates.items()}
+        record.latency_s = out.latency_s
+        record.step = self._policy_step
+        return q_sdk, self._kp_sdk, self._kd_sdk
+
+    # ---- status ---------------------------------------------------------------------------------------------
+
+    def status_line(self) -> str:
+        """Mode, loop rate, p99 compute, roll/pitch, commanded and estimated velocity (for the live display)."""
+        rec = self.last_record
+        stats = self.loop.stats
+        recent = stats.recent_compute(250)
+        p99 = float(np.percentile(recent, 99)) * 1e3 if recent.size else math.nan
+        s = stats.summary() if stats.count > 1 else None
+        rate = s.rate_hz if s is not None else math.nan
+        parts = [f"{self.mode.value:<10}", f"{rate:5.1f} Hz", f"p99 {p99:5.2f} ms"]
+        if rec is not None:
+            roll, pitch = (math.degrees(a) for a in rec.state.imu.rpy[:2])
+            parts.append(f"roll {roll:+5.1f} pitch {pitch:+5.1f} deg")
+            if rec.velocity_command is not None:
+                parts.append("cmd " + _vec(rec.velocity_command))
+            v_hat = (rec.estimates or {}).get("v_hat")
+            if v_hat is not None:
+                parts.append("v_hat " + _vec(v_hat))
+        if self.latch.latched:
+            parts.append(f"FAULT {self.latch.reason}")
+        return " | ".join(parts)
+
+
+def _vec(v: Sequence[float]) -> str:
+    return "(" + ", ".join(f"{float(x):+.2f}" for x in v[:3]) + ")"
+
+
+def _lap(t: float) -> tuple[float, float]:
+    now = time.perf_counter()
+    return now, now - t

@@ -1,0 +1,342 @@
+"""The safety guard: the last word on every joint command before it leaves the program.
+
+:func:`guard` is a pure function of (limits, state, time, requested targets and gains, previous target, depth
+status). It returns a :class:`GuardResult` whose command is, by construction, either
+
+* a position command with every target inside the soft joint limits, finite non-negative gains, zero feed-forward
+  torque and zero velocity target, whose PD torque ``kp (q_target - q) - kd dq`` (evaluated at the state the
+  guard saw) is inside the torque limit on every joint, or
+* damping: kp 0, the profile's damping kd (lowered per joint where ``kd |dq|`` alone would exceed the torque
+  limit), targets inside the soft limits,
+
+together with the fault (if any) and a one-line reason. Everything is SDK joint order, SI units, radians.
+
+Faults (all lead to damping): non-finite state, non-finite request, state older than the profile's
+``safety.state_stale_periods`` control periods, |roll| or |pitch| over the cutoff, a joint faster than its speed
+limit, a joint position far outside its range (encoder error), and depth older than the card's ``max_age_s`` when
+the card's fallback is ``damp`` (with ``hold_last`` the command goes through and ``depth_fallback`` is set).
+
+Latching (a fault keeps the robot in damping until an operator reset) is state, so it lives in the small
+:class:`SafetyLatch` beside the pure function.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Literal
+
+import numpy as np
+
+from hal.types import NUM_JOINTS, JointCommand, RobotState
+from pie_deploy.config.profile import RobotProfile
+
+#: Torques are kept this fraction inside the limit so float rounding (and float32 on the wire) cannot cross it.
+TORQUE_MARGIN = 1e-6
+#: A measured joint position this far (rad) outside the hard range is treated as an encoder/state error.
+JOINT_RANGE_TOLERANCE = 0.2
+
+
+class Fault(StrEnum):
+    NONFINITE_STATE = "nonfinite_state"
+    NONFINITE_REQUEST = "nonfinite_request"
+    STALE_STATE = "stale_state"
+    ATTITUDE = "attitude"
+    JOINT_SPEED = "joint_speed"
+    JOINT_RANGE = "joint_range"
+    STALE_DEPTH = "stale_depth"
+    OPERATOR_ESTOP = "operator_estop"
+
+
+@dataclass(frozen=True)
+class GuardLimits:
+    """Every number the guard uses, in SDK order and SI units (build with :meth:`from_profile`)."""
+
+    q_lower: np.ndarray  # soft lower limit, rad
+    q_upper: np.ndarray  # soft upper limit, rad
+    hard_lower: np.ndarray
+    hard_upper: np.ndarray
+    torque: np.ndarray  # Nm, > 0
+    velocity: np.ndarray  # rad/s, > 0 (already multiplied by the profile's velocity_limit_factor)
+    max_target_step: float  # rad per control period
+    max_roll: float  # rad
+    max_pitch: float  # rad
+    state_max_age_s: float
+    damping_kd: float
+
+    @classmethod
+    def from_profile(cls, profile: RobotProfile, period_s: float) -> GuardLimits:
+        j, s = profile.joints, profile.safety
+        return cls(
+            q_lower=j.soft_lower,
+            q_upper=j.soft_upper,
+            hard_lower=j.lower_array,
+            hard_upper=j.upper_array,
+            torque=j.torque_array,
+            velocity=j.velocity_array * s.velocity_limit_factor,
+            max_target_step=s.max_target_step,
+            max_roll=math.radians(s.max_roll_deg),
+            max_pitch=math.radians(s.max_pitch_deg),
+            state_max_age_s=s.state_stale_periods * period_s,
+            damping_kd=profile.damping.kd,
+        )
+
+
+@dataclass(frozen=True)
+class DepthStatus:
+    """Age of the depth the policy is using (s; ``math.inf`` before the first frame) and the card's rule."""
+
+    age_s: float
+    max_age_s: float
+    fallback: Literal["damp", "hold_last"] = "damp"
+
+
+@dataclass(frozen=True)
+class GuardResult:
+    command: JointCommand
+    fault: Fault | None
+    reason: str
+    damping: bool
+    clipped_limit: int = 0  # joints whose target the soft limits moved
+    clipped_step: int = 0  # joints whose target the per-step limit moved
+    clipped_torque: int = 0  # joints whose target (or kp) the torque limit moved
+    depth_fallback: bool = False  # stale depth with the ``hold_last`` rule
+
+    @property
+    def ok(self) -> bool:
+        return self.fault is None
+
+
+def check_faults(
+    limits: GuardLimits, state: RobotState, now: float, depth: DepthStatus | None = None
+) -> tuple[Fault | None, str, bool]:
+    """The first fault in ``state`` at time ``now`` as ``(fault, reason, depth_fallback)``; ``(None, "ok", ...)``
+    when there is none."""
+    if not (
+        math.isfinite(state.stamp)
+        and np.isfinite(state.q).all()
+        and np.isfinite(state.dq).all()
+        and np.isfinite(state.imu.rpy).all()
+        and np.isfinite(state.imu.gyro).all()
+    ):
+        return Fault.NONFINITE_STATE, "state contains NaN or inf", False
+    age = now - state.stamp
+    if age >= limits.state_max_age_s - 1e-9:
+        return (
+            Fault.STALE_STATE,
+            f"state is {age * 1e3:.0f} ms old (limit {limits.state_max_age_s * 1e3:.0f} ms)",
+            False,
+        )
+    roll, pitch = float(state.imu.rpy[0]), float(state.imu.rpy[1])
+    if abs(roll) > limits.max_roll:
+        return Fault.ATTITUDE, f"roll {math.degrees(roll):.1f} deg beyond {math.degrees(limits.max_roll):.0f}", False
+    if abs(pitch) > limits.max_pitch:
+        return (
+            Fault.ATTITUDE,
+            f"pitch {math.degrees(pitch):.1f} deg beyond {math.degrees(limits.max_pitch):.0f}",
+            False,
+        )
+    fast = np.abs(state.dq) > limits.velocity
+    if fast.any():
+        i = int(np.argmax(fast))
+        return Fault.JOINT_SPEED, f"joint {i} at {state.dq[i]:.1f} rad/s beyond {limits.velocity[i]:.1f}", False
+    out = (state.q < limits.hard_lower - JOINT_RANGE_TOLERANCE) | (state.q > limits.hard_upper + JOINT_RANGE_TOLERANCE)
+    if out.any():
+        i = int(np.argmax(out))
+        return Fault.JOINT_RANGE, f"joint {i} reads {state.q[i]:.2f} rad, outside its range", False
+    if depth is not None and not depth.age_s <= depth.max_age_s:
+        what = "no depth yet" if math.isinf(depth.age_s) else f"depth is {depth.age_s * 1e3:.0f} ms old"
+        if depth.fallback == "damp":
+            return Fault.STALE_DEPTH, f"{what} (limit {depth.max_age_s * 1e3:.0f} ms)", False
+        return None, f"{what}: holding the last depth", True
+    return None, "ok", False
+
+
+def damping_command(limits: GuardLimits, state: RobotState, stamp: float, kd: float | None = None) -> JointCommand:
+    """kp 0 and ``kd`` (the profile's damping kd by default), lowered per joint so ``kd |dq|`` stays inside the
+    torque limit. Targets are the measured positions clipped into the soft limits (irrelevant at kp 0, but
+    never outside the limits); joints without a finite reading get mid-range."""
+    kd_value = limits.damping_kd if kd is None else float(kd)
+    mid = 0.5 * (limits.q_lower + limits.q_upper)
+    with np.errstate(all="ignore"):
+        q = np.where(np.isfinite(state.q), state.q, mid)
+        q = np.clip(q, limits.q_lower, limits.q_upper)
+        kd_arr = _feasible_kd(np.full(NUM_JOINTS, kd_value), state.dq, limits.torque)
+    cmd = JointCommand(stamp=stamp, q=q, kd=kd_arr)
+    return cmd
+
+
+def _feasible_kd(kd: np.ndarray, dq: np.ndarray, torque: np.ndarray) -> np.ndarray:
+    """Lower kd where ``kd |dq|`` alone would exceed the torque limit (non-finite dq leaves kd as it is)."""
+    with np.errstate(all="ignore"):
+        speed = np.abs(dq)
+        cap = np.where((speed > 0) & np.isfinite(speed), torque * (1 - TORQUE_MARGIN) / speed, np.inf)
+        return np.minimum(kd, cap)
+
+
+def _per_joint(value: np.ndarray | float) -> np.ndarray:
+    """One gain per joint from a scalar or a (12,) array (anything else raises)."""
+    arr = np.asarray(value, dtype=np.float64)
+    return arr if arr.shape == (NUM_JOINTS,) else np.broadcast_to(arr, (NUM_JOINTS,))
+
+
+def _clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """``np.clip`` without its per-call overhead (NaN bounds are never passed)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def clip_targets(
+    limits: GuardLimits,
+    q_target: np.ndarray,
+    kp: np.ndarray,
+    kd: np.ndarray,
+    q: np.ndarray,
+    dq: np.ndarray,
+    prev_target: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int, int]]:
+    """Apply, in order: the per-step limit around ``prev_target``, the torque-feasibility interval, the soft
+    limits; then lower kp wherever the soft limits left the PD torque over the limit. Inputs must be finite
+    (the guard checks first). Returns ``(q_target, kp, kd, (n_step, n_torque, n_limit))``."""
+    tau = limits.torque * (1 - TORQUE_MARGIN)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        kd = np.minimum(np.maximum(kd, 0.0), tau / np.abs(dq))  # dq 0 -> no cap; |kd dq| <= tau
+        kp = np.maximum(kp, 0.0)
+        target = np.array(q_target, dtype=np.float64)
+
+        n_step = 0
+        if prev_target is not None:
+            step = limits.max_target_step
+            stepped = _clip(target, prev_target - step, prev_target + step)
+            n_step = int(np.count_nonzero(stepped != target))
+            target = stepped
+
+        # Torque interval for the error: kp err - c in [-tau, tau], c = kd dq the damping part; |c| <= tau, so
+        # err = 0 is always inside. kp 0 leaves the error free.
+        c = kd * dq
+        positive = kp > 0
+        if positive.all():
+            e_lo = np.minimum((c - tau) / kp, 0.0)
+            e_hi = np.maximum((c + tau) / kp, 0.0)
+        else:
+            safe_kp = np.where(positive, kp, 1.0)
+            e_lo = np.where(positive, np.minimum((c - tau) / safe_kp, 0.0), -np.inf)
+            e_hi = np.where(positive, np.maximum((c + tau) / safe_kp, 0.0), np.inf)
+        err = target - q
+        err_ok = _clip(err, e_lo, e_hi)
+        moved = err_ok != err
+        n_torque = int(np.count_nonzero(moved))
+        if n_torque:
+            target = np.where(moved, q + err_ok, target)  # untouched targets stay bit-exact
+
+        limited = _clip(target, limits.q_lower, limits.q_upper)
+        n_limit = int(np.count_nonzero(limited != target))
+        target = limited
+
+        # Where the soft limits pulled the target outside the torque interval (the joint is far past a limit),
+        # lower kp.
+        if n_limit:
+            err = target - q
+            over = ~(np.abs(kp * err - c) <= tau)
+            if over.any():
+                kp_max = (tau + np.sign(err) * c) / np.abs(err)
+                kp = np.where(over, _clip(kp_max * (1 - TORQUE_MARGIN), 0.0, kp), kp)
+                kp = np.where(np.abs(kp * err - c) <= tau, kp, 0.0)
+                n_torque += int(np.count_nonzero(over))
+    return target, kp, kd, (n_step, n_torque, n_limit)
+
+
+def guard(
+    limits: GuardLimits,
+    state: RobotState,
+    now: float,
+    q_target: np.ndarray,
+    kp: np.ndarray | float,
+    kd: np.ndarray | float,
+    prev_target: np.ndarray | None = None,
+    depth: DepthStatus | None = None,
+    dry_run: bool = False,
+) -> GuardResult:
+    """Turn a requested PD target into a command that is safe to send (see the module docstring).
+
+    ``prev_target`` is the target sent in the previous period (None after damping: the step limit then applies
+    around the measured position). ``dry_run`` checks everything and returns damping with the check's reason.
+    """
+    fault, reason, depth_fallback = check_faults(limits, state, now, depth)
+    kp_arr, kd_arr = _per_joint(kp), _per_joint(kd)
+    q_req = np.asarray(q_target, dtype=np.float64)
+    if fault is None and not (
+        q_req.shape == (NUM_JOINTS,)
+        and np.isfinite(q_req).all()
+        and np.isfinite(kp_arr).all()
+        and np.isfinite(kd_arr).all()
+        and (prev_target is None or np.isfinite(prev_target).all())
+    ):
+        fault, reason = Fault.NONFINITE_REQUEST, "requested target or gains contain NaN or inf"
+    if fault is not None:
+        return GuardResult(damping_command(limits, state, now), fault, reason, damping=True)
+
+    prev = state.q if prev_target is None else prev_target
+    prev = _clip(prev, limits.q_lower, limits.q_upper)
+    target, kp_out, kd_out, (n_step, n_torque, n_limit) = clip_targets(
+        limits, q_req, kp_arr, kd_arr, state.q, state.dq, prev
+    )
+    if dry_run:
+        return GuardResult(
+            damping_command(limits, state, now),
+            None,
+            "dry run: damping only",
+            damping=True,
+            clipped_limit=n_limit,
+            clipped_step=n_step,
+            clipped_torque=n_torque,
+            depth_fallback=depth_fallback,
+        )
+    cmd = JointCommand(stamp=now, q=target, kp=kp_out, kd=kd_out)
+    return GuardResult(cmd, None, reason, False, n_limit, n_step, n_torque, depth_fallback)
+
+
+def pd_torque(cmd: JointCommand, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """The drive's torque for ``cmd`` at measured ``q``, ``dq``: kp (q_t - q) + kd (dq_t - dq) + tau_ff (Nm)."""
+    return cmd.kp * (cmd.q - q) + cmd.kd * (cmd.dq - dq) + cmd.tau_ff
+
+
+def command_within_limits(cmd: JointCommand, limits: GuardLimits, atol: float = 1e-6) -> str | None:
+    """None when ``cmd`` is finite, has non-negative gains, no feed-forward torque and every target inside the
+    soft limits (``atol`` slack for float32 on the wire); otherwise what is wrong (for checks on the receiver)."""
+    arrays = (cmd.q, cmd.dq, cmd.tau_ff, cmd.kp, cmd.kd)
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        return "non-finite value"
+    if np.any(cmd.kp < 0) or np.any(cmd.kd < 0):
+        return "negative gain"
+    if np.any(cmd.tau_ff != 0) or np.any(cmd.dq != 0):
+        return "non-zero feed-forward torque or velocity target"
+    if np.any(cmd.q < limits.q_lower - atol) or np.any(cmd.q > limits.q_upper + atol):
+        i = int(np.argmax((cmd.q < limits.q_lower - atol) | (cmd.q > limits.q_upper + atol)))
+        return f"joint {i} target {cmd.q[i]:.4f} outside [{limits.q_lower[i]:.3f}, {limits.q_upper[i]:.3f}]"
+    return None
+
+
+class SafetyLatch:
+    """Keeps a fault until an operator reset. ``update(result)`` returns the fault in force (the first one seen
+    since the last reset) or None."""
+
+    def __init__(self) -> None:
+        self.fault: Fault | None = None
+        self.reason = ""
+
+    def trip(self, fault: Fault, reason: str) -> None:
+        if self.fault is None:
+            self.fault, self.reason = fault, reason
+
+    def update(self, result: GuardResult) -> Fault | None:
+        if result.fault is not None:
+            self.trip(result.fault, result.reason)
+        return self.fault
+
+    @property
+    def latched(self) -> bool:
+        return self.fault is not None
+
+    def reset(self) -> None:
+        self.fault, self.reason = None, ""

@@ -1,0 +1,1 @@
+"""Observation parity with training: reference logs and the term-by-term comparison."""

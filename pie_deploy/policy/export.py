@@ -1,0 +1,406 @@
+"""ONNX export of PIE and blind policies, with the card embedded and a torch-vs-onnxruntime parity check.
+
+A PIE export is one ``.onnx`` file made of two parts joined at a named tensor (``card.io.depth_features``,
+``visual_tokens`` by default): the depth CNN (``depth -> visual_tokens``) and the rest
+(``proprio_history, visual_tokens, h_in -> action, h_out, estimates``). The runner carves the file back into the
+two parts so the CNN runs only when a depth frame arrives (10 Hz) while the rest runs at the control rate (50 Hz).
+The recurrent state is an explicit input/output (``h_in``/``h_out``, shape ``[1, 1, gru_hidden]``).
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+import onnx.compose
+import torch
+from torch import nn
+
+from pie_deploy.config.schema import deep_merge, read_yaml
+from pie_deploy.errors import CheckFailed, ConfigError, UserError
+from pie_deploy.policy.card import (
+    ESTIMATE_NAMES,
+    METADATA_KEY,
+    PolicyCard,
+    card_from_dict,
+    pie_reference_card_dict,
+    vendor_blind_card_dict,
+)
+from pie_deploy.policy.card_check import check_card_against_graph
+from pie_deploy.policy.net_config import PieConfig
+from pie_deploy.policy.pie_net import BlindMLP, PieModel
+
+#: Opset of exported graphs: runs on onnxruntime for aarch64 (1.17 and later).
+OPSET = 18
+#: Name of the visual-token tensor in a PIE export.
+VISUAL_TOKENS = "visual_tokens"
+#: Largest allowed |torch - onnxruntime| action difference in the export parity check.
+PARITY_TOLERANCE = 1e-5
+#: Hidden sizes of the reference blind MLP (the vendor Lite3 policy is an MLP of this kind).
+BLIND_HIDDEN = [256, 128, 64]
+
+
+# ---- cards -------------------------------------------------------------------------------------------------
+
+
+def reference_pie_card_dict(cfg: PieConfig | None = None) -> dict[str, Any]:
+    """The card of an untrained PIE export with sizes ``cfg``."""
+    cfg = cfg or PieConfig()
+    data = pie_reference_card_dict()
+    data["name"] = "pie-reference-untrained"
+    data["trained"] = False
+    data["description"] = (
+        "UNTRAINED PIE network from a seeded initialisation: a reference for the policy contract and for "
+        "latency, not a controller. Do not run it on a robot."
+    )
+    data["model"] = cfg.to_dict()
+    data["io"] = dict(data["io"], recurrent_shape=cfg.recurrent_shape, depth_features=VISUAL_TOKENS)
+    return data
+
+
+def reference_blind_card_dict() -> dict[str, Any]:
+    data = vendor_blind_card_dict()
+    data["name"] = "lite3-blind-reference-untrained"
+    data["trained"] = False
+    data["description"] = (
+        "UNTRAINED blind MLP (obs [1,45] -> actions [1,12], the vendor Lite3 policy's shape) from a seeded "
+        "initialisation: a contract and latency reference, not a controller."
+    )
+    data["model"] = {"hidden": list(BLIND_HIDDEN)}
+    return data
+
+
+# ---- checkpoints -------------------------------------------------------------------------------------------
+
+
+def adapt_state_dict(state: Mapping[str, torch.Tensor], renames: Mapping[str, str]) -> dict[str, torch.Tensor]:
+    """Rename key prefixes (``{"estimator.gru.": "gru.", "actor.actor.": "actor."}``), longest prefix first.
+
+    This is the adapter point for checkpoints from other training code: map their prefixes onto
+    :data:`pie_deploy.policy.pie_net.STATE_DICT_LAYOUT`. Keys matching no prefix are kept as they are.
+    """
+    ordered = sorted(renames.items(), key=lambda kv: -len(kv[0]))
+    out: dict[str, torch.Tensor] = {}
+    for key, value in state.items():
+        for old, new in ordered:
+            if key.startswith(old):
+                key = new + key[len(old) :]
+                break
+        out[key] = value
+    return out
+
+
+def load_checkpoint(path: str | Path, renames: Mapping[str, str] | None = None) -> dict[str, torch.Tensor]:
+    """A state dict from ``path``: a bare state dict, or a dict holding one under ``state_dict``,
+    ``model_state_dict`` (rsl_rl) or ``model``. Tensors are loaded on the CPU, no code is unpickled."""
+    try:
+        data = torch.load(Path(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise UserError(f"{path}: checkpoint not found") from None
+    except Exception as exc:
+        raise UserError(f"{path}: not a readable torch checkpoint ({type(exc).__name__})") from None
+    if isinstance(data, dict):
+        for key in ("state_dict", "model_state_dict", "model"):
+            if isinstance(data.get(key), dict):
+                data = data[key]
+                break
+    if not isinstance(data, dict) or not all(isinstance(v, torch.Tensor) for v in data.values()):
+        raise UserError(f"{path}: expected a state dict of tensors")
+    return adapt_state_dict(data, renames or {})
+
+
+def load_weights(model: nn.Module, state: Mapping[str, torch.Tensor], source: str) -> None:
+    """Load ``state`` strictly; a missing, unexpected or wrongly shaped key is one line naming it."""
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    if missing:
+        raise UserError(f"{source}: missing key {missing[0]!r} ({len(missing)} missing; see policies/README.md)")
+    if unexpected:
+        raise UserError(f"{source}: unexpected key {unexpected[0]!r} ({len(unexpected)} unexpected)")
+    for key, value in own.items():
+        if tuple(state[key].shape) != tuple(value.shape):
+            raise UserError(
+                f"{source}: {key}: shape {list(state[key].shape)} does not match the card's {list(value.shape)}"
+            )
+    model.load_state_dict(dict(state))
+
+
+def build_model(card: PolicyCard, seed: int = 0) -> nn.Module:
+    """The torch module a card describes, initialised from ``seed`` (load weights on top for a checkpoint)."""
+    torch.manual_seed(seed)
+    if card.kind == "pie":
+        return PieModel(PieConfig.from_card(card)).eval()
+    hidden = list(card.model.get("hidden", BLIND_HIDDEN))
+    return BlindMLP(card.obs_size * card.observation.history_length, hidden).eval()
+
+
+# ---- export ------------------------------------------------------------------------------------------------
+
+
+class _Part(nn.Module):
+    """A bound method of a model as a module, so each part exports on its own."""
+
+    def __init__(self, model: nn.Module, fn: Callable[..., Any]) -> None:
+        super().__init__()
+        self.model = model
+        self.fn = fn
+
+    def forward(self, *args: torch.Tensor) -> Any:
+        return self.fn(*args)
+
+
+def _to_onnx(
+    module: nn.Module, args: tuple[torch.Tensor, ...], input_names: list[str], output_names: list[str]
+) -> onnx.ModelProto:
+    # The exporter logs a warning per missing optional torchvision op; they do not concern these graphs.
+    logging.getLogger("torch.onnx._internal.exporter._registration").setLevel(logging.ERROR)
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        program = torch.onnx.export(
+            module,
+            args,
+            input_names=input_names,
+            output_names=output_names,
+            opset_version=OPSET,
+            dynamo=True,
+            optimize=True,
+            verbose=False,
+        )
+    model = program.model_proto
+    got_in = [i.name for i in model.graph.input]
+    got_out = [o.name for o in model.graph.output]
+    if got_in != input_names or got_out != output_names:
+        raise RuntimeError(f"exporter renamed the graph's inputs/outputs: {got_in} -> {got_out}")
+    return model
+
+
+def _pie_example(card: PolicyCard, cfg: PieConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    assert card.depth is not None
+    return (
+        torch.zeros(card.proprio_input_shape),
+        torch.zeros(card.depth.input_shape),
+        torch.zeros(cfg.recurrent_shape),
+    )
+
+
+def pie_output_names(card: PolicyCard) -> list[str]:
+    """Graph output names in :data:`PieModel.OUTPUTS` order, taken from the card."""
+    names = {"action": card.io.action, "h_out": card.io.recurrent_out}
+    for est in ESTIMATE_NAMES:
+        names[est] = card.io.estimates.get(est, est)
+    return [names[o] for o in PieModel.OUTPUTS]
+
+
+def export_pie(model: PieModel, card: PolicyCard) -> onnx.ModelProto:
+    """Export ``model`` as one graph of two parts joined at ``card.io.depth_features``; the card embedded."""
+    io_spec = card.io
+    if io_spec.depth is None or io_spec.recurrent_in is None or io_spec.depth_features is None:
+        raise UserError(f"{card.name}: io: a PIE export needs io.depth, io.recurrent_in/out and io.depth_features")
+    proprio, depth, h_in = _pie_example(card, model.cfg)
+    tokens = model.visual_tokens(depth)
+    depth_part = _to_onnx(_Part(model, model.visual_tokens), (depth,), [io_spec.depth], [io_spec.depth_features])
+    core_part = _to_onnx(
+        _Part(model, model.core),
+        (proprio, tokens, h_in),
+        [io_spec.proprio, io_spec.depth_features, io_spec.recurrent_in],
+        pie_output_names(card),
+    )
+    depth_part = onnx.compose.add_prefix(depth_part, "depth/", rename_inputs=False, rename_outputs=False)
+    core_part = onnx.compose.add_prefix(core_part, "core/", rename_inputs=False, rename_outputs=False)
+    merged = onnx.compose.merge_models(
+        depth_part,
+        core_part,
+        io_map=[(io_spec.depth_features, io_spec.depth_features)],
+        outputs=pie_output_names(card),
+    )
+    # Keep the graph's inputs in the card's order: proprio, depth, recurrent state.
+    order = {io_spec.proprio: 0, io_spec.depth: 1, io_spec.recurrent_in: 2}
+    inputs = sorted(merged.graph.input, key=lambda i: order.get(i.name, 99))
+    del merged.graph.input[:]
+    merged.graph.input.extend(inputs)
+    merged.graph.name = card.name
+    return _finish(merged, card)
+
+
+def export_blind(model: BlindMLP, card: PolicyCard) -> onnx.ModelProto:
+    proto = _to_onnx(model, (torch.zeros(card.proprio_input_shape),), [card.io.proprio], [card.io.action])
+    proto.graph.name = card.name
+    return _finish(proto, card)
+
+
+def _finish(proto: onnx.ModelProto, card: PolicyCard) -> onnx.ModelProto:
+    # The exporter annotates every node with source paths and line numbers: drop them, so the same weights and
+    # card always give the same bytes.
+    for node in proto.graph.node:
+        del node.metadata_props[:]
+        node.doc_string = ""
+    for value in (*proto.graph.value_info, *proto.graph.input, *proto.graph.output, *proto.graph.initializer):
+        del value.metadata_props[:]
+    proto.producer_name = "pie-deploy"
+    del proto.metadata_props[:]
+    entry = proto.metadata_props.add()
+    entry.key = METADATA_KEY
+    entry.value = card.to_json()
+    onnx.checker.check_model(proto, full_check=True)
+    return proto
+
+
+def export(model: nn.Module, card: PolicyCard) -> onnx.ModelProto:
+    if card.kind == "pie":
+        assert isinstance(model, PieModel)
+        return export_pie(model, card)
+    assert isinstance(model, BlindMLP)
+    return export_blind(model, card)
+
+
+def save(proto: onnx.ModelProto, path: str | Path) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    onnx.save_model(proto, str(path))
+
+
+# ---- parity ------------------------------------------------------------------------------------------------
+
+
+def parity_check(
+    model: nn.Module, proto: onnx.ModelProto, card: PolicyCard, steps: int = 200, sequences: int = 2, seed: int = 0
+) -> float:
+    """Largest |torch - onnxruntime| difference of the action over ``sequences`` random ``steps``-step runs.
+
+    The recurrent state is carried in both (torch's own ``h_out`` and onnxruntime's), so drift would show.
+    onnxruntime runs the whole file, one thread, as the runner's reference path does.
+    """
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    session = ort.InferenceSession(proto.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(seed)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small per-step tensors: extra threads only contend (and slow the check tenfold)
+    try:
+        worst = _parity_steps(model, session, card, rng, steps, sequences)
+    finally:
+        torch.set_num_threads(threads)
+    return worst
+
+
+def _parity_steps(
+    model: nn.Module, session: Any, card: PolicyCard, rng: np.random.Generator, steps: int, sequences: int
+) -> float:
+    worst = 0.0
+    with torch.no_grad():
+        for _ in range(sequences):
+            if card.kind == "pie":
+                assert isinstance(model, PieModel) and card.depth is not None
+                h_t = torch.zeros(model.cfg.recurrent_shape)
+                h_o = h_t.numpy().copy()
+            for _ in range(steps):
+                proprio = rng.standard_normal(card.proprio_input_shape).astype(np.float32)
+                feeds = {card.io.proprio: proprio}
+                if card.kind == "pie":
+                    depth = rng.uniform(-0.5, 0.5, card.depth.input_shape).astype(np.float32)
+                    feeds[card.io.depth] = depth
+                    feeds[card.io.recurrent_in] = h_o
+                    out_t = model(torch.from_numpy(proprio), torch.from_numpy(depth), h_t)
+                    act_t, h_t = out_t[0], out_t[1]
+                    act_o, h_o = session.run([card.io.action, card.io.recurrent_out], feeds)
+                else:
+                    act_t = model(torch.from_numpy(proprio))
+                    (act_o,) = session.run([card.io.action], feeds)
+                worst = max(worst, float(np.max(np.abs(act_t.numpy() - act_o))))
+    return worst
+
+
+def export_reference(kind: str = "pie", seed: int = 0) -> tuple[nn.Module, PolicyCard, onnx.ModelProto]:
+    """The project's untrained reference policy (``pie`` or ``mlp``) from a seeded initialisation."""
+    data = reference_pie_card_dict() if kind == "pie" else reference_blind_card_dict()
+    card = card_from_dict(data, f"reference {kind} card")
+    model = build_model(card, seed)
+    return model, card, export(model, card)
+
+
+def model_bytes(proto: onnx.ModelProto) -> bytes:
+    buffer = io.BytesIO()
+    onnx.save_model(proto, buffer)
+    return buffer.getvalue()
+
+
+# ---- the export verb's work --------------------------------------------------------------------------------
+
+
+@dataclass
+class ExportReport:
+    output: Path
+    card: PolicyCard
+    parity_max_abs: float
+    parity_steps: int
+    parity_sequences: int
+    size_bytes: int
+
+
+def _reference_dict(kind: str) -> dict[str, Any]:
+    if kind == "pie":
+        return reference_pie_card_dict()
+    if kind in ("mlp", "mlp_history"):
+        return dict(reference_blind_card_dict(), kind=kind)
+    raise UserError(f"unknown policy kind {kind!r} (pie, mlp, mlp_history)")
+
+
+def resolve_export_card(kind: str, card_yaml: str | Path | None, trained: bool) -> PolicyCard:
+    """The reference card of ``kind`` with ``card_yaml`` layered on top; network sizes written into ``model``."""
+    source = str(card_yaml) if card_yaml is not None else f"reference {kind} card"
+    override = read_yaml(card_yaml) if card_yaml is not None else {}
+    data = _reference_dict(str(override.get("kind", kind)))
+    if trained:
+        data["trained"] = True
+        data["name"] = data["name"].replace("-untrained", "")
+        data["description"] = ""
+    card = card_from_dict(deep_merge(data, override), source)
+    if card.kind == "pie":
+        cfg = PieConfig.from_card(card)
+        extra = {"model": cfg.to_dict(), "io": {"recurrent_shape": cfg.recurrent_shape}}
+        if "recurrent_shape" in override.get("io", {}):
+            extra["io"] = {}
+        card = card_from_dict(deep_merge(card.to_dict(), extra), source)
+    return card
+
+
+def run_export(
+    output: str | Path,
+    checkpoint: str | Path | None = None,
+    card_yaml: str | Path | None = None,
+    kind: str = "pie",
+    seed: int = 0,
+    key_map: str | Path | None = None,
+    steps: int = 200,
+    sequences: int = 2,
+) -> ExportReport:
+    """Build, load weights (or keep the seeded initialisation), export, check parity, write ``output``.
+
+    Without ``checkpoint`` the card says ``trained: false``. A parity failure raises CheckFailed and writes nothing.
+    """
+    card = resolve_export_card(kind, card_yaml, trained=checkpoint is not None)
+    model = build_model(card, seed)
+    if checkpoint is not None:
+        renames = read_yaml(key_map) if key_map is not None else {}
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in renames.items()):
+            raise ConfigError(str(key_map), "", "expected a mapping of old key prefix -> new key prefix")
+        load_weights(model, load_checkpoint(checkpoint, renames), str(checkpoint))
+    proto = export(model, card)
+    check_card_against_graph(card, proto, f"{output} (exported graph)")
+    worst = parity_check(model, proto, card, steps=steps, sequences=sequences, seed=seed)
+    if not worst <= PARITY_TOLERANCE:
+        raise CheckFailed(
+            f"torch and onnxruntime disagree: largest action difference {worst:.3g} > {PARITY_TOLERANCE:g}"
+        )
+    save(proto, output)
+    return ExportReport(Path(output), card, worst, steps, sequences, Path(output).stat().st_size)

@@ -1,0 +1,305 @@
+"""The policy runner: one ONNX policy, its card, onnxruntime, the recurrent state and the depth-feature cache.
+
+``PolicyRunner.load(path)`` reads the file, takes the card embedded in its ``metadata_props`` (a YAML card given
+beside it overrides or supplies it), checks the card against the graph and the robot's joint names, opens the
+onnxruntime session(s) with one intra-op thread, and warms them up. Each refusal is one line
+(:class:`~pie_deploy.errors.UserError` / :class:`~pie_deploy.errors.ConfigError`, exit code 2 from the CLI).
+
+``step()`` runs one control period: proprio input (``card.proprio_input_shape``, float32), optional depth stack
+(``card.depth.input_shape``, float32), returns the action (12, policy order, raw network output: scaling, clipping
+and the stand offset are the controller's, from ``card.control``) and the estimates (keyed by
+``card.ESTIMATE_NAMES``). The recurrent state is carried between calls and cleared by ``reset()``.
+
+Depth-feature reuse: when the card names ``io.depth_features`` (every PIE file our exporter writes does), the file
+is carved at load time into a depth part (``depth -> features``) and the rest; the depth part runs only when
+``depth_changed`` is true, and its last output is reused in between. The results are those of the whole graph.
+``step()`` blocks for one inference (about a millisecond for the reference PIE on one core); no torch needed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+import onnx.helper
+import onnx.utils
+import onnxruntime as ort
+
+from pie_deploy.config.profile import RobotProfile, load_profile
+from pie_deploy.errors import ConfigError, UserError
+from pie_deploy.policy.card import METADATA_KEY, PolicyCard, card_from_json, load_card_yaml
+from pie_deploy.policy.card_check import check_card_against_graph, check_joint_names
+
+
+@dataclass
+class PolicyOutput:
+    """One step's result. ``action``: (12,) float32 in policy order (``card.joint_names``), raw network output.
+    ``estimates``: estimate name -> 1-D float32 array. ``latency_s``: wall time of the ``step`` call."""
+
+    action: np.ndarray
+    estimates: dict[str, np.ndarray]
+    latency_s: float
+
+
+def read_onnx(path: str | Path) -> onnx.ModelProto:
+    """Parse and check an ONNX file; a missing, truncated or non-ONNX file is one :class:`UserError` line."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{path}: policy file not found")
+    data = p.read_bytes()
+    try:
+        model = onnx.load_model_from_string(data)
+    except Exception:
+        raise UserError(f"{path}: not an ONNX file (it does not parse: truncated, or another format)") from None
+    if not model.graph.node or not model.graph.output or not model.opset_import:
+        raise UserError(f"{path}: not an ONNX model (no graph inside: truncated, or another format)")
+    try:
+        onnx.checker.check_model(model)
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UserError(f"{path}: not a valid ONNX model ({first[:200]}; truncated?)") from None
+    return model
+
+
+def embedded_card_json(model: onnx.ModelProto) -> str | None:
+    for entry in model.metadata_props:
+        if entry.key == METADATA_KEY:
+            return entry.value
+    return None
+
+
+def resolve_card(model: onnx.ModelProto, path: str | Path, card_yaml: str | Path | None) -> tuple[PolicyCard, str]:
+    """The card in effect and the name of its source: the embedded card, overridden/supplied by ``card_yaml``."""
+    text = embedded_card_json(model)
+    embedded = card_from_json(text, f"{path} (embedded card)") if text is not None else None
+    if card_yaml is not None:
+        base = embedded.to_dict() if embedded is not None else None
+        return load_card_yaml(card_yaml, base=base), str(card_yaml)
+    if embedded is None:
+        raise UserError(f"{path}: the file carries no policy card (metadata {METADATA_KEY!r}); give one with --card")
+    return embedded, f"{path} (embedded card)"
+
+
+def session_options(threads: int) -> ort.SessionOptions:
+    """``threads`` intra-op threads (1 by default), sequential execution, all graph optimisations."""
+    if threads < 1:
+        raise UserError(f"threads must be >= 1, got {threads}")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.log_severity_level = 3
+    return options
+
+
+def _session(model: onnx.ModelProto, options: ort.SessionOptions, source: str) -> ort.InferenceSession:
+    try:
+        return ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UserError(f"{source}: onnxruntime cannot load the graph ({first[:200]})") from None
+
+
+class PolicyRunner:
+    """Runs one policy; see the module docstring. Build with :meth:`load`."""
+
+    def __init__(
+        self,
+        model: onnx.ModelProto,
+        card: PolicyCard,
+        source: str,
+        *,
+        threads: int = 1,
+        profile: RobotProfile | None = None,
+        reuse_depth_features: bool = True,
+        warmup_steps: int = 5,
+    ) -> None:
+        check_card_against_graph(card, model, source)
+        profile = profile if profile is not None else load_profile()
+        #: SDK index of each policy joint, in policy order.
+        self.sdk_index: list[int] = check_joint_names(card, profile.joints.names, source)
+        self.card = card
+        self.source = source
+        self.model = model
+        io_spec = card.io
+        self._proprio_name = io_spec.proprio
+        self._proprio_shape = tuple(card.proprio_input_shape)
+        self._depth_name = io_spec.depth
+        self._depth_shape = tuple(card.depth.input_shape) if card.depth is not None else None
+        self._rec_in = io_spec.recurrent_in
+        self._rec_shape = tuple(io_spec.recurrent_shape)
+        self._estimates = list(io_spec.estimates.items())
+        self._out_names = [io_spec.action]
+        if io_spec.recurrent_out is not None:
+            self._out_names.append(io_spec.recurrent_out)
+        self._est_offset = len(self._out_names)
+        self._out_names += [graph_name for _, graph_name in self._estimates]
+
+        options = session_options(threads)
+        self._features_name = io_spec.depth_features if (reuse_depth_features and self._depth_name) else None
+        if self._features_name is not None:
+            depth_part, rest = self._carve(model, source)
+            self._depth_session: ort.InferenceSession | None = _session(depth_part, options, source)
+            self._session = _session(rest, options, source)
+        else:
+            self._depth_session = None
+            self._session = _session(model, options, source)
+        self._feeds: dict[str, np.ndarray] = {}
+        self._h: np.ndarray | None = None
+        self._features: np.ndarray | None = None
+        self._last_depth: np.ndarray | None = None
+        self.reset()
+        self.warm_up(warmup_steps)
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        card_yaml: str | Path | None = None,
+        threads: int = 1,
+        *,
+        profile: RobotProfile | None = None,
+        reuse_depth_features: bool = True,
+        warmup_steps: int = 5,
+    ) -> PolicyRunner:
+        """Load ``path`` with its embedded card (or ``card_yaml`` over / instead of it); refuse what does not fit."""
+        model = read_onnx(path)
+        card, source = resolve_card(model, path, card_yaml)
+        return cls(
+            model,
+            card,
+            source,
+            threads=threads,
+            profile=profile,
+            reuse_depth_features=reuse_depth_features,
+            warmup_steps=warmup_steps,
+        )
+
+    def _carve(self, model: onnx.ModelProto, source: str) -> tuple[onnx.ModelProto, onnx.ModelProto]:
+        io_spec = self.card.io
+        inputs = [io_spec.proprio, io_spec.depth_features] + ([self._rec_in] if self._rec_in else [])
+        try:
+            extractor = onnx.utils.Extractor(model)
+            depth_part = extractor.extract_model([io_spec.depth], [io_spec.depth_features])
+            rest = extractor.extract_model(inputs, self._out_names)
+        except Exception as exc:
+            raise ConfigError(source, "io.depth_features", f"cannot split the graph there ({exc})") from None
+        rest_inputs = {i.name for i in rest.graph.input} - {i.name for i in rest.graph.initializer}
+        if io_spec.depth in rest_inputs or any(n in {i.name for i in depth_part.graph.input} for n in inputs):
+            raise ConfigError(source, "io.depth_features", "the tensor does not separate the depth input")
+        return depth_part, rest
+
+    # ---- episode -------------------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Start of an episode: zero recurrent state, forget cached depth features."""
+        self._h = np.zeros(self._rec_shape, dtype=np.float32) if self._rec_in else None
+        self._features = None
+        self._last_depth = None
+
+    def warm_up(self, steps: int) -> None:
+        """Run ``steps`` zero-input steps (first-call allocation out of the control loop), then reset."""
+        proprio = np.zeros(self._proprio_shape, dtype=np.float32)
+        depth = np.zeros(self._depth_shape, dtype=np.float32) if self._depth_shape else None
+        for _ in range(steps):
+            self.step(proprio, depth)
+        self.reset()
+
+    @property
+    def uses_depth(self) -> bool:
+        return self._depth_name is not None
+
+    @property
+    def reuses_depth_features(self) -> bool:
+        return self._features_name is not None
+
+    @property
+    def recurrent_state(self) -> np.ndarray | None:
+        """The state the next step starts from (``io.recurrent_shape``), None for a stateless policy."""
+        return self._h
+
+    # ---- one control period --------------------------------------------------------------------------------
+
+    def step(self, proprio: np.ndarray, depth: np.ndarray | None = None, depth_changed: bool = True) -> PolicyOutput:
+        """One inference. ``depth`` may be None when ``depth_changed`` is false (the last frame is reused).
+
+        Raises ValueError on a wrongly shaped or typed input (a programming error, not a user's).
+        """
+        start = time.perf_counter()
+        if proprio.shape != self._proprio_shape or proprio.dtype != np.float32:
+            raise ValueError(f"proprio must be float32 {self._proprio_shape}, got {proprio.dtype} {proprio.shape}")
+        feeds = self._feeds
+        feeds[self._proprio_name] = proprio
+        if self._depth_name is not None:
+            self._feed_depth(feeds, depth, depth_changed)
+        if self._rec_in is not None:
+            feeds[self._rec_in] = self._h  # type: ignore[assignment]
+        outputs = self._session.run(self._out_names, feeds)
+        if self._rec_in is not None:
+            self._h = outputs[1]
+        offset = self._est_offset
+        estimates = {name: outputs[offset + i].reshape(-1) for i, (name, _) in enumerate(self._estimates)}
+        action = outputs[0].reshape(-1)
+        return PolicyOutput(action, estimates, time.perf_counter() - start)
+
+    def _feed_depth(self, feeds: dict[str, np.ndarray], depth: np.ndarray | None, depth_changed: bool) -> None:
+        fresh = depth_changed and depth is not None
+        if depth_changed and depth is None:
+            raise ValueError("depth_changed is true but no depth was given")
+        if fresh:
+            assert depth is not None
+            if depth.shape != self._depth_shape or depth.dtype != np.float32:
+                raise ValueError(f"depth must be float32 {self._depth_shape}, got {depth.dtype} {depth.shape}")
+        if self._depth_session is not None:
+            if fresh or self._features is None:
+                if depth is None:
+                    raise ValueError("no depth frame yet: the first step needs depth")
+                self._features = self._depth_session.run([self._features_name], {self._depth_name: depth})[0]
+            feeds[self._features_name] = self._features  # type: ignore[index]
+        else:
+            if fresh:
+                self._last_depth = depth
+            if self._last_depth is None:
+                raise ValueError("no depth frame yet: the first step needs depth")
+            feeds[self._depth_name] = self._last_depth  # type: ignore[index]
+
+    # ---- description ---------------------------------------------------------------------------------------
+
+    def graph_inputs(self) -> list[tuple[str, list[Any], str]]:
+        return _describe(self.model.graph.input, {i.name for i in self.model.graph.initializer})
+
+    def graph_outputs(self) -> list[tuple[str, list[Any], str]]:
+        return _describe(self.model.graph.output, set())
+
+    def parameter_count(self) -> int:
+        """Number of weights in the graph (initializers and constant tensors)."""
+        total = sum(int(np.prod(t.dims)) if t.dims else 1 for t in self.model.graph.initializer)
+        for node in self.model.graph.node:
+            if node.op_type == "Constant":
+                for attr in node.attribute:
+                    if attr.t.dims:
+                        total += int(np.prod(attr.t.dims))
+        return total
+
+
+def _describe(values: Any, skip: set[str]) -> list[tuple[str, list[Any], str]]:
+    out = []
+    for v in values:
+        if v.name in skip:
+            continue
+        dims = [d.dim_value if d.HasField("dim_value") else (d.dim_param or "?") for d in v.type.tensor_type.shape.dim]
+        out.append((v.name, dims, _dtype(v.type.tensor_type.elem_type)))
+    return out
+
+
+def _dtype(elem_type: int) -> str:
+    """numpy name of an ONNX element type (``float32``, ``int64``...)."""
+    try:
+        return str(onnx.helper.tensor_dtype_to_np_dtype(elem_type))
+    except Exception:
+        return onnx.TensorProto.DataType.Name(elem_type).lower()

@@ -1,0 +1,1 @@
+"""ROS 2 bags: topics and messages, the writer, reading and recovery, reports and video."""

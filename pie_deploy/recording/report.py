@@ -1,0 +1,394 @@
+"""Reports from recorded trials: success tables like the paper's Fig. 4, the mean terminated level like its
+Table III, and a self-contained HTML page with PNG plots (matplotlib, Agg backend, images embedded as base64).
+
+Outcomes: ``success`` counts as a success; ``fail`` / ``failure`` as a failure; a bag without an outcome (a foreign
+bag, or a recording cut off before the end) is listed but left out of the rates.
+
+Mean terminated level per terrain: the mean of the recorded ``terminated_level`` over column trials (Table III's
+protocol). Where a terrain has only single-level trials, it is estimated from the per-level success rates
+``p_l`` as the expectation for a robot walking the column: ``E[T] = l_1 + sum_i (l_{i+1} - l_i) prod_{j<=i} p_j``
+(it reaches level ``l_{i+1}`` only by passing every level before it), marked "est." in the table.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import itertools
+import json
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pie_deploy.recording.bag import TrialData
+
+SUCCESS, FAILURE = "success", "fail"
+
+
+def normalise_outcome(outcome: str) -> str:
+    """``success``, ``fail`` or ``""`` (unknown)."""
+    o = (outcome or "").strip().lower()
+    if o in ("success", "succeeded", "ok", "pass", "passed"):
+        return SUCCESS
+    if o in ("fail", "failure", "failed", "fall", "collision"):
+        return FAILURE
+    return ""
+
+
+@dataclass
+class LevelCell:
+    successes: int = 0
+    trials: int = 0
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.trials if self.trials else math.nan
+
+
+@dataclass
+class TerminatedLevel:
+    value: float
+    estimated: bool
+    trials: int
+
+
+@dataclass
+class ReportTables:
+    """``success[terrain][level]`` counts; ``terminated[terrain]``; ``unknown`` bags without an outcome."""
+
+    success: dict[str, dict[int, LevelCell]] = field(default_factory=dict)
+    terminated: dict[str, TerminatedLevel] = field(default_factory=dict)
+    unknown: list[str] = field(default_factory=list)
+    trials: int = 0
+
+    @property
+    def levels(self) -> list[int]:
+        return sorted({lv for d in self.success.values() for lv in d})
+
+
+def expected_terminated_level(rates: dict[int, float]) -> float:
+    """Expected terminated level of a robot walking levels in order, passing level ``l`` with ``rates[l]``."""
+    levels = sorted(rates)
+    if not levels:
+        return math.nan
+    value, reach = float(levels[0]), 1.0
+    for lo, hi in itertools.pairwise(levels):
+        reach *= rates[lo]
+        value += (hi - lo) * reach
+    return value
+
+
+def tables(trials: list[TrialData]) -> ReportTables:
+    """Success per terrain and level, and the mean terminated level per terrain."""
+    out = ReportTables(trials=len(trials))
+    cells: dict[str, dict[int, LevelCell]] = defaultdict(lambda: defaultdict(LevelCell))
+    column: dict[str, list[float]] = defaultdict(list)
+    for tr in trials:
+        outcome = normalise_outcome(tr.outcome)
+        terminated = tr.info.get("terminated_level")
+        if terminated is not None and not (isinstance(terminated, float) and math.isnan(terminated)):
+            column[tr.terrain].append(float(terminated))
+            continue
+        if not outcome or tr.level is None:
+            out.unknown.append(str(tr.path))
+            continue
+        cell = cells[tr.terrain][tr.level]
+        cell.trials += 1
+        cell.successes += outcome == SUCCESS
+    out.success = {t: dict(sorted(d.items())) for t, d in sorted(cells.items())}
+    for terrain in sorted((set(column) | set(cells)) - {"flat"}):  # flat ground has no levels to terminate on
+        if column.get(terrain):
+            v = column[terrain]
+            out.terminated[terrain] = TerminatedLevel(sum(v) / len(v), False, len(v))
+        else:
+            d = out.success[terrain]
+            rates = {lv: c.rate for lv, c in d.items()}
+            out.terminated[terrain] = TerminatedLevel(
+                expected_terminated_level(rates), True, sum(c.trials for c in d.values())
+            )
+    return out
+
+
+def format_tables(t: ReportTables) -> str:
+    """Plain-text tables: success (successes/trials) per terrain and level, then the mean terminated level."""
+    lines = []
+    levels = t.levels
+    if levels:
+        head = f"{'terrain':<10}" + "".join(f"{'L' + str(lv):>8}" for lv in levels)
+        lines += ["Success per terrain and level (successes/trials)", head, "-" * len(head)]
+        for terrain, d in t.success.items():
+            row = f"{terrain:<10}" + "".join(
+                f"{f'{d[lv].successes}/{d[lv].trials}' if lv in d else '-':>8}" for lv in levels
+            )
+            lines.append(row)
+        lines.append("")
+    if t.terminated:
+        lines += ["Mean terminated level", f"{'terrain':<10}{'level':>8}{'trials':>8}  source", "-" * 42]
+        for terrain, m in t.terminated.items():
+            src = "estimated from per-level success" if m.estimated else "column trials"
+            lines.append(f"{terrain:<10}{m.value:>8.2f}{m.trials:>8}  {src}")
+        lines.append("")
+    if t.unknown:
+        lines.append(f"{len(t.unknown)} bag(s) without an outcome or level (not counted): " + ", ".join(t.unknown))
+    if not lines:
+        lines.append("no trials with an outcome")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+# ---- plots ---------------------------------------------------------------------------------------------------
+
+
+def _figure(w: float = 7.0, h: float = 3.2):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.figure(figsize=(w, h), dpi=90)
+
+
+def _png(fig) -> str:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def plot_success(t: ReportTables) -> str | None:
+    if not t.success:
+        return None
+    fig = _figure()
+    ax = fig.add_subplot(111)
+    for terrain, d in t.success.items():
+        lv = list(d)
+        ax.plot(lv, [d[x].rate * 100 for x in lv], "o-", label=terrain)
+    ax.set_xlabel("level")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(-5, 105)
+    ax.set_title("Success rate against level")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def plot_velocity(tr: TrialData) -> str | None:
+    if not (len(tr.cmd_vel) or len(tr.v_hat) or len(tr.true_vel_body)):
+        return None
+    fig = _figure()
+    ax = fig.add_subplot(111)
+    if len(tr.cmd_vel):
+        ax.step(tr.cmd_vel.t, tr.cmd_vel.v[:, 0], where="post", label="commanded vx")
+    if len(tr.v_hat):
+        ax.plot(tr.v_hat.t, tr.v_hat.v[:, 0], label="estimated vx (v_hat)")
+    if len(tr.true_vel_body):
+        ax.plot(tr.true_vel_body.t, tr.true_vel_body.v[:, 0], label="true vx", alpha=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("m/s")
+    ax.set_title("Velocity tracking (body x)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def plot_height(tr: TrialData) -> str | None:
+    if not len(tr.true_pos):
+        return None
+    fig = _figure()
+    ax = fig.add_subplot(111)
+    x = tr.true_pos.v[:, 0]
+    ax.plot(x, tr.true_pos.v[:, 2], label="base height")
+    ground = tr.terrain_height.v[:, 0] if len(tr.terrain_height) else np.zeros(0)
+    if len(ground) == len(x) and np.isfinite(ground).any():
+        bottom = min(-0.1, float(np.nanmin(ground)) - 0.1)
+        ax.fill_between(x, np.nan_to_num(ground, nan=bottom), bottom, color="0.7", label="terrain")
+        ax.set_ylim(bottom=bottom)
+    ax.set_xlabel("x along the track (m)")
+    ax.set_ylabel("z (m)")
+    ax.set_title("Base height over the terrain profile")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def _interp(t_src: np.ndarray, v_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
+    return np.stack([np.interp(t_dst, t_src, v_src[:, i]) for i in range(v_src.shape[1])], axis=1)
+
+
+def estimator_errors(tr: TrialData) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Estimate minus truth at the policy step times: name -> (t, error norm per step)."""
+    out = {}
+    pairs = (
+        ("v_hat (m/s)", tr.v_hat, tr.true_vel_body, 1.0),
+        ("foot clearance (m)", tr.est_foot_clearance, tr.true_foot_clearance, 1.0),
+        ("height map (m)", tr.est_height_map, tr.true_height_map, height_map_scale(tr)),
+    )
+    for name, est, truth, scale in pairs:
+        if len(est) < 1 or len(truth) < 2:
+            continue
+        n = min(est.v.shape[1], truth.v.shape[1])
+        err = (est.v[:, :n] - _interp(truth.t, truth.v[:, :n], est.t)) / scale
+        out[name] = (est.t, np.sqrt(np.nanmean(err**2, axis=1)))
+    return out
+
+
+def height_map_scale(tr: TrialData) -> float:
+    """The card's height-map scale (recorded maps are in card units: metres x scale); 1 when unknown."""
+    try:
+        return float(json.loads(tr.info.get("card_json") or "{}").get("height_map", {}).get("scale", 1.0)) or 1.0
+    except (ValueError, AttributeError, TypeError):
+        return 1.0
+
+
+def plot_errors(tr: TrialData) -> str | None:
+    errs = estimator_errors(tr)
+    if not errs:
+        return None
+    fig = _figure()
+    ax = fig.add_subplot(111)
+    for name, (t, e) in errs.items():
+        ax.plot(t, e, label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("RMS error")
+    ax.set_title("Estimator errors against ground truth")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def _hist(ax, values: np.ndarray, color: str) -> None:
+    lo, hi = float(np.min(values)), float(np.max(values))
+    if hi - lo < 1e-6:
+        lo, hi = lo - 0.5, hi + 0.5
+    ax.hist(values, bins=40, range=(lo, hi), color=color)
+
+
+def plot_timing(tr: TrialData) -> str | None:
+    """Compute time per period and wake-up error (``/pie/loop_timing``), else command periods; policy latency."""
+    panels: list[tuple[str, np.ndarray]] = []
+    if len(tr.loop_timing):
+        panels.append(("compute per period (ms)", tr.loop_timing.v[:, 0] * 1e3))
+        panels.append(("wake-up error (ms)", tr.loop_timing.v[:, 1] * 1e3))
+    elif len(tr.command_stamps) > 1:
+        panels.append(("command period (ms)", np.diff(tr.command_stamps) * 1e3))
+    if len(tr.latency):
+        panels.append(("policy latency (ms)", tr.latency.v[:, 0] * 1e3))
+    panels = [(name, v[np.isfinite(v)]) for name, v in panels]
+    panels = [(name, v) for name, v in panels if len(v)]
+    if not panels:
+        return None
+    fig = _figure(7.0, 2.6)
+    for k, (name, values) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), k + 1)
+        _hist(ax, values, f"C{k}")
+        ax.set_xlabel(name, fontsize=8)
+    fig.suptitle("Loop timing", fontsize=9)
+    return _png(fig)
+
+
+def plot_depth(tr: TrialData) -> str | None:
+    if not tr.depth_inputs:
+        return None
+    n = len(tr.depth_inputs)
+    fig = _figure(1.6 * n, 1.6)
+    for i, (t, img) in enumerate(tr.depth_inputs):
+        ax = fig.add_subplot(1, n, i + 1)
+        ax.imshow(img, cmap="viridis")
+        ax.set_title(f"{t:.1f} s", fontsize=7)
+        ax.axis("off")
+    return _png(fig)
+
+
+# ---- HTML ----------------------------------------------------------------------------------------------------
+
+_CSS = (
+    "body{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}"
+    "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}"
+    "th{background:#eee}.ok{color:#070}.bad{color:#a00}img{max-width:100%}pre{background:#f6f6f6;padding:0.5em}"
+)
+
+
+def _img(b64: str | None) -> str:
+    return f'<img src="data:image/png;base64,{b64}">' if b64 else ""
+
+
+def _html_tables(t: ReportTables) -> str:
+    parts = []
+    levels = t.levels
+    if levels:
+        parts.append("<h2>Success per terrain and level</h2><table><tr><th>terrain</th>")
+        parts.append("".join(f"<th>L{lv}</th>" for lv in levels) + "</tr>")
+        for terrain, d in t.success.items():
+            cells = "".join(
+                f"<td>{d[lv].successes}/{d[lv].trials} ({d[lv].rate:.0%})</td>" if lv in d else "<td>-</td>"
+                for lv in levels
+            )
+            parts.append(f"<tr><th>{html.escape(terrain)}</th>{cells}</tr>")
+        parts.append("</table>")
+    if t.terminated:
+        parts.append("<h2>Mean terminated level</h2><table><tr><th>terrain</th><th>level</th><th>trials</th>")
+        parts.append("<th>source</th></tr>")
+        for terrain, m in t.terminated.items():
+            src = "estimated from per-level success" if m.estimated else "column trials"
+            parts.append(
+                f"<tr><th>{html.escape(terrain)}</th><td>{m.value:.2f}</td><td>{m.trials}</td><td>{src}</td></tr>"
+            )
+        parts.append("</table>")
+    return "".join(parts)
+
+
+def trial_section(tr: TrialData) -> str:
+    info = tr.info
+    outcome = normalise_outcome(tr.outcome)
+    cls = "ok" if outcome == SUCCESS else "bad"
+    title = html.escape(f"{tr.path.name}: {tr.terrain} level {tr.level if tr.level is not None else '-'}")
+    facts = {
+        "outcome": f'<span class="{cls}">{html.escape(tr.outcome or "unknown")}</span>',
+        "reason": html.escape(str(info.get("reason", ""))),
+        "robot": html.escape(str(info.get("robot", ""))),
+        "scenario": html.escape(str(info.get("scenario", ""))),
+        "seed": html.escape(str(info.get("seed", ""))),
+        "policy": html.escape(f"{info.get('policy', '')} ({info.get('policy_sha256', '')})"),
+        "duration": f"{float(info.get('duration') or 0):.2f} s",
+        "distance": f"{float(info.get('distance') or 0):.2f} m",
+    }
+    if tr.recovered:
+        facts["note"] = "recovered from an unclosed recording"
+    if tr.safety:
+        facts["safety events"] = html.escape("; ".join(f"{t:.2f}s {k}: {d}" for t, k, d in tr.safety[:10]))
+    rows = "".join(f"<tr><th>{k}</th><td style='text-align:left'>{v}</td></tr>" for k, v in facts.items() if v)
+    errs = estimator_errors(tr)
+    err_rows = "".join(
+        f"<tr><th>{html.escape(k)}</th><td>{float(np.nanmean(e)):.4f}</td></tr>" for k, (_, e) in errs.items()
+    )
+    plots = [plot_velocity(tr), plot_height(tr), plot_errors(tr), plot_timing(tr), plot_depth(tr)]
+    err_table = f"<table><tr><th>estimate</th><th>mean RMS error</th></tr>{err_rows}</table>" if err_rows else ""
+    return f"<h3>{title}</h3><table>{rows}</table>{err_table}" + "".join(_img(p) for p in plots if p)
+
+
+def write_html(trials: list[TrialData], out: str | Path, max_detailed: int = 20) -> Path:
+    """Write the HTML report; the first ``max_detailed`` trials get their own plots."""
+    out = Path(out)
+    t = tables(trials)
+    body = [
+        "<h1>pie-deploy trial report</h1>",
+        f"<p>{len(trials)} bag(s).</p>",
+        _html_tables(t),
+        _img(plot_success(t)),
+        f"<pre>{html.escape(format_tables(t))}</pre>",
+        "<h2>Trials</h2>",
+    ]
+    body += [trial_section(tr) for tr in trials[:max_detailed]]
+    if len(trials) > max_detailed:
+        body.append(f"<p>{len(trials) - max_detailed} more trial(s) in the tables only.</p>")
+    page = f"<!doctype html><html><head><meta charset='utf-8'><title>pie-deploy report</title><style>{_CSS}</style>"
+    page += "</head><body>" + "".join(body) + "</body></html>"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(page, encoding="utf-8")
+    return out

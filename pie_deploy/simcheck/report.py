@@ -1,0 +1,296 @@
+"""Output of ``sim-check``: the terminal summary table (rich), the JSON document for CI, and a report file.
+
+The report is markdown (``.md``, plots written as PNG files beside it) or HTML (``.html``, plots embedded), with:
+the contract stage's findings, the suite summary, success against level per terrain, the mean terminated level,
+camera-error curves like the paper's Fig. 3, estimator errors, and one line per trial with its replay id.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from pie_deploy.errors import UserError
+from pie_deploy.simcheck.summary import SuiteSummary
+from pie_deploy.simcheck.trials import TrialResult
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return f"{value:.{digits}g}" if abs(value) < 1000 else f"{value:.0f}"
+
+
+# ---- terminal --------------------------------------------------------------------------------------------------
+
+
+def print_contract(console: Console, contract: dict[str, Any]) -> None:
+    table = Table(title=f"contract: {contract['policy']}", show_header=True, header_style="bold")
+    table.add_column("check")
+    table.add_column("result")
+    table.add_column("detail", overflow="fold")
+    for row in contract["checks"]:
+        mark = (
+            "[green]ok[/green]"
+            if row["passed"]
+            else ("[yellow]warn[/yellow]" if row.get("warn") else "[red]FAIL[/red]")
+        )
+        table.add_row(escape(row["name"]), mark, escape(row["detail"]))
+    console.print(table)
+
+
+def print_summary(console: Console, summary: SuiteSummary, results: list[TrialResult]) -> None:
+    table = Table(title=f"suite {summary.suite}: {summary.trials} trials", header_style="bold")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("success rate", _fmt(summary.success_rate))
+    for phase, rate in summary.phase_success.items():
+        table.add_row(f"phase {phase} success", _fmt(rate))
+    for reason, count in summary.reasons.items():
+        table.add_row(f"ended by {reason}", str(count))
+    for terrain, level in summary.mean_terminated_level.items():
+        table.add_row(f"mean terminated level {terrain}", _fmt(level))
+    for terrain, by_level in summary.success_by_level.items():
+        table.add_row(f"success {terrain} by level", " ".join(f"L{k}:{_fmt(v, 2)}" for k, v in by_level.items()))
+    for kind, curve in summary.camera_error_curves.items():
+        table.add_row(f"success vs {kind}", " ".join(f"{k:g}:{_fmt(v, 2)}" for k, v in curve.items()))
+    for group, names in summary.estimates.items():
+        for name, s in names.items():
+            table.add_row(escape(f"{name} ({group})"), f"RMSE {_fmt(s['rmse'])}  bias {_fmt(s['bias'])}")
+    for c in summary.checks:
+        mark = "[green]ok[/green]" if c.passed else "[red]FAIL[/red]"
+        sign = ">=" if c.sense == "min" else "<="
+        table.add_row(f"threshold {c.name} {sign} {c.limit:g}", f"{_fmt(c.value)} {mark}")
+    console.print(table)
+    if len(results) <= 20:
+        trials = Table(title="trials", header_style="bold")
+        for col in ("trial", "outcome", "reason", "phase", "t (s)", "dist (m)", "level"):
+            trials.add_column(col)
+        for r in results:
+            trials.add_row(
+                r.spec.name,
+                r.outcome,
+                r.reason,
+                r.phase,
+                f"{r.sim_time_s:.2f}",
+                f"{r.metrics.get('distance_m', float('nan')):.2f}",
+                "-" if r.terminated_level is None else str(r.terminated_level),
+            )
+        console.print(trials)
+
+
+# ---- plots -----------------------------------------------------------------------------------------------------
+
+
+def _plots(summary: SuiteSummary) -> dict[str, bytes]:
+    """PNG images by file stem; empty when the suite has nothing to plot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out: dict[str, bytes] = {}
+
+    def save(fig: Any, name: str) -> None:
+        buf = io.BytesIO()
+        fig.tight_layout()
+        fig.savefig(buf, format="png", dpi=100)
+        plt.close(fig)
+        out[name] = buf.getvalue()
+
+    if summary.success_by_level:
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        for terrain, by_level in summary.success_by_level.items():
+            ax.plot(list(by_level), list(by_level.values()), marker="o", label=terrain)
+        ax.set_xlabel("level")
+        ax.set_ylabel("success rate")
+        ax.set_ylim(-0.05, 1.05)
+        ax.legend()
+        ax.set_title("success against level")
+        save(fig, "success_by_level")
+    if summary.camera_error_curves:
+        kinds = list(summary.camera_error_curves)
+        fig, axes = plt.subplots(1, len(kinds), figsize=(3 * len(kinds), 3), squeeze=False)
+        for ax, kind in zip(axes[0], kinds):
+            curve = summary.camera_error_curves[kind]
+            ax.plot(list(curve), list(curve.values()), marker="o")
+            ax.set_title(kind, fontsize=9)
+            ax.set_ylim(-0.05, 1.05)
+            ax.set_xlabel("error")
+        axes[0][0].set_ylabel("success rate")
+        save(fig, "camera_errors")
+    if summary.estimates:
+        groups = list(summary.estimates)
+        names = sorted({n for d in summary.estimates.values() for n in d})
+        fig, axes = plt.subplots(1, len(names), figsize=(3.5 * len(names), 3), squeeze=False)
+        for ax, name in zip(axes[0], names):
+            rows = [(g, summary.estimates[g][name]) for g in groups if name in summary.estimates[g]]
+            x = range(len(rows))
+            ax.bar([i - 0.2 for i in x], [r["rmse"] for _, r in rows], width=0.4, label="RMSE")
+            ax.bar([i + 0.2 for i in x], [r["bias"] for _, r in rows], width=0.4, label="bias")
+            ax.set_xticks(list(x), [g.split("=", 1)[1] for g, _ in rows], rotation=60, fontsize=7, ha="right")
+            ax.set_title(f"{name} ({'m/s' if name == 'v_hat' else 'm'})", fontsize=9)
+            ax.axhline(0.0, color="black", linewidth=0.5)
+        axes[0][0].legend(fontsize=7)
+        save(fig, "estimates")
+    if summary.mean_terminated_level:
+        fig, ax = plt.subplots(figsize=(4, 3))
+        names = list(summary.mean_terminated_level)
+        ax.bar(names, [summary.mean_terminated_level[n] for n in names])
+        ax.set_ylim(0, 10.5)
+        ax.set_ylabel("mean terminated level")
+        save(fig, "terminated_level")
+    return out
+
+
+# ---- report file -----------------------------------------------------------------------------------------------
+
+
+def _markdown(
+    contract: dict[str, Any] | None, summary: SuiteSummary | None, results: list[TrialResult], images: dict[str, str]
+) -> str:
+    lines: list[str] = ["# sim-check report", ""]
+    if contract is not None:
+        lines += [f"## Contract: `{contract['policy']}`", "", "| check | result | detail |", "|---|---|---|"]
+        for row in contract["checks"]:
+            mark = "ok" if row["passed"] else ("warn" if row.get("warn") else "**FAIL**")
+            lines.append(f"| {row['name']} | {mark} | {row['detail']} |")
+        lines.append("")
+    if summary is not None:
+        verdict = "passed" if summary.passed else "**failed**"
+        lines += [f"## Suite `{summary.suite}`: {summary.trials} trials, {verdict}", ""]
+        lines += ["| quantity | value |", "|---|---|", f"| success rate | {_fmt(summary.success_rate)} |"]
+        for phase, rate in summary.phase_success.items():
+            lines.append(f"| phase {phase} success | {_fmt(rate)} |")
+        for reason, count in summary.reasons.items():
+            lines.append(f"| ended by {reason} | {count} |")
+        for terrain, level in summary.mean_terminated_level.items():
+            lines.append(f"| mean terminated level {terrain} | {_fmt(level)} |")
+        for c in summary.checks:
+            sign = ">=" if c.sense == "min" else "<="
+            lines.append(
+                f"| threshold {c.name} {sign} {c.limit:g} | {_fmt(c.value)} {'ok' if c.passed else '**FAIL**'} |"
+            )
+        lines.append("")
+        if summary.success_by_level:
+            levels = sorted({lv for d in summary.success_by_level.values() for lv in d})
+            lines += ["### Success rate by level", "", "| terrain | " + " | ".join(f"L{lv}" for lv in levels) + " |"]
+            lines.append("|---|" + "---|" * len(levels))
+            for terrain, d in summary.success_by_level.items():
+                lines.append(f"| {terrain} | " + " | ".join(_fmt(d.get(lv, float("nan")), 2) for lv in levels) + " |")
+            lines.append("")
+        if summary.camera_error_curves:
+            lines += ["### Camera errors (success at the hardest level, averaged over terrains)", ""]
+            for kind, curve in summary.camera_error_curves.items():
+                lines.append(f"- {kind}: " + ", ".join(f"{k:g} -> {_fmt(v, 2)}" for k, v in curve.items()))
+            lines.append("")
+        if summary.estimates:
+            lines += ["### Estimator quality (estimate - truth)", "", "| grouping | estimate | RMSE | bias | samples |"]
+            lines.append("|---|---|---|---|---|")
+            for group, names in summary.estimates.items():
+                for name, s in names.items():
+                    lines.append(f"| {group} | {name} | {_fmt(s['rmse'])} | {_fmt(s['bias'])} | {int(s['n'])} |")
+            lines.append("")
+        for name, ref in images.items():
+            lines += [f"![{name}]({ref})", ""]
+    if results:
+        lines += ["## Trials", "", "| trial | outcome | reason | phase | t (s) | distance (m) | level | replay id |"]
+        lines.append("|---|---|---|---|---|---|---|---|")
+        for r in results:
+            level = "-" if r.terminated_level is None else str(r.terminated_level)
+            lines.append(
+                f"| {r.spec.name} | {r.outcome} | {r.reason} | {r.phase} | {r.sim_time_s:.2f} | "
+                f"{r.metrics.get('distance_m', float('nan')):.2f} | {level} | `{r.trial_id}` |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_report(
+    path: str | Path, contract: dict[str, Any] | None, summary: SuiteSummary | None, results: list[TrialResult]
+) -> list[Path]:
+    """Write the report at ``path`` (``.md`` or ``.html``); returns every file written."""
+    path = Path(path)
+    if path.suffix not in (".md", ".html", ".htm"):
+        raise UserError(f"{path}: the report is markdown (.md) or HTML (.html)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{path.parent}: cannot create the report directory ({exc.strerror})") from None
+    pngs = _plots(summary) if summary is not None else {}
+    written: list[Path] = []
+    if path.suffix == ".md":
+        refs = {}
+        for name, data in pngs.items():
+            png = path.with_name(f"{path.stem}_{name}.png")
+            png.write_bytes(data)
+            written.append(png)
+            refs[name] = png.name
+        text = _markdown(contract, summary, results, refs)
+    else:
+        refs = {name: "data:image/png;base64," + base64.b64encode(data).decode() for name, data in pngs.items()}
+        body = _markdown(contract, summary, results, {})
+        text = _html(body, refs)
+    path.write_text(text)
+    written.insert(0, path)
+    return written
+
+
+def _html(markdown_text: str, images: dict[str, str]) -> str:
+    """A dependency-free HTML page: markdown tables become HTML tables, other lines paragraphs."""
+    out = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>sim-check report</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse}"
+        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:13px}code{font-size:11px;word-break:break-all}</style>",
+        "</head><body>",
+    ]
+    rows: list[list[str]] = []
+
+    def flush_table() -> None:
+        if not rows:
+            return
+        out.append("<table>")
+        for i, cells in enumerate(rows):
+            tag = "th" if i == 0 else "td"
+            out.append("<tr>" + "".join(f"<{tag}>{_inline(c)}</{tag}>" for c in cells) + "</tr>")
+        out.append("</table>")
+        rows.clear()
+
+    for line in markdown_text.splitlines():
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if not all(set(c) <= {"-"} for c in cells):
+                rows.append(cells)
+            continue
+        flush_table()
+        if line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            out.append(f"<h{level}>{_inline(line.lstrip('#').strip())}</h{level}>")
+        elif line.startswith("- "):
+            out.append(f"<p>&bull; {_inline(line[2:])}</p>")
+        elif line.strip():
+            out.append(f"<p>{_inline(line)}</p>")
+    flush_table()
+    for name, src in images.items():
+        out.append(f"<h3>{html.escape(name)}</h3><img alt='{html.escape(name)}' src='{src}'>")
+    out.append("</body></html>")
+    return "\n".join(out)
+
+
+def _inline(text: str) -> str:
+    escaped = html.escape(text)
+    parts = escaped.split("`")
+    for i in range(1, len(parts), 2):
+        parts[i] = f"<code>{parts[i]}</code>"
+    escaped = "".join(parts)
+    while "**" in escaped:
+        escaped = escaped.replace("**", "<b>", 1).replace("**", "</b>", 1)
+    return escaped

@@ -1,0 +1,202 @@
+"""The safety guard: whatever state and request come in, what goes out is inside the limits or damping."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hal.types import ImuReading, RobotState
+from pie_deploy.config.profile import load_profile
+from pie_deploy.control.safety import (
+    DepthStatus,
+    Fault,
+    GuardLimits,
+    SafetyLatch,
+    check_faults,
+    command_within_limits,
+    guard,
+    pd_torque,
+)
+
+PERIOD = 0.02
+PROFILE = load_profile()
+LIMITS = GuardLimits.from_profile(PROFILE, PERIOD)
+STAND = PROFILE.stand.pose_array
+
+any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+big_float = st.one_of(
+    st.floats(min_value=-1e6, max_value=1e6, allow_nan=False),
+    st.sampled_from([0.0, -0.0, 1e300, -1e300, 1e-300, math.nan, math.inf, -math.inf]),
+    any_float,
+)
+# Positions/velocities that a real robot could report, plus the pathological ones.
+plausible_q = st.floats(min_value=-3.2, max_value=3.2)
+plausible_dq = st.floats(min_value=-30.0, max_value=30.0)
+joint_vec = st.lists(big_float, min_size=12, max_size=12).map(np.array)
+q_vec = st.lists(st.one_of(plausible_q, big_float), min_size=12, max_size=12).map(np.array)
+dq_vec = st.lists(st.one_of(plausible_dq, big_float), min_size=12, max_size=12).map(np.array)
+gain = st.one_of(st.floats(min_value=0.0, max_value=500.0), big_float)
+
+
+def make_state(q=None, dq=None, rpy=(0.0, 0.0, 0.0), stamp=1.0) -> RobotState:
+    return RobotState(
+        stamp=stamp,
+        imu=ImuReading(stamp=stamp, rpy=np.asarray(rpy, float), acc=np.array([0, 0, 9.81])),
+        q=STAND.copy() if q is None else np.asarray(q, float),
+        dq=np.zeros(12) if dq is None else np.asarray(dq, float),
+    )
+
+
+def assert_safe(result, state):
+    cmd = result.command
+    problem = command_within_limits(cmd, LIMITS, atol=0.0)
+    assert problem is None, problem
+    if result.damping:
+        assert not np.any(cmd.kp)
+        assert np.all(cmd.kd <= LIMITS.damping_kd)
+    if state.is_finite():
+        tau = pd_torque(cmd, state.q, state.dq)
+        assert np.all(np.abs(tau) <= LIMITS.torque), (tau, cmd)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    q=q_vec,
+    dq=dq_vec,
+    target=joint_vec,
+    kp=gain,
+    kd=gain,
+    prev=st.one_of(st.none(), joint_vec),
+    rpy=st.lists(st.one_of(st.floats(-0.4, 0.4), big_float), min_size=3, max_size=3),
+    age=st.one_of(st.floats(0.0, 0.1), big_float),
+    dry=st.booleans(),
+)
+def test_guard_never_emits_a_target_outside_limits_or_torque(q, dq, target, kp, kd, prev, rpy, age, dry):
+    state = make_state(q, dq, rpy, stamp=1.0)
+    now = 1.0 + age if math.isfinite(age) else age
+    result = guard(LIMITS, state, now, target, kp, kd, prev_target=prev, dry_run=dry)
+    assert_safe(result, state)
+    if dry:
+        assert result.damping
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    q=st.lists(plausible_q, min_size=12, max_size=12).map(np.array),
+    dq=st.lists(st.floats(-17.0, 17.0), min_size=12, max_size=12).map(np.array),
+    target=st.lists(st.floats(-5.0, 5.0), min_size=12, max_size=12).map(np.array),
+    kp=st.floats(0.0, 300.0),
+    kd=st.floats(0.0, 10.0),
+)
+def test_plausible_requests_pass_clipped_and_keep_the_step_limit(q, dq, target, kp, kd):
+    """With a sane state the guard does not damp; it clips, and the target never moves away from the previous
+    target by more than the step limit unless it moves toward the measured position (torque clip)."""
+    q = np.clip(q, LIMITS.hard_lower, LIMITS.hard_upper)
+    state = make_state(q, dq)
+    prev = np.clip(STAND, LIMITS.q_lower, LIMITS.q_upper)
+    result = guard(LIMITS, state, 1.0, target, kp, kd, prev_target=prev)
+    assert not result.damping and result.fault is None
+    assert_safe(result, state)
+    out = result.command.q
+    step_ok = np.abs(out - prev) <= LIMITS.max_target_step + 1e-12
+    toward_q = np.abs(out - q) <= np.abs(np.clip(target, prev - 0.25, prev + 0.25) - q) + 1e-12
+    assert np.all(step_ok | toward_q)
+    assert np.all(result.command.kp <= kp + 1e-12) and np.all(result.command.kd <= kd + 1e-12)
+
+
+def test_in_range_request_passes_unchanged():
+    state = make_state()
+    target = STAND + 0.05
+    result = guard(LIMITS, state, 1.0, target, 30.0, 1.0, prev_target=STAND)
+    assert result.ok and not result.damping
+    np.testing.assert_allclose(result.command.q, target)
+    assert (result.clipped_limit, result.clipped_step, result.clipped_torque) == (0, 0, 0)
+    assert np.all(result.command.kp == 30.0) and np.all(result.command.kd == 1.0)
+
+
+def test_torque_clip_binds_and_counts():
+    state = make_state()
+    target = STAND.copy()
+    target[2] += 0.2  # 0.2 rad at kp 300 = 60 Nm > 36 Nm on the knee
+    result = guard(LIMITS, state, 1.0, target, 300.0, 0.0, prev_target=STAND)
+    assert result.clipped_torque == 1
+    assert pd_torque(result.command, state.q, state.dq)[2] == pytest.approx(36.0, rel=1e-5)
+
+
+def test_step_limit_binds():
+    result = guard(LIMITS, make_state(), 1.0, STAND + 1.0, 1.0, 0.0, prev_target=STAND)
+    assert result.clipped_step > 0
+    assert np.all(result.command.q - STAND <= LIMITS.max_target_step + 1e-12)
+
+
+@pytest.mark.parametrize(
+    ("state_kw", "now", "fault"),
+    [
+        ({"rpy": (math.radians(31), 0, 0)}, 1.0, Fault.ATTITUDE),
+        ({"rpy": (0, math.radians(-46), 0)}, 1.0, Fault.ATTITUDE),
+        ({}, 1.0 + 2 * PERIOD, Fault.STALE_STATE),
+        ({"dq": [0.0] * 11 + [20.0]}, 1.0, Fault.JOINT_SPEED),
+        ({"q": [0.0, -0.8, 1.6] * 3 + [0.0, -0.8, 3.5]}, 1.0, Fault.JOINT_RANGE),
+        ({"q": [math.nan] + [0.0] * 11}, 1.0, Fault.NONFINITE_STATE),
+    ],
+)
+def test_faults_lead_to_damping(state_kw, now, fault):
+    state = make_state(**state_kw)
+    result = guard(LIMITS, state, now, STAND, 30.0, 1.0, prev_target=STAND)
+    assert result.fault is fault and result.damping
+    assert result.command.is_damping()
+    assert_safe(result, state)
+
+
+def test_attitude_inside_cutoff_and_fresh_state_pass():
+    state = make_state(rpy=(math.radians(29), math.radians(44), 3.0))
+    assert guard(LIMITS, state, 1.0 + 1.9 * PERIOD, STAND, 30.0, 1.0).ok
+
+
+def test_nonfinite_request_damps():
+    target = STAND.copy()
+    target[4] = math.inf
+    result = guard(LIMITS, make_state(), 1.0, target, 30.0, 1.0)
+    assert result.fault is Fault.NONFINITE_REQUEST and result.command.is_damping()
+    assert guard(LIMITS, make_state(), 1.0, STAND, math.nan, 1.0).fault is Fault.NONFINITE_REQUEST
+
+
+def test_stale_depth_damps_or_holds_by_the_card_rule():
+    state = make_state()
+    fresh = DepthStatus(age_s=0.2, max_age_s=0.35)
+    assert guard(LIMITS, state, 1.0, STAND, 30.0, 1.0, depth=fresh).ok
+    stale = DepthStatus(age_s=0.5, max_age_s=0.35)
+    assert guard(LIMITS, state, 1.0, STAND, 30.0, 1.0, depth=stale).fault is Fault.STALE_DEPTH
+    never = DepthStatus(age_s=math.inf, max_age_s=0.35)
+    assert guard(LIMITS, state, 1.0, STAND, 30.0, 1.0, depth=never).fault is Fault.STALE_DEPTH
+    hold = DepthStatus(age_s=0.5, max_age_s=0.35, fallback="hold_last")
+    result = guard(LIMITS, state, 1.0, STAND, 30.0, 1.0, depth=hold)
+    assert result.ok and result.depth_fallback and not result.damping
+
+
+def test_damping_lowers_kd_for_a_fast_joint():
+    dq = np.zeros(12)
+    dq[0] = 26.0 * 0.99  # just under the speed limit: 2.5 * 25.7 = 64 Nm > 24 Nm
+    state = make_state(dq=dq, rpy=(1.0, 0, 0))  # attitude fault -> damping
+    result = guard(LIMITS, state, 1.0, STAND, 30.0, 1.0)
+    assert result.damping and result.command.kd[0] < LIMITS.damping_kd
+    assert abs(pd_torque(result.command, state.q, state.dq)[0]) <= LIMITS.torque[0]
+    assert result.command.kd[1] == LIMITS.damping_kd
+
+
+def test_latch_holds_first_fault_until_reset():
+    latch = SafetyLatch()
+    bad = guard(LIMITS, make_state(rpy=(1.0, 0, 0)), 1.0, STAND, 30.0, 1.0)
+    assert latch.update(bad) is Fault.ATTITUDE
+    good = guard(LIMITS, make_state(), 1.0, STAND, 30.0, 1.0)
+    assert latch.update(good) is Fault.ATTITUDE and latch.latched
+    latch.reset()
+    assert latch.update(good) is None and not latch.latched
+
+
+def test_check_faults_reports_ok():
+    assert check_faults(LIMITS, make_state(), 1.0) == (None, "ok", False)

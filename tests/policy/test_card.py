@@ -1,0 +1,193 @@
+"""The policy card: round trips through JSON and YAML, overrides, and one refusal per field that names it."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import types
+from pathlib import Path
+from typing import Any, Union, get_args, get_origin, get_type_hints
+
+import pytest
+import yaml
+
+from pie_deploy.errors import ConfigError
+from pie_deploy.policy.card import (
+    ESTIMATE_NAMES,
+    PolicyCard,
+    card_from_dict,
+    card_from_json,
+    load_card_yaml,
+    pie_reference_card_dict,
+    vendor_blind_card_dict,
+)
+from tests.support.cards import set_path
+
+BASES = {"pie": pie_reference_card_dict, "mlp": vendor_blind_card_dict}
+
+
+
+
+# (field named in the message, base card, path to change, bad value)
+BAD_FIELDS: list[tuple[str, str, str, Any]] = [
+    ("name", "mlp", "name", ""),
+    ("kind", "mlp", "kind", "cnn"),
+    ("joint_names", "mlp", "joint_names", ["FL_HipX"] * 12),
+    ("card_version", "mlp", "card_version", 2),
+    ("description", "mlp", "description", 3),
+    ("trained", "mlp", "trained", "yes"),
+    ("depth", "pie", "depth", None),
+    ("height_map", "pie", "height_map", None),
+    ("command_ranges", "mlp", "command_ranges", [[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]]),
+    ("model", "mlp", "model", "big"),
+    ("control", "mlp", "control", "fast"),
+    ("control.rate_hz", "mlp", "control.rate_hz", 0.0),
+    ("control.stand_pose", "mlp", "control.stand_pose", [0.0] * 11),
+    ("control.kp", "mlp", "control.kp", -1.0),
+    ("control.kd", "mlp", "control.kd", [1.0] * 5),
+    ("control.action_scale", "mlp", "control.action_scale", -0.25),
+    ("control.action_clip", "mlp", "control.action_clip", 0.0),
+    ("observation", "mlp", "observation", []),
+    ("observation.terms", "mlp", "observation.terms", []),
+    ("observation.terms[0].name", "mlp", "observation.terms[0].name", "foot_contact"),
+    ("observation.terms[0].scale", "mlp", "observation.terms[0].scale", [1.0, 2.0]),
+    ("observation.terms[0].clip", "mlp", "observation.terms[0].clip", -1.0),
+    ("observation.clip", "mlp", "observation.clip", 0.0),
+    ("observation.history_length", "mlp", "observation.history_length", 0),
+    ("observation.history_order", "mlp", "observation.history_order", "random"),
+    ("observation.history_reset", "mlp", "observation.history_reset", "noise"),
+    ("io", "mlp", "io", "obs"),
+    ("io.proprio", "mlp", "io.proprio", ""),
+    ("io.action", "mlp", "io.action", ""),
+    ("io.depth", "pie", "io.depth", None),
+    ("io.recurrent_in", "pie", "io.recurrent_in", None),
+    ("io.recurrent_out", "pie", "io.recurrent_out", 5),
+    ("io.recurrent_shape", "pie", "io.recurrent_shape", [1, 0, 256]),
+    ("io.estimates", "pie", "io.estimates", {"speed": "v"}),
+    ("io.proprio_layout", "mlp", "io.proprio_layout", "ragged"),
+    ("io.depth_features", "mlp", "io.depth_features", "visual_tokens"),
+    ("depth.source_width", "pie", "depth.source_width", 0),
+    ("depth.source_height", "pie", "depth.source_height", 0),
+    ("depth.crop", "pie", "depth.crop", [0, 60, 0, 0]),
+    ("depth.near", "pie", "depth.near", -0.1),
+    ("depth.far", "pie", "depth.far", 0.0),
+    ("depth.norm_scale", "pie", "depth.norm_scale", 0.0),
+    ("depth.norm_offset", "pie", "depth.norm_offset", "half"),
+    ("depth.hole_filling", "pie", "depth.hole_filling", "zero"),
+    ("depth.height", "pie", "depth.height", 0),
+    ("depth.width", "pie", "depth.width", 0),
+    ("depth.interpolation", "pie", "depth.interpolation", "bicubic"),
+    ("depth.rate_hz", "pie", "depth.rate_hz", 0.0),
+    ("depth.delay_frames", "pie", "depth.delay_frames", -1),
+    ("depth.stack", "pie", "depth.stack", 0),
+    ("depth.max_age_s", "pie", "depth.max_age_s", 0.0),
+    ("depth.stale_fallback", "pie", "depth.stale_fallback", "crash"),
+    ("depth.hfov_deg", "pie", "depth.hfov_deg", 200.0),
+    ("depth.camera_position", "pie", "depth.camera_position", [0.2, 0.0]),
+    ("depth.camera_position_range", "pie", "depth.camera_position_range", -0.01),
+    ("depth.camera_pitch_deg", "pie", "depth.camera_pitch_deg", 95.0),
+    ("depth.camera_pitch_range_deg", "pie", "depth.camera_pitch_range_deg", -1.0),
+    ("height_map.x_range", "pie", "height_map.x_range", [0.8, -0.8]),
+    ("height_map.y_range", "pie", "height_map.y_range", [0.5, -0.5]),
+    ("height_map.spacing", "pie", "height_map.spacing", 0.0),
+    ("height_map.offset", "pie", "height_map.offset", "low"),
+    ("height_map.clip", "pie", "height_map.clip", 0.0),
+    ("height_map.scale", "pie", "height_map.scale", 0.0),
+]
+
+
+def _dataclass_of(tp: Any) -> type | None:
+    if dataclasses.is_dataclass(tp):
+        return tp
+    if get_origin(tp) in (Union, types.UnionType, list):
+        for arg in get_args(tp):
+            if dataclasses.is_dataclass(arg):
+                return arg
+    return None
+
+
+def all_field_paths(cls: type = PolicyCard, prefix: str = "") -> list[str]:
+    """Every field of the card schema, dotted (list items as ``[0]``)."""
+    out = []
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        path = f"{prefix}{f.name}"
+        out.append(path)
+        inner = _dataclass_of(hints[f.name])
+        if inner is not None:
+            sub = f"{path}[0]." if get_origin(hints[f.name]) is list else f"{path}."
+            out += all_field_paths(inner, sub)
+    return out
+
+
+def test_every_card_field_has_a_refusal_test():
+    covered = {named for named, *_ in BAD_FIELDS}
+    missing = [p for p in all_field_paths() if p not in covered]
+    assert not missing, f"card fields without a refusal test: {missing}"
+
+
+@pytest.mark.parametrize(("named", "base", "path", "value"), BAD_FIELDS, ids=[b[0] for b in BAD_FIELDS])
+def test_bad_field_is_refused_naming_it(named: str, base: str, path: str, value: Any):
+    data = copy.deepcopy(BASES[base]())
+    set_path(data, path, value)
+    with pytest.raises(ConfigError) as info:
+        card_from_dict(data, "my_card.yaml")
+    message = str(info.value)
+    assert message.startswith(f"my_card.yaml: {named}"), message
+    assert "\n" not in message
+
+
+def test_reference_cards_build_with_documented_sizes():
+    pie = card_from_dict(pie_reference_card_dict())
+    assert pie.proprio_input_shape == (1, 10, 45)
+    assert pie.depth is not None and pie.depth.input_shape == (1, 2, 58, 87)
+    assert pie.height_map is not None and pie.height_map.size == 187
+    assert tuple(pie.io.estimates) == ESTIMATE_NAMES
+    blind = card_from_dict(vendor_blind_card_dict())
+    assert blind.proprio_input_shape == (1, 45) and blind.obs_size == 45
+    history = card_from_dict(
+        dict(
+            vendor_blind_card_dict(),
+            kind="mlp_history",
+            observation={"terms": vendor_blind_card_dict()["observation"]["terms"], "history_length": 5},
+        )
+    )
+    assert history.proprio_input_shape == (1, 5, 45)
+    flat = card_from_dict(set_and_return(history.to_dict(), "io.proprio_layout", "flat"))
+    assert flat.proprio_input_shape == (1, 225)
+
+
+def set_and_return(data: dict[str, Any], path: str, value: Any) -> dict[str, Any]:
+    set_path(data, path, value)
+    return data
+
+
+def test_json_and_yaml_round_trips_are_exact(tmp_path: Path):
+    card = card_from_dict(pie_reference_card_dict())
+    assert card_from_json(card.to_json(), "embedded") == card
+    path = tmp_path / "card.yaml"
+    path.write_text(card.to_yaml())
+    assert load_card_yaml(path) == card
+
+
+def test_yaml_override_layers_on_the_embedded_card(tmp_path: Path):
+    base = card_from_dict(pie_reference_card_dict())
+    path = tmp_path / "override.yaml"
+    path.write_text(yaml.safe_dump({"control": {"kp": 25.0}, "depth": {"delay_frames": 0}}))
+    card = load_card_yaml(path, base=base.to_dict())
+    assert card.control.kp == 25.0 and card.depth is not None and card.depth.delay_frames == 0
+    assert card.control.kd == base.control.kd and card.observation == base.observation
+
+
+def test_override_error_names_the_override_file(tmp_path: Path):
+    path = tmp_path / "override.yaml"
+    path.write_text("depth:\n  stack: 0\n")
+    with pytest.raises(ConfigError, match=r"override\.yaml: depth\.stack"):
+        load_card_yaml(path, base=pie_reference_card_dict())
+
+
+def test_embedded_card_that_is_not_json_is_refused():
+    with pytest.raises(ConfigError, match="not valid JSON"):
+        card_from_json("{name: oops", "policy.onnx")
+    with pytest.raises(ConfigError, match="not a JSON object"):
+        card_from_json("[1, 2]", "policy.onnx")

@@ -1,0 +1,167 @@
+"""Reports on recorded trials with known outcomes give the right tables; the HTML is self-contained."""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from typer.testing import CliRunner
+
+from hal.types import JointCommand, RobotState
+from pie_deploy.recording.bag import find_bags, load_trial
+from pie_deploy.recording.recorder import GroundTruthSample, Recorder, TrialInfo
+from pie_deploy.recording.report import expected_terminated_level, format_tables, tables, write_html
+
+NAMES = [f"j{i}" for i in range(12)]
+
+
+def _trial(path: Path, terrain: str, level: int, outcome: str, terminated: float = math.nan, steps: int = 25) -> Path:
+    """A short recorded trial: commanded 0.5 m/s, estimate 0.45, truth 0.5, over a 0.1 m step at x = 0.1."""
+    with Recorder(path, NAMES) as rec:
+        info = TrialInfo(scenario=f"{terrain}-L{level}", terrain=terrain, level=level, terminated_level=terminated)
+        rec.write_trial_info(0.0, info)
+        for i in range(steps):
+            t = 0.02 * i
+            rec.write_state(RobotState(stamp=t))
+            rec.write_cmd_vel(t, 0.5, 0.0, 0.0)
+            rec.write_policy_step(t, i, np.zeros(12), {"v_hat": [0.45, 0.0, 0.0], "foot_clearance": [0.1] * 4}, 0.004)
+            rec.write_command(JointCommand(stamp=t))
+            x = 0.01 * i
+            rec.write_ground_truth(
+                t,
+                GroundTruthSample(
+                    np.array([x, 0, 0.3]), np.array([1.0, 0, 0, 0]), np.array([0.5, 0, 0]), np.array([0.5, 0, 0]),
+                    np.zeros(3), np.full(4, 0.08), terrain_height=0.1 if x > 0.1 else 0.0,
+                ),
+            )  # fmt: skip
+            if i % 5 == 0:
+                rec.write_depth_input(t, np.full((6, 8), i / steps, np.float32))
+        info.outcome = outcome
+        info.reason = "completed" if outcome == "success" else "fall_attitude"
+        rec.write_trial_info(0.02 * steps, info)
+    return path
+
+
+@pytest.fixture(scope="module")
+def trials(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("trials")
+    known = [
+        ("gap", 1, "success"), ("gap", 1, "success"), ("gap", 1, "success"), ("gap", 1, "fail"),
+        ("gap", 2, "success"), ("gap", 2, "fail"),
+        ("step", 1, "success"), ("step", 1, "success"),
+    ]  # fmt: skip
+    for i, (terrain, level, outcome) in enumerate(known):
+        _trial(root / f"t{i}", terrain, level, outcome)
+    _trial(root / "c1", "stairs", 1, "fail", terminated=7.0)
+    _trial(root / "c2", "stairs", 1, "success", terminated=9.0)
+    return root
+
+
+def test_table_counts_match_the_known_outcomes(trials: Path) -> None:
+    data = [load_trial(p) for p in find_bags([trials])]
+    assert len(data) == 10
+    t = tables(data)
+    cells = {(terr, lv): (c.successes, c.trials) for terr, d in t.success.items() for lv, c in d.items()}
+    assert cells == {("gap", 1): (3, 4), ("gap", 2): (1, 2), ("step", 1): (2, 2)}
+    assert t.terminated["stairs"].value == 8.0 and not t.terminated["stairs"].estimated
+    assert t.terminated["gap"].value == pytest.approx(1.75) and t.terminated["gap"].estimated
+    text = format_tables(t)
+    assert re.search(r"gap\s+3/4\s+1/2", text) and re.search(r"step\s+2/2\s+-", text)
+    assert re.search(r"stairs\s+8\.00\s+2\s+column trials", text)
+
+
+def test_expected_terminated_level_examples() -> None:
+    assert expected_terminated_level({1: 1.0, 2: 1.0, 3: 1.0}) == 3.0
+    assert expected_terminated_level({1: 0.0, 2: 1.0, 3: 1.0}) == 1.0
+    assert expected_terminated_level({1: 0.5, 2: 0.5, 3: 1.0}) == pytest.approx(1 + 0.5 + 0.25)
+
+
+@given(st.dictionaries(st.integers(1, 10), st.floats(0, 1), min_size=1))
+def test_expected_terminated_level_stays_within_the_levels(rates: dict[int, float]) -> None:
+    value = expected_terminated_level(rates)
+    assert min(rates) - 1e-9 <= value <= max(rates) + 1e-9
+    better = {k: min(1.0, v + 0.1) for k, v in rates.items()}
+    assert expected_terminated_level(better) >= value - 1e-9
+
+
+def test_trial_data_and_estimator_errors(trials: Path) -> None:
+    from pie_deploy.recording.report import estimator_errors
+
+    d = load_trial(trials / "t0")
+    assert d.outcome == "success" and d.terrain == "gap" and d.level == 1
+    assert len(d.cmd_vel) == len(d.v_hat) == len(d.true_vel_body) == 25 and len(d.depth_inputs) == 5
+    errs = estimator_errors(d)
+    np.testing.assert_allclose(errs["v_hat (m/s)"][1], np.sqrt(0.05**2 / 3), rtol=1e-5)
+    np.testing.assert_allclose(errs["foot clearance (m)"][1], 0.02, rtol=1e-5)
+
+
+def test_html_is_self_contained_with_all_plots(trials: Path, tmp_path: Path) -> None:
+    data = [load_trial(p) for p in find_bags([trials])]
+    out = write_html(data, tmp_path / "report.html", max_detailed=1)
+    page = out.read_text()
+    assert not re.search(r"""(src|href)=["'](?!data:)""", page)
+    # success plot + one trial's velocity, height, errors, timing, depth strip
+    assert page.count("data:image/png;base64,") == 6
+    assert "3/4 (75%)" in page and "9 more trial(s)" in page
+
+
+def test_foreign_bag_with_standard_topics(tmp_path: Path) -> None:
+    """A bag from another tool (standard types, no trial info) still reads; it is listed but not counted."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    bag = tmp_path / "foreign"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c_cmd = w.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=store)
+        c_odom = w.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store)
+        v3 = T["geometry_msgs/msg/Vector3"]
+        for i in range(10):
+            ns = 1_000_000_000 + i * 20_000_000
+            twist = T["geometry_msgs/msg/Twist"](linear=v3(x=0.3, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=0.0))
+            w.write(c_cmd, ns, store.serialize_cdr(twist, "geometry_msgs/msg/Twist"))
+            hdr = T["std_msgs/msg/Header"](
+                stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=i * 20_000_000), frame_id="odom"
+            )
+            pose = T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=0.01 * i, y=0.0, z=0.3),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            )
+            odom = T["nav_msgs/msg/Odometry"](
+                header=hdr,
+                child_frame_id="base",
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+                twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=T["geometry_msgs/msg/Twist"](linear=v3(x=0.28, y=0.0, z=0.0), angular=v3(x=0, y=0, z=0)),
+                    covariance=np.zeros(36),
+                ),
+            )
+            w.write(c_odom, ns, store.serialize_cdr(odom, "nav_msgs/msg/Odometry"))
+    d = load_trial(bag)
+    assert d.info == {} and len(d.cmd_vel) == 10 and len(d.true_vel_body) == 10
+    assert d.true_vel_body.v[0, 0] == pytest.approx(0.28) and d.cmd_vel.t[1] == pytest.approx(1.02)
+    t = tables([d])
+    assert t.unknown == [str(bag)] and not t.success
+    page = write_html([d], tmp_path / "f.html").read_text()
+    assert page.count("data:image/png;base64,") == 2  # velocity and base height
+
+
+def test_report_verb(trials: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    from pie_deploy.cli import app, run
+
+    out = tmp_path / "r.html"
+    result = CliRunner().invoke(app, ["report", str(trials), "--html", str(out), "--detailed", "1"])
+    assert result.exit_code == 0, result.output
+    assert re.search(r"gap\s+3/4\s+1/2", result.output) and out.exists()
+    monkeypatch.setattr(sys, "argv", ["pie-deploy", "report", str(tmp_path / "nope")])
+    with pytest.raises(SystemExit) as exc:
+        run()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nope: no such file or directory" in err

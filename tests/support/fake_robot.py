@@ -1,0 +1,113 @@
+"""The fake Lite3 in a process of its own (as the real robot is another computer), wired to a Lite3UdpBus on
+loopback, and short-stand-up profiles for UDP tests."""
+
+from __future__ import annotations
+
+import time
+
+from hal.types import JointCommand
+from pie_deploy.config.profile import profile_from_dict
+from pie_deploy.config.schema import read_yaml
+from tests.support.paths import PROFILE_YAML
+
+
+def fast_profile_data() -> dict:
+    """The Lite3 profile with a 1 s stand-up and a 0.2 s release wait (short tests)."""
+    data = read_yaml(PROFILE_YAML)
+    data["stand"]["crouch_duration_s"] = 0.5
+    data["stand"]["rise_duration_s"] = 0.5
+    data["damping"]["release_wait_s"] = 0.2
+    return data
+
+
+def fast_profile():
+    return profile_from_dict(fast_profile_data())
+
+
+def _fake_robot_process(conn, profile_data: dict, state_port: int, spawn: str) -> None:
+    """Child process: the fake Lite3 (own interpreter, as the real robot is another computer) until told to stop;
+    sends back every joint command it received, as decoded on its side."""
+    from hal.sim.fake_lite3 import FakeLite3
+    from pie_deploy.config.profile import profile_from_dict
+
+    fake = FakeLite3(profile_from_dict(profile_data), "mujoco", state_port=state_port, spawn=spawn)
+    conn.send(fake.bind())
+    with fake:
+        while True:
+            msg = conn.recv()
+            if msg[0] == "blackout":
+                fake.blackout("to_client", msg[1])
+                conn.send(time.monotonic())
+            else:
+                break
+        sdk = fake.sdk_control
+    rows = [
+        (r.time, r.command.q, r.command.dq, r.command.tau_ff, r.command.kp, r.command.kd)
+        for r in fake.received
+        if r.command
+    ]
+    conn.send((rows, sdk))
+
+
+class FakeRobotProcess:
+    """Parent side of :func:`_fake_robot_process` (monotonic times are comparable across processes)."""
+
+    def __init__(self, profile_data: dict, state_port: int, spawn: str = "lying") -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_fake_robot_process, args=(child, profile_data, state_port, spawn), daemon=True)
+        self.proc.start()
+        child.close()  # so a dead child shows as EOF here instead of a wait forever
+        self.command_port = self._reply(60.0)
+        self.received: list[tuple[float, JointCommand]] = []
+        self.sdk_control = None
+
+    def _reply(self, timeout_s: float):
+        if not self.conn.poll(timeout_s):
+            self.proc.terminate()
+            raise RuntimeError(f"fake robot process did not answer within {timeout_s} s")
+        return self.conn.recv()
+
+    def blackout(self, seconds: float) -> float:
+        self.conn.send(("blackout", seconds))
+        return self._reply(10.0)
+
+    def stop(self) -> None:
+        self.conn.send(("stop",))
+        rows, self.sdk_control = self._reply(30.0)
+        self.received = [(t, JointCommand(t, q, dq, tau, kp, kd)) for t, q, dq, tau, kp, kd in rows]
+        self.proc.join(10)
+
+
+#: Over loopback the fake robot shares this machine's two busy cores with the controller and other test runs; its
+#: 1 kHz state stream can stall for more than 40 ms, which the guard rightly treats as a blackout. The UDP tests
+#: therefore allow 5 periods (100 ms); the exact two-period rule is tested in lockstep simulation above.
+UDP_STALE_PERIODS = 5.0
+
+
+def udp_profile_data() -> dict:
+    data = fast_profile_data()
+    data["safety"]["state_stale_periods"] = UDP_STALE_PERIODS
+    return data
+
+
+def udp_pair(profile_data: dict, clock, spawn: str = "lying"):
+    """A Lite3UdpBus here and a fake Lite3 in another process, wired to each other on loopback (ephemeral ports)."""
+    from hal.lite3_udp import Lite3UdpBus
+    from pie_deploy.config.profile import profile_from_dict
+
+    bus = Lite3UdpBus(
+        profile_from_dict(profile_data),
+        host="127.0.0.1",
+        command_port=0,
+        state_port=0,
+        state_bind_host="127.0.0.1",
+        connect_timeout_s=5.0,
+        clock=clock,
+    )
+    bus.open_receiver()
+    fake = FakeRobotProcess(profile_data, bus.state_port, spawn)
+    bus.command_port = fake.command_port
+    return bus, fake
