@@ -15,9 +15,9 @@ import mujoco
 
 from hal.sim.camera import SimDepthCamera
 from hal.sim.robot import SimRobot
-from hal.sim.terrain import load_track
 from hal.types import JointCommand
 from pie_deploy.config.profile import load_profile
+from pie_deploy.config.tracks import load_track
 
 
 def bare_loop(robot: SimRobot, seconds: float) -> tuple[float, float]:

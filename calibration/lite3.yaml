@@ -37,8 +37,6 @@ stand:
   crouch_height: 0.12
   crouch_duration_s: 1.5
   rise_duration_s: 1.5
-  thigh_length: 0.20
-  shank_length: 0.21
 damping:
   kd: 2.5
   release_kd: 5.0

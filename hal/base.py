@@ -25,7 +25,7 @@ class JointBus(abc.ABC):
     def connect(self) -> None:
         """Open the link and wait until valid state arrives.
 
-        Blocks for at most the driver's connect timeout. Raises :class:`~pie_deploy.errors.UserError` with one
+        Blocks for at most the driver's connect timeout. Raises :class:`~hal.errors.UserError` with one
         line saying what to check when no valid state arrives; no joint command is sent before that.
         """
 
@@ -61,7 +61,7 @@ class DepthCamera(abc.ABC):
     @abc.abstractmethod
     def connect(self) -> None:
         """Open the device and start streaming. Blocks until the first frame or the driver's timeout; raises
-        :class:`~pie_deploy.errors.UserError` with one line when no device is found."""
+        :class:`~hal.errors.UserError` with one line when no device is found."""
 
     @abc.abstractmethod
     def latest(self) -> DepthFrame | None:

@@ -1,12 +1,14 @@
-"""Errors a user can cause. The CLI turns each into one line on stderr and exit code 2."""
+"""Errors a user can cause. The CLI turns each into one line on stderr and exit code 2.
+
+:class:`UserError` is the hardware layer's own (a driver raises it for a missing camera or a silent robot); the
+application's errors derive from it.
+"""
 
 from __future__ import annotations
 
+from hal.errors import UserError
 
-class UserError(Exception):
-    """A problem with the user's input, files or setup: reported in one line, exit code 2, nothing moves."""
-
-    exit_code = 2
+__all__ = ["CheckFailed", "ConfigError", "UserError"]
 
 
 class ConfigError(UserError):

@@ -25,10 +25,10 @@ import mujoco
 import numpy as np
 
 from hal.base import DepthCamera
+from hal.realsense.configuration import CameraMount
 from hal.sim.model import build_terrain_model, optical_rotation
 from hal.sim.robot import SimRobot
 from hal.types import CameraIntrinsics, DepthFrame
-from pie_deploy.config.profile import CameraMount
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Fake J60 motors on a python-can bus (``virtual`` in tests): they answer as the motor does.
 
-Written from the frame description, separately from the driver's packer in :mod:`hal.j60_can`, so that a test of
+Written from the frame description, separately from the driver's packer in :mod:`hal.j60.can`, so that a test of
 one against the other checks the bit layout rather than a shared mistake. Each request's CAN ID is
 ``cmd << 5 | motor_id``; every answered request is answered with the same ID.
 

@@ -39,8 +39,8 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from hal import lite3_sdk as sdk
-from hal.lite3_udp import Lite3UdpBus, state_to_wire
+from hal.lite3 import sdk
+from hal.lite3.udp import Lite3UdpBus, state_to_wire
 from hal.types import NUM_JOINTS, ImuReading, JointCommand, RobotState
 
 Mode = Literal["passive", "sdk", "zero", "timeout"]

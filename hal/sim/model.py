@@ -14,7 +14,9 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from pie_deploy.config.profile import CameraMount, RobotProfile
+from hal import geometry
+from hal.description import RobotDescription
+from hal.realsense.configuration import CameraMount
 
 if TYPE_CHECKING:
     from hal.sim.terrain import Terrain
@@ -42,10 +44,7 @@ def mount_rotation(mount: CameraMount) -> np.ndarray:
     """Rotation (3, 3) of the camera body frame (x forward, y left, z up) in the base frame:
     Rz(yaw) Ry(pitch) Rx(roll), with positive pitch tilting the view down."""
     r, p, y = (math.radians(a) for a in (mount.roll_deg, mount.pitch_deg, mount.yaw_deg))
-    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
-    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
-    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
-    return rz @ ry @ rx
+    return geometry.rot_z(y) @ geometry.rot_y(p) @ geometry.rot_x(r)
 
 
 #: Columns: the optical frame's axes (x right, y down, z forward; RealSense/OpenCV) in the camera body frame.
@@ -59,14 +58,10 @@ def optical_rotation(mount: CameraMount) -> np.ndarray:
     return mount_rotation(mount) @ OPTICAL_FROM_BODY
 
 
-def _mat_to_quat(mat: np.ndarray) -> np.ndarray:
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(mat, dtype=np.float64).ravel())
-    return quat
 
 
 def build_model(
-    profile: RobotProfile,
+    profile: RobotDescription,
     terrain: Terrain | None = None,
     *,
     camera_mount: CameraMount | None = None,
@@ -96,7 +91,7 @@ def build_model(
     spec.body(BASE_BODY).add_camera(
         name=CAMERA_NAME,
         pos=list(mount.position),
-        quat=list(_mat_to_quat(mount_rotation(mount) @ MJCAMERA_FROM_BODY)),
+        quat=list(geometry.matrix_to_quat(mount_rotation(mount) @ MJCAMERA_FROM_BODY)),
         fovy=_fovy_deg(profile),
     )
 
@@ -136,7 +131,7 @@ def _add_terrain(world: mujoco.MjsBody, terrain: Terrain | None, friction: float
         )
 
 
-def _fovy_deg(profile: RobotProfile) -> float:
+def _fovy_deg(profile: RobotDescription) -> float:
     intr = profile.camera.intrinsics
     return math.degrees(2 * math.atan(intr.height / (2 * intr.fy)))
 

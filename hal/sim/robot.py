@@ -31,9 +31,10 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from hal import geometry
 from hal.base import JointBus
 from hal.clock import SimClock
-from hal.sim import kinematics
+from hal.description import RobotDescription
 from hal.sim.model import (
     BASE_BODY,
     FOOT_GEOMS,
@@ -45,7 +46,6 @@ from hal.sim.model import (
 )
 from hal.sim.terrain import Terrain
 from hal.types import NUM_JOINTS, ImuReading, JointCommand, RobotState
-from pie_deploy.config.profile import RobotProfile
 
 
 @dataclass(frozen=True)
@@ -147,19 +147,8 @@ class GroundTruth:
     tau: np.ndarray  #: (12,) Nm, actuator torque
 
 
-def quat_to_rpy(quat: np.ndarray) -> np.ndarray:
-    """Roll, pitch, yaw (rad, intrinsic Z-Y-X) from a wxyz quaternion."""
-    w, x, y, z = quat
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
 
 
-def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, quat)
-    return mat.reshape(3, 3)
 
 
 SpawnLike = Spawn | Literal["standing", "lying", "hanging"]
@@ -173,7 +162,7 @@ class SimRobot(JointBus):
 
     def __init__(
         self,
-        profile: RobotProfile,
+        profile: RobotDescription,
         terrain: Terrain | None = None,
         *,
         control_dt: float = 0.02,
@@ -279,7 +268,7 @@ class SimRobot(JointBus):
 
     def _spawn_pose(self) -> np.ndarray:
         s = self.spawn
-        pose = kinematics.LYING_POSE.copy() if s.kind == "lying" else self.profile.stand.pose_array.copy()
+        pose = geometry.LYING_POSE.copy() if s.kind == "lying" else self.profile.stand.pose_array.copy()
         pose *= self.dynamics.init_joint_pos_factor
         return np.clip(pose, self.profile.joints.lower_array, self.profile.joints.upper_array)
 
@@ -289,9 +278,9 @@ class SimRobot(JointBus):
         d.qpos[self._qadr] = q
         ground = float(self.terrain_heights(np.array([[s.x, s.y]]))[0])
         if s.kind == "standing":
-            z = ground + kinematics.stand_height(q)
+            z = ground + geometry.stand_height(q)
         elif s.kind == "lying":
-            z = ground + kinematics.rest_height(q)
+            z = ground + geometry.rest_height(q)
         else:
             z = ground + s.height
         quat = np.array([math.cos(s.yaw / 2), 0.0, 0.0, math.sin(s.yaw / 2)])
@@ -447,13 +436,13 @@ class SimRobot(JointBus):
         if sim.gyro_noise_std:
             gyro += rng.normal(0.0, sim.gyro_noise_std, 3)
         if self.faults.gyro_world_frame:
-            gyro = _quat_to_mat(quat) @ gyro
+            gyro = geometry.quat_to_matrix(quat) @ gyro
         if self.faults.gyro_deg_s:
             gyro = np.degrees(gyro)
         acc = d.sensordata[self._acc_adr : self._acc_adr + 3].copy()
         now = self._steps * self.physics_dt
         stamp = now + stamp_delay * self.physics_dt
-        imu = ImuReading(stamp=stamp, rpy=quat_to_rpy(quat), gyro=gyro, acc=acc)
+        imu = ImuReading(stamp=stamp, rpy=geometry.quat_to_rpy(quat), gyro=gyro, acc=acc)
         return RobotState(stamp=stamp, imu=imu, q=q, dq=dq, tau=tau, tick=round(now * 1000))
 
     def ground_truth(self) -> GroundTruth:
@@ -462,7 +451,7 @@ class SimRobot(JointBus):
             pos = d.qpos[self._root_qadr : self._root_qadr + 3].copy()
             quat = d.qpos[self._root_qadr + 3 : self._root_qadr + 7].copy()
             vel = d.qvel[self._root_vadr : self._root_vadr + 3].copy()
-            rot = _quat_to_mat(quat)
+            rot = geometry.quat_to_matrix(quat)
             mujoco.mj_kinematics(self.model, d)  # geom poses for the state after the last step
             feet = d.geom_xpos[self._foot_ids].copy()
             ground = self.terrain_heights(feet[:, :2])
@@ -482,7 +471,7 @@ class SimRobot(JointBus):
                 lin_vel_world=vel,
                 lin_vel_body=rot.T @ vel,
                 ang_vel_body=d.qvel[self._root_vadr + 3 : self._root_vadr + 6].copy(),
-                rpy=quat_to_rpy(quat),
+                rpy=geometry.quat_to_rpy(quat),
                 foot_pos=feet,
                 foot_clearance=feet[:, 2] - self._foot_radius - ground,
                 body_collision=body_hit,
@@ -504,7 +493,7 @@ class SimRobot(JointBus):
         with self._lock:
             d = self.data
             pos = d.qpos[self._root_qadr : self._root_qadr + 3].copy()
-            return pos, _quat_to_mat(d.qpos[self._root_qadr + 3 : self._root_qadr + 7])
+            return pos, geometry.quat_to_matrix(d.qpos[self._root_qadr + 3 : self._root_qadr + 7])
 
     @property
     def lock(self) -> threading.RLock | _NullLock:
@@ -544,5 +533,4 @@ __all__ = [
     "SensorFaults",
     "SimRobot",
     "Spawn",
-    "quat_to_rpy",
 ]

@@ -23,20 +23,19 @@ ramp     slope 2.5 L deg (25 deg)                1.5 m up, 0.5 m top, 1.5 m down
 flat     (none)                                  1.0 m of ground
 =======  ======================================  ==========================================================
 
-Tracks are described in YAML under ``scenarios/terrains/`` (see :func:`load_track`); users add their own files.
+Tracks are described in YAML under ``scenarios/terrains/`` (:class:`TrackFile`, loaded by
+:func:`pie_deploy.config.tracks.load_track`); users add their own files.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from pie_deploy.config.schema import FieldError, build, read_yaml
-from pie_deploy.errors import UserError
+from hal.errors import FieldError
 
 Kind = Literal["flat", "gap", "step", "hurdle", "stairs", "ramp"]
 KINDS: tuple[str, ...] = ("flat", "gap", "step", "hurdle", "stairs", "ramp")
@@ -56,7 +55,6 @@ FLAT_LENGTH = 1.0
 START_BACK = 1.0  #: track begins this far behind the start
 FINISH_PAST = 1.0  #: finish line past the last obstacle
 RUN_OUT = 1.5  #: ground beyond the last segment
-TERRAINS_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "terrains"
 
 
 def size_for_level(kind: str, level: int) -> float:
@@ -280,21 +278,3 @@ class TrackFile:
 def track_from_file(spec: TrackFile) -> Terrain:
     pieces = [p for seg in spec.segments for p in seg.pieces()]
     return chain(pieces, width=spec.width, approach=spec.approach, landing=spec.landing, name=spec.name)
-
-
-def load_track(name_or_path: str | Path) -> Terrain:
-    """A track from a YAML file, or by name from ``scenarios/terrains/<name>.yaml``. Raises
-    :class:`~pie_deploy.errors.ConfigError` naming the file and field for a bad file, :class:`UserError` for an
-    unknown name."""
-    path = Path(name_or_path)
-    if path.suffix not in (".yaml", ".yml"):
-        path = TERRAINS_DIR / f"{name_or_path}.yaml"
-        if not path.exists():
-            known = ", ".join(list_tracks()) or "none"
-            raise UserError(f"unknown terrain {name_or_path!r} (known: {known}; or give a .yaml path)")
-    return track_from_file(build(TrackFile, read_yaml(path), str(path)))
-
-
-def list_tracks() -> list[str]:
-    """Names of the tracks shipped in ``scenarios/terrains/``."""
-    return sorted(p.stem for p in TERRAINS_DIR.glob("*.yaml"))

@@ -21,12 +21,12 @@ import numpy as np
 
 from hal.base import DepthCamera, JointBus
 from hal.clock import Clock
-from hal.sim.kinematics import FOOT_RADIUS, foot_positions
+from hal.geometry import FOOT_RADIUS, foot_positions
+from hal.realsense.configuration import CameraMount
 from hal.sim.model import OPTICAL_FROM_BODY, optical_rotation
 from hal.types import DepthFrame, JointCommand, RobotState
 from pie_deploy.calibrate.geometry import pitch_roll_aligning
 from pie_deploy.calibrate.sampling import sample
-from pie_deploy.config.profile import CameraMount
 from pie_deploy.errors import UserError
 
 #: Forward kinematics: joint positions (12, SDK order, rad) -> foot-sphere centres (4, 3) in the base frame (m).

@@ -11,32 +11,7 @@ import math
 
 import numpy as np
 
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rotation_vector(r: np.ndarray) -> np.ndarray:
-    """Axis times angle (rad) of rotation matrix ``r`` (the matrix logarithm); vectorised over leading axes."""
-    r = np.asarray(r, dtype=np.float64)
-    trace = np.trace(r, axis1=-2, axis2=-1)
-    angle = np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0))
-    skew = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], axis=-1)
-    sin = np.sin(angle)
-    small = sin < 1e-9
-    factor = np.where(small, 0.5, angle / (2.0 * np.where(small, 1.0, sin)))
-    return skew * factor[..., None]
+from hal.geometry import rot_x, rot_z
 
 
 def pitch_roll_aligning(u_cam: np.ndarray, u_base: np.ndarray, yaw_deg: float = 0.0) -> tuple[float, float]:

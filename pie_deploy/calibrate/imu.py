@@ -18,11 +18,10 @@ import numpy as np
 
 from hal.base import JointBus
 from hal.clock import Clock
+from hal.geometry import rotation_vector, rpy_to_matrix
 from hal.types import JointCommand, RobotState
-from pie_deploy.calibrate.geometry import rotation_vector
 from pie_deploy.calibrate.operator import Operator
 from pie_deploy.calibrate.sampling import sample
-from pie_deploy.control.observation import rpy_to_matrix
 
 GYRO_SCALES = {"rad_s": 1.0, "deg_s": 180.0 / math.pi}
 

@@ -21,10 +21,10 @@ import numpy as np
 
 from hal.base import JointBus
 from hal.clock import Clock
+from hal.joints import JointLimits
 from hal.types import JointCommand, RobotState
 from pie_deploy.calibrate.operator import MotionObservation, Operator
 from pie_deploy.calibrate.sampling import sample
-from pie_deploy.config.profile import JointLimits
 
 
 @dataclass(frozen=True)

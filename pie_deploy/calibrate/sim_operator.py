@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from hal.geometry import rpy_to_quat
 from hal.sim.robot import SimRobot
 from pie_deploy.calibrate.joints import describe_motion
 from pie_deploy.calibrate.operator import MotionObservation
@@ -36,19 +37,6 @@ def guided_rotation_rpy(t: float, duration_s: float = 10.0) -> np.ndarray:
     return np.array([roll, pitch, yaw])
 
 
-def rpy_to_quat(rpy: np.ndarray) -> np.ndarray:
-    """wxyz quaternion of intrinsic Z-Y-X roll/pitch/yaw (rad)."""
-    cr, sr = math.cos(rpy[0] / 2), math.sin(rpy[0] / 2)
-    cp, sp = math.cos(rpy[1] / 2), math.sin(rpy[1] / 2)
-    cy, sy = math.cos(rpy[2] / 2), math.sin(rpy[2] / 2)
-    return np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
 
 
 class SimOperator:

@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from pie_deploy.config.profile import DEFAULT_PROFILE_PATH, CameraMount, RobotProfile, profile_from_dict
+from hal.realsense.configuration import CameraMount
+from pie_deploy.config.profile import DEFAULT_PROFILE_PATH, RobotProfile, profile_from_dict
 from pie_deploy.config.schema import deep_merge, read_yaml, to_dict
 
 _HEADER = (

@@ -20,12 +20,13 @@ import typer
 
 from hal.base import DepthCamera, JointBus
 from hal.clock import Clock
+from hal.realsense.configuration import CameraMount
 from pie_deploy.calibrate.camera import calibrate_camera, check_depth_scale, compare_mount
 from pie_deploy.calibrate.imu import calibrate_imu
 from pie_deploy.calibrate.joints import MotionConfig, calibrate_joints
 from pie_deploy.calibrate.operator import ConsoleOperator, Operator
 from pie_deploy.calibrate.writer import camera_updates, imu_updates, joint_updates, write_calibration
-from pie_deploy.config.profile import CameraMount, RobotProfile, load_profile
+from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import CheckFailed, UserError
 from pie_deploy.policy.card import DepthSpec
 
@@ -62,7 +63,7 @@ def _check_robot(robot: str) -> None:
 
 
 def _lite3_bus(profile: RobotProfile, host: str | None) -> JointBus:
-    from hal.lite3_udp import Lite3UdpBus
+    from hal.lite3.udp import Lite3UdpBus
 
     return Lite3UdpBus(profile, host=host)
 
@@ -195,7 +196,7 @@ def camera_command(
 
 def _camera_devices(robot, host, prof, pitch_err, roll_err, height_err, depth_scale, size, box_distance):
     if robot == "lite3":
-        from hal.realsense import RealSenseCamera
+        from hal.realsense.camera import RealSenseCamera
 
         bus = _lite3_bus(prof, host)
         return bus, RealSenseCamera(prof.camera, clock=_clock(bus))
@@ -320,7 +321,7 @@ def imu_command(
 # --------------------------------------------------------------------------------------------------------- joints
 def parse_pose(text: str, prof: RobotProfile) -> tuple[np.ndarray, str]:
     """``lying`` (the folded lying pose), ``stand`` (the profile's stand pose) or 12 comma-separated rad values."""
-    from hal.sim.kinematics import LYING_POSE
+    from hal.geometry import LYING_POSE
 
     if text == "lying":
         return LYING_POSE.copy(), "lying"

@@ -38,7 +38,7 @@ def expected_bag_bytes(duration_s: float, depth_pixels: int = 0, state_hz: float
 
 def parse_scenario(name: str, level: int) -> Any:
     """``gap`` + level -> TerrainRef(gap, level); ``gap-column`` -> the column of ten levels; ``flat``."""
-    from pie_deploy.config.schema import FieldError
+    from hal.errors import FieldError
     from pie_deploy.simcheck.trials import TERRAIN_KINDS, TerrainRef
 
     m = _SCENARIO.match(name.strip().lower())
@@ -55,11 +55,11 @@ def _sim_trial(
     policy: Path, card: Path | None, scenario: str, level: int, seed: int, vx: float, time_limit: float,
     out: Path, storage: str, randomise: bool,
 ) -> None:  # fmt: skip
+    from hal.sim.randomisation import Randomisation, draw
     from pie_deploy import __version__
     from pie_deploy.config.profile import load_profile
     from pie_deploy.policy.runner import PolicyRunner
     from pie_deploy.recording.recorder import Recorder, RecorderConfig, TrialInfo, preflight
-    from pie_deploy.simcheck.randomisation import Randomisation, draw
     from pie_deploy.simcheck.trials import Phase, TrialSpec, build_terrain, run_trial, trial_id
 
     ref = parse_scenario(scenario, level)

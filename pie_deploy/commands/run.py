@@ -195,12 +195,12 @@ def run_command(
             camera = SimDepthCamera(bus, width=d.source_width, height=d.source_height, rate_hz=d.rate_hz)
         record_gt = record is not None
     else:
-        from hal.lite3_udp import Lite3UdpBus
+        from hal.lite3.udp import Lite3UdpBus
 
         clock = MonotonicClock()
         bus = Lite3UdpBus(profile, host=host, policy_dt=period, clock=clock)
         if pcard.depth is not None:
-            from hal.realsense import RealSenseCamera
+            from hal.realsense.camera import RealSenseCamera
 
             camera = RealSenseCamera(profile.camera, clock=clock)
 

@@ -16,18 +16,10 @@ from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_
 
 import yaml
 
+from hal.errors import FieldError
 from pie_deploy.errors import ConfigError
 
 T = TypeVar("T")
-
-
-class FieldError(ValueError):
-    """Raised by a dataclass's ``__post_init__`` to point at one of its fields."""
-
-    def __init__(self, field: str, problem: str) -> None:
-        super().__init__(f"{field}: {problem}")
-        self.field = field
-        self.problem = problem
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:

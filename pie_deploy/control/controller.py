@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from hal import geometry
 from hal.base import DepthCamera, JointBus
 from hal.clock import Clock
 from hal.types import DepthFrame, JointCommand, RobotState
@@ -155,13 +156,8 @@ Observer = Callable[[StepRecord], None]
 
 
 def crouch_pose(profile: RobotProfile) -> np.ndarray:
-    """Leg IK for a body height of ``stand.crouch_height`` (SDK order): HipX 0,
-    HipY = -acos((l1^2 + h^2 - l2^2) / (2 h l1)), Knee = pi - acos((l1^2 + l2^2 - h^2) / (2 l1 l2))."""
-    s = profile.stand
-    l1, l2, h = s.thigh_length, s.shank_length, s.crouch_height
-    hip_y = -math.acos(max(-1.0, min(1.0, (l1 * l1 + h * h - l2 * l2) / (2 * h * l1))))
-    knee = math.pi - math.acos(max(-1.0, min(1.0, (l1 * l1 + l2 * l2 - h * h) / (2 * l1 * l2))))
-    return np.tile([0.0, hip_y, knee], 4)
+    """The stand-up's crouch (SDK order, rad): leg IK for the profile's ``stand.crouch_height``."""
+    return geometry.crouch_pose(profile.stand.crouch_height)
 
 
 def _smoothstep(x: float) -> float:

@@ -33,8 +33,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from hal.joints import normalise_joint_name
 from hal.types import RobotState
-from pie_deploy.config.profile import RobotProfile, normalise_joint_name
+from pie_deploy.config.profile import RobotProfile
 from pie_deploy.errors import ConfigError
 from pie_deploy.policy.card import NUM_ACTIONS, PolicyCard
 
@@ -94,43 +95,8 @@ def projected_gravity(rpy: np.ndarray, out: np.ndarray | None = None) -> np.ndar
     return out
 
 
-def quat_to_rpy(quat: np.ndarray, order: str = "wxyz") -> np.ndarray:
-    """Intrinsic Z-Y-X (roll, pitch, yaw) in rad from body-to-world unit quaternions ``(..., 4)``.
-
-    ``order`` is how the four numbers are stored: ``"wxyz"`` (MuJoCo) or ``"xyzw"`` (Isaac Gym, scipy).
-    """
-    q = np.asarray(quat, dtype=np.float64)
-    if order == "wxyz":
-        w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    elif order == "xyzw":
-        x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    else:
-        raise ValueError(f"quaternion order must be 'wxyz' or 'xyzw', not {order!r}")
-    norm = np.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / norm, x / norm, y / norm, z / norm
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=-1)
 
 
-def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
-    """Body-to-world rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` for ``(..., 3)`` angles: ``(..., 3, 3)``."""
-    rpy = np.asarray(rpy, dtype=np.float64)
-    cr, sr = np.cos(rpy[..., 0]), np.sin(rpy[..., 0])
-    cp, sp = np.cos(rpy[..., 1]), np.sin(rpy[..., 1])
-    cy, sy = np.cos(rpy[..., 2]), np.sin(rpy[..., 2])
-    r = np.empty((*rpy.shape[:-1], 3, 3))
-    r[..., 0, 0] = cy * cp
-    r[..., 0, 1] = cy * sp * sr - sy * cr
-    r[..., 0, 2] = cy * sp * cr + sy * sr
-    r[..., 1, 0] = sy * cp
-    r[..., 1, 1] = sy * sp * sr + cy * cr
-    r[..., 1, 2] = sy * sp * cr - cy * sr
-    r[..., 2, 0] = -sp
-    r[..., 2, 1] = cp * sr
-    r[..., 2, 2] = cp * cr
-    return r
 
 
 class ObservationBuilder:

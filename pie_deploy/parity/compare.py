@@ -24,17 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from hal.geometry import quat_to_rpy, rpy_to_matrix
+from hal.joints import normalise_joint_name
 from hal.types import CameraIntrinsics, DepthFrame, ImuReading, RobotState
-from pie_deploy.config.profile import RobotProfile, load_profile, normalise_joint_name
+from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.control.depth import DepthStack
-from pie_deploy.control.observation import (
-    JointMap,
-    ObservationBuilder,
-    ProprioHistory,
-    projected_gravity,
-    quat_to_rpy,
-    rpy_to_matrix,
-)
+from pie_deploy.control.observation import JointMap, ObservationBuilder, ProprioHistory, projected_gravity
 from pie_deploy.errors import UserError
 from pie_deploy.policy.card import DepthSpec, PolicyCard, card_from_json
 

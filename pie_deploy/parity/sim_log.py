@@ -26,9 +26,10 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
+from hal.joints import normalise_joint_name
 from hal.sim.robot import SimRobot, Spawn
 from hal.types import JointCommand
-from pie_deploy.config.profile import RobotProfile, load_profile, normalise_joint_name
+from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.control.depth import reference_preprocess
 from pie_deploy.parity.compare import ParityLog, card_json
 from pie_deploy.policy.card import DepthSpec, PolicyCard, card_from_dict, pie_reference_card_dict

@@ -22,7 +22,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pie_deploy.config.schema import FieldError, build, deep_merge, read_yaml, to_dict
+from hal.errors import FieldError
+from pie_deploy.config.schema import build, deep_merge, read_yaml, to_dict
 
 CARD_VERSION = 1
 METADATA_KEY = "pie_deploy.card"

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import onnx
 
-from pie_deploy.config.profile import normalise_joint_name
+from hal.joints import normalise_joint_name
 from pie_deploy.errors import ConfigError
 from pie_deploy.policy.card import NUM_ACTIONS, PolicyCard
 

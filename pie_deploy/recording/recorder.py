@@ -60,6 +60,7 @@ from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from hal.geometry import rpy_to_quat
 from hal.types import DepthFrame, JointCommand, RobotState
 from pie_deploy.errors import UserError
 from pie_deploy.policy.card import HeightMapSpec
@@ -319,16 +320,6 @@ LOOP_TIMING_FIELDS = (
 )
 
 
-def rpy_to_quat_wxyz(rpy: np.ndarray) -> tuple[float, float, float, float]:
-    """Intrinsic Z-Y-X (yaw, pitch, roll) Euler angles (rad) to a unit quaternion w, x, y, z."""
-    r, p, y = (0.5 * float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 def _f32(value: Any) -> np.ndarray:
@@ -422,7 +413,7 @@ class _Builder:
             _, _, q, dq, tau, rpy, gyro, acc = item
             if self._joints_cdr is None:
                 self._joints_cdr, self._imu_cdr = self._state_templates()
-            quat = rpy_to_quat_wxyz(rpy)
+            quat = rpy_to_quat(rpy)
             joints = self._joints_cdr.fill(ns, q, dq, tau) if len(q) == len(self.joint_names) else None
             imu = self._imu_cdr.fill(ns, (quat[1], quat[2], quat[3], quat[0]), gyro, acc)
             if joints is None:

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from hal.sim.randomisation import rng_for
 from pie_deploy.config.profile import RobotProfile, load_profile
-from pie_deploy.simcheck.randomisation import rng_for
 from pie_deploy.simcheck.trials import TrialResult, TrialSpec
 
 #: Random stream label of the contract probes.

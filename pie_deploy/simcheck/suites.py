@@ -14,10 +14,11 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from hal.errors import FieldError
 from hal.sim.camera import CameraErrors
-from pie_deploy.config.schema import FieldError, build, read_yaml
+from hal.sim.randomisation import RandomisationRanges, draw
+from pie_deploy.config.schema import build, read_yaml
 from pie_deploy.errors import UserError
-from pie_deploy.simcheck.randomisation import RandomisationRanges, draw
 from pie_deploy.simcheck.trials import NUM_LEVELS, TERRAIN_KINDS, Phase, Termination, TerrainRef, TrialSpec
 
 SUITES_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "suites"

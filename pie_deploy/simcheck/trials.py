@@ -26,10 +26,11 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from hal.errors import FieldError
 from hal.sim.camera import CameraErrors
-from pie_deploy.config.schema import FieldError, build, to_dict
+from hal.sim.randomisation import Randomisation
+from pie_deploy.config.schema import build, to_dict
 from pie_deploy.errors import UserError
-from pie_deploy.simcheck.randomisation import Randomisation
 
 #: Version of the trial-id encoding (first characters of the payload).
 ID_VERSION = "t1"
@@ -490,7 +491,7 @@ def build_terrain(ref: TerrainRef) -> _Track:
 
 def _camera_profile(profile: Any, rand: Randomisation) -> Any:
     """The profile with the drawn horizontal FOV in the camera intrinsics (the simulated camera's truth)."""
-    from pie_deploy.config.profile import Intrinsics
+    from hal.realsense.configuration import Intrinsics
 
     intr = profile.camera.intrinsics
     randomised = Intrinsics.from_hfov(intr.width, intr.height, rand.camera_hfov_deg)
@@ -498,7 +499,7 @@ def _camera_profile(profile: Any, rand: Randomisation) -> Any:
 
 
 def _true_mount(profile: Any, rand: Randomisation) -> Any:
-    from pie_deploy.config.profile import CameraMount
+    from hal.realsense.configuration import CameraMount
 
     mount = profile.camera.mount
     return CameraMount(

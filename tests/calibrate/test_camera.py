@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from hal.geometry import rot_x, rot_y, rot_z, rpy_to_matrix
+from hal.realsense.configuration import CameraMount
 from hal.sim.model import optical_rotation
 from hal.types import CameraIntrinsics, DepthFrame
 from pie_deploy.calibrate.camera import (
@@ -17,9 +19,7 @@ from pie_deploy.calibrate.camera import (
     fit_plane,
     ground_from_feet,
 )
-from pie_deploy.calibrate.geometry import pitch_roll_aligning, rot_x, rot_y, rot_z
-from pie_deploy.config.profile import CameraMount
-from pie_deploy.control.observation import rpy_to_matrix
+from pie_deploy.calibrate.geometry import pitch_roll_aligning
 from pie_deploy.errors import CheckFailed, UserError
 from tests.support.calibrate import run_calibrate
 

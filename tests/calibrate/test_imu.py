@@ -7,10 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from pie_deploy.calibrate.geometry import rotation_vector
+from hal.geometry import rotation_vector, rpy_to_matrix
 from pie_deploy.calibrate.imu import ImuSamples, analyse_rest, analyse_rotation, gravity_attitude
 from pie_deploy.calibrate.sim_operator import guided_rotation_rpy
-from pie_deploy.control.observation import rpy_to_matrix
 from tests.support.calibrate import run_calibrate, through_the_driver
 
 DT = 0.02

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hal.sim.kinematics import LYING_POSE, foot_positions
+from hal.geometry import LYING_POSE, foot_positions
 from pie_deploy.calibrate.joints import (
     JointMotion,
     MotionConfig,

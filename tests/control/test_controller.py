@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
+from hal import geometry
 from hal.base import DepthCamera, JointBus
 from hal.clock import MonotonicClock
 from hal.sim.robot import SimRobot
@@ -377,13 +378,13 @@ def test_exception_in_an_observer_still_releases(blind):
 
 
 def test_crouch_pose_is_the_leg_ik():
+    """The crouch puts every foot centre crouch_height straight below its thigh joint, by the forward kinematics
+    that is checked against MuJoCo (tests/hal/sim/test_model.py): one leg geometry, the URDF's 0.21012 m shank."""
     q = crouch_pose(PROFILE)
-    l1, l2, h = 0.20, 0.21, 0.12
-    # forward kinematics in the leg plane: foot below the hip by h
-    hip_y, knee = q[1], q[2]
-    z = -l1 * math.cos(hip_y) - l2 * math.cos(hip_y + knee)
-    x = -l1 * math.sin(hip_y) - l2 * math.sin(hip_y + knee)
-    assert z == pytest.approx(-h, abs=1e-9) and x == pytest.approx(0.0, abs=1e-9)  # foot straight below the hip
+    feet = geometry.foot_positions(q)
+    thigh_joints = geometry.HIP_OFFSETS + np.c_[np.zeros(4), geometry.THIGH_OFFSET_Y, np.zeros(4)]
+    np.testing.assert_allclose(feet[:, 2], -PROFILE.stand.crouch_height, atol=1e-9)
+    np.testing.assert_allclose(feet[:, :2], thigh_joints[:, :2], atol=1e-9)
     assert np.all(q >= LIMITS.q_lower) and np.all(q <= LIMITS.q_upper)
 
 

@@ -8,16 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hal.geometry import quat_to_rpy, rpy_to_matrix
 from hal.types import ImuReading, RobotState
 from pie_deploy.config.profile import load_profile
-from pie_deploy.control.observation import (
-    JointMap,
-    ObservationBuilder,
-    ProprioHistory,
-    projected_gravity,
-    quat_to_rpy,
-    rpy_to_matrix,
-)
+from pie_deploy.control.observation import JointMap, ObservationBuilder, ProprioHistory, projected_gravity
 from pie_deploy.errors import UserError
 from pie_deploy.policy.card import card_from_dict, pie_reference_card_dict, vendor_blind_card_dict
 

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hal import j60_can as j60
+from hal.j60 import can as j60
 from hal.sim.fake_j60 import FakeJ60Bus, decode_request, encode_reply
 from hal.types import JointCommand
 from pie_deploy.config.profile import load_profile

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from hal import lite3_sdk as sdk
+from hal.lite3 import sdk
 from hal.types import JointCommand
 from pie_deploy.config.profile import load_profile
 

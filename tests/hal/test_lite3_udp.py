@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hal import lite3_sdk as sdk
 from hal.clock import MonotonicClock
-from hal.lite3_udp import Lite3UdpBus, state_to_wire, wire_to_state
+from hal.lite3 import sdk
+from hal.lite3.udp import Lite3UdpBus, state_to_wire, wire_to_state
 from hal.sim.fake_lite3 import FakeLite3, LinkFaults, loopback_pair
 from hal.types import ImuReading, JointCommand, RobotState
 from pie_deploy.config.profile import load_profile, profile_from_dict

@@ -11,8 +11,9 @@ import pytest
 
 rs = pytest.importorskip("pyrealsense2")
 
-from hal.realsense import RealSenseCamera, TimestampMapper, select_device  # noqa: E402
-from pie_deploy.config.profile import CameraFilters, load_profile  # noqa: E402
+from hal.realsense.camera import RealSenseCamera, TimestampMapper, select_device  # noqa: E402
+from hal.realsense.configuration import CameraFilters  # noqa: E402
+from pie_deploy.config.profile import load_profile  # noqa: E402
 from pie_deploy.control.depth import DepthStack  # noqa: E402
 from pie_deploy.errors import UserError  # noqa: E402
 from pie_deploy.policy.card import DepthSpec  # noqa: E402

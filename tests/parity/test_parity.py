@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from hal.geometry import quat_to_rpy, rpy_to_matrix
 from pie_deploy.cli import app
-from pie_deploy.control.observation import quat_to_rpy, rpy_to_matrix
 from pie_deploy.errors import UserError
 from pie_deploy.parity.compare import ParityLog, check_parity
 from pie_deploy.parity.sim_log import record_sim_log, training_depth_inputs

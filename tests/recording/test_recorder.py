@@ -12,17 +12,11 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
+from hal.geometry import rpy_to_quat
 from hal.types import CameraIntrinsics, DepthFrame, JointCommand, RobotState
 from pie_deploy.errors import UserError
 from pie_deploy.recording import recorder as recorder_mod
-from pie_deploy.recording.recorder import (
-    GroundTruthSample,
-    Recorder,
-    RecorderConfig,
-    TrialInfo,
-    preflight,
-    rpy_to_quat_wxyz,
-)
+from pie_deploy.recording.recorder import GroundTruthSample, Recorder, RecorderConfig, TrialInfo, preflight
 
 NAMES = [f"{leg}_{j}" for leg in ("FL", "FR", "HL", "HR") for j in ("HipX", "HipY", "Knee")]
 INTR = CameraIntrinsics(64, 48, 50.0, 51.0, 32.0, 24.0)
@@ -123,7 +117,7 @@ def test_round_trip_topic_by_topic(tmp_path: Path, storage: str, writer: str) ->
         np.testing.assert_array_equal(msg.velocity, s.dq)
         np.testing.assert_array_equal(msg.effort, s.tau)
     imu = got["/imu"][7][1]
-    w, x, y, z = rpy_to_quat_wxyz(produced["state"][7].imu.rpy)
+    w, x, y, z = rpy_to_quat(produced["state"][7].imu.rpy)
     assert (imu.orientation.w, imu.orientation.x, imu.orientation.y, imu.orientation.z) == pytest.approx((w, x, y, z))
     assert imu.angular_velocity.z == 3.0 and imu.linear_acceleration.z == pytest.approx(9.81)
     for (_, msg), (p, action, est) in zip(got["/pie/policy_step"], produced["step"]):

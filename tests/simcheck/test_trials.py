@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from hal.sim.camera import CameraErrors
+from hal.sim.randomisation import RandomisationRanges, draw
+from pie_deploy.config.randomisation import randomisation_from_dict
 from pie_deploy.errors import ConfigError, UserError
-from pie_deploy.simcheck.randomisation import RandomisationRanges, draw, randomisation_from_dict
 from pie_deploy.simcheck.suites import available_suites, expand, load_suite, with_overrides
 from pie_deploy.simcheck.trials import (
     ErrorStats,
@@ -72,7 +73,7 @@ def test_no_randomisation_is_nominal():
 
 
 def test_bad_ranges_name_the_field():
-    from pie_deploy.simcheck.randomisation import ranges_from_dict
+    from pie_deploy.config.randomisation import ranges_from_dict
 
     with pytest.raises(ConfigError, match="friction"):
         ranges_from_dict({"friction": [1.2, 0.2]}, "suite.yaml")

@@ -24,8 +24,8 @@ def run_calibrate(args: list[str]) -> Result:
 def through_the_driver(state, calibrated, position_offset=None):
     """What the Lite3 UDP driver delivers with the calibrated profile when the robot sends ``state`` as it reads
     (the faulty sim state put on the wire unconverted, then received with the calibrated IMU settings)."""
-    from hal import lite3_sdk as sdk
-    from hal.lite3_udp import state_to_wire, wire_to_state
+    from hal.lite3 import sdk
+    from hal.lite3.udp import state_to_wire, wire_to_state
     from pie_deploy.commands.calibrate import raw_profile
 
     raw_imu = raw_profile(calibrated).imu

@@ -95,7 +95,7 @@ def udp_profile_data() -> dict:
 
 def udp_pair(profile_data: dict, clock, spawn: str = "lying"):
     """A Lite3UdpBus here and a fake Lite3 in another process, wired to each other on loopback (ephemeral ports)."""
-    from hal.lite3_udp import Lite3UdpBus
+    from hal.lite3.udp import Lite3UdpBus
     from pie_deploy.config.profile import profile_from_dict
 
     bus = Lite3UdpBus(

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from hal.realsense.configuration import CameraMount
 from hal.sim.camera import CameraErrors, SimDepthCamera
 from hal.sim.robot import SimRobot, Spawn
 from hal.sim.terrain import Box, Terrain
 from hal.types import JointCommand
-from pie_deploy.config.profile import CameraMount, load_profile
+from pie_deploy.config.profile import load_profile
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from hal import lite3_sdk as sdk
+from hal.lite3 import sdk
 from hal.sim.fake_lite3 import FakeLite3, FaultyLink, JointPhysics, LinkFaults, loopback_pair
 from hal.types import JointCommand
 from pie_deploy.config.profile import load_profile
@@ -232,7 +232,7 @@ def test_fake_robot_verb_serves_a_client_over_loopback():
     import subprocess
     import sys
 
-    from hal.lite3_udp import Lite3UdpBus
+    from hal.lite3.udp import Lite3UdpBus
 
     bus = Lite3UdpBus(PROFILE, host="127.0.0.1", state_port=0, state_bind_host="127.0.0.1", release_wait_s=0.05)
     bus.open_receiver()

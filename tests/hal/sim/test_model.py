@@ -9,7 +9,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from hal.sim import kinematics
+from hal import geometry
+from hal.realsense.configuration import CameraMount
 from hal.sim.model import (
     CAMERA_NAME,
     FOOT_GEOMS,
@@ -19,7 +20,7 @@ from hal.sim.model import (
     mount_rotation,
     optical_rotation,
 )
-from pie_deploy.config.profile import CameraMount, load_profile, profile_from_dict
+from pie_deploy.config.profile import load_profile, profile_from_dict
 from pie_deploy.config.schema import read_yaml, to_dict
 
 
@@ -129,7 +130,7 @@ def test_profile_file_round_trips_into_the_model(profile):
     ("pose", "height"), [((0, -0.65, 1.30), 0.349), ((0, -0.8, 1.6), 0.308), ((0, -1.0, 1.8), 0.277)]
 )
 def test_stand_heights_from_forward_kinematics(pose, height):
-    assert kinematics.stand_height(np.tile(pose, 4)) == pytest.approx(height, abs=0.002)
+    assert geometry.stand_height(np.tile(pose, 4)) == pytest.approx(height, abs=0.002)
 
 
 def test_forward_kinematics_matches_mujoco(raw_model):
@@ -142,16 +143,16 @@ def test_forward_kinematics_matches_mujoco(raw_model):
         d.qpos[7:] = q
         mujoco.mj_kinematics(raw_model, d)
         feet = np.array([d.geom_xpos[raw_model.geom(g).id] for g in FOOT_GEOMS])
-        np.testing.assert_allclose(kinematics.foot_positions(q), feet, atol=1e-9)
-        knees = np.array([d.xpos[raw_model.body(f"{leg}_SHANK").id] for leg in kinematics.LEGS])
-        np.testing.assert_allclose(kinematics.knee_positions(q), knees, atol=1e-9)
+        np.testing.assert_allclose(geometry.foot_positions(q), feet, atol=1e-9)
+        knees = np.array([d.xpos[raw_model.body(f"{leg}_SHANK").id] for leg in geometry.LEGS])
+        np.testing.assert_allclose(geometry.knee_positions(q), knees, atol=1e-9)
 
 
 def test_crouch_ik_puts_the_feet_below_the_thigh_joints():
-    pose = kinematics.crouch_pose(0.12)
-    feet = kinematics.foot_positions(pose)
-    thigh_joints = kinematics.HIP_OFFSETS + np.c_[np.zeros(4), kinematics.THIGH_OFFSET_Y, np.zeros(4)]
+    pose = geometry.crouch_pose(0.12)
+    feet = geometry.foot_positions(pose)
+    thigh_joints = geometry.HIP_OFFSETS + np.c_[np.zeros(4), geometry.THIGH_OFFSET_Y, np.zeros(4)]
     np.testing.assert_allclose(feet[:, 0], thigh_joints[:, 0], atol=1e-9)
     np.testing.assert_allclose(thigh_joints[:, 2] - feet[:, 2], 0.12, atol=1e-9)
     with pytest.raises(ValueError, match="reachable"):
-        kinematics.sagittal_leg_ik(0.5)
+        geometry.sagittal_leg_ik(0.5)

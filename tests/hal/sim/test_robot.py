@@ -8,8 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from hal.sim import kinematics
-from hal.sim.robot import DynamicsRandomisation, SensorFaults, SimRobot, Spawn, quat_to_rpy
+from hal import geometry
+from hal.geometry import quat_to_rpy
+from hal.sim.robot import DynamicsRandomisation, SensorFaults, SimRobot, Spawn
 from hal.types import JointCommand
 from pie_deploy.config.profile import load_profile, profile_from_dict
 from pie_deploy.config.schema import to_dict
@@ -42,7 +43,7 @@ def test_stands_ten_seconds_at_the_stand_up_gains(profile):
     robot = SimRobot(profile)
     start = robot.ground_truth().base_pos.copy()
     truths = _hold(robot, 100.0, 2.5, 10.0)
-    fk = kinematics.stand_height(STAND)
+    fk = geometry.stand_height(STAND)
     heights = np.array([t.base_pos[2] for t in truths])
     assert np.all(np.abs(heights - fk) < 0.02), (heights.min(), heights.max(), fk)
     rpy = np.degrees(np.array([t.rpy for t in truths]))
@@ -57,7 +58,7 @@ def test_stands_ten_seconds_at_the_stand_up_gains(profile):
 def test_sags_at_policy_gains_but_stays_up(profile):
     robot = SimRobot(profile)
     truths = _hold(robot, 30.0, 1.0, 3.0)
-    fk = kinematics.stand_height(STAND)
+    fk = geometry.stand_height(STAND)
     height = truths[-1].base_pos[2]
     pitch = math.degrees(truths[-1].rpy[1])
     sag_cm = (fk - height) * 100
@@ -246,7 +247,7 @@ def test_dynamics_randomisation(profile):
 
 def test_spawns(profile):
     lying = SimRobot(profile, spawn="lying")
-    _hold(lying, 100.0, 2.5, 1.0, q=kinematics.LYING_POSE)
+    _hold(lying, 100.0, 2.5, 1.0, q=geometry.LYING_POSE)
     assert lying.ground_truth().base_pos[2] < 0.13
     hanging = SimRobot(profile, spawn=Spawn("hanging", x=1.0, y=-0.5, yaw=0.7, height=0.6))
     _hold(hanging, 100.0, 2.5, 1.0, q=STAND + 0.2)
@@ -317,14 +318,14 @@ def test_vendor_stand_up_from_lying(profile):
     robot = SimRobot(profile, spawn="lying")
     stand = profile.stand
     q0 = robot.read_state().q.copy()
-    crouch = kinematics.crouch_pose(stand.crouch_height, stand.thigh_length, stand.shank_length)
+    crouch = geometry.crouch_pose(stand.crouch_height)
     for start, goal in ((q0, crouch), (crouch, stand.pose_array)):
         n = round(1.5 / robot.control_dt)
         for i in range(1, n + 1):
             robot.send(JointCommand.hold(start + (goal - start) * i / n, stand.kp, stand.kd))
         if goal is crouch:
-            assert robot.ground_truth().base_pos[2] == pytest.approx(kinematics.stand_height(crouch), abs=0.02)
+            assert robot.ground_truth().base_pos[2] == pytest.approx(geometry.stand_height(crouch), abs=0.02)
     _hold(robot, stand.kp, stand.kd, 1.0, q=stand.pose_array)
     gt = robot.ground_truth()
-    assert gt.base_pos[2] == pytest.approx(kinematics.stand_height(stand.pose_array), abs=0.02)
+    assert gt.base_pos[2] == pytest.approx(geometry.stand_height(stand.pose_array), abs=0.02)
     assert np.abs(np.degrees(gt.rpy[:2])).max() < 2.0

@@ -19,12 +19,11 @@ from hal.sim.terrain import (
     MAX_SIZE,
     build_column,
     build_track,
-    list_tracks,
-    load_track,
     size_for_level,
 )
 from hal.types import JointCommand
 from pie_deploy.config.profile import load_profile
+from pie_deploy.config.tracks import list_tracks, load_track
 from pie_deploy.errors import ConfigError, UserError
 
 DX = 0.001

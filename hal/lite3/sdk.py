@@ -15,7 +15,7 @@ code           meaning                                    payload
 =============  =========================================  ====================================
 
 Values on the wire are the robot's own units: joint rad, rad/s, Nm; roll/pitch/yaw in **degrees**; the gyro in
-whatever unit the robot uses (the profile says which, :mod:`hal.lite3_udp` converts). Packing never wraps and
+whatever unit the robot uses (the profile says which, :mod:`hal.lite3.udp` converts). Packing never wraps and
 never raises on bad numbers: out-of-range inputs are clamped into range and reported in a :class:`PackReport`;
 non-finite inputs are replaced (a joint with a non-finite command gets kp 0, i.e. damping) and reported too.
 Unpacking refuses malformed datagrams with :class:`MalformedDatagram` naming the reason, so a receiver can count

@@ -13,7 +13,7 @@
   stamps the arrival, runs the filters and keeps the newest :class:`~hal.types.DepthFrame`.
   :meth:`RealSenseCamera.latest` never blocks.
 
-No camera: :meth:`connect` raises :class:`~pie_deploy.errors.UserError` with one line saying what to check.
+No camera: :meth:`connect` raises :class:`~hal.errors.UserError` with one line saying what to check.
 Tests run the real librealsense path on ``rs.software_device`` (pass it as ``device``), injecting frames.
 """
 
@@ -28,9 +28,9 @@ import numpy as np
 
 from hal.base import DepthCamera
 from hal.clock import Clock, MonotonicClock
+from hal.errors import UserError
+from hal.realsense.configuration import CameraConfig
 from hal.types import CameraIntrinsics, DepthFrame
-from pie_deploy.config.profile import CameraConfig
-from pie_deploy.errors import UserError
 
 
 def _rs() -> Any:

@@ -42,18 +42,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hal import lite3_sdk as sdk
 from hal.base import JointBus
 from hal.clock import Clock, MonotonicClock
+from hal.errors import UserError
+from hal.geometry import rpy_to_matrix
+from hal.lite3 import sdk
 from hal.types import ImuReading, JointCommand, RobotState
-from pie_deploy.control.observation import rpy_to_matrix
-from pie_deploy.errors import UserError
 
 
 def wire_to_state(rec: np.void, imu, stamp: float, position_offset: np.ndarray | None = None) -> RobotState:
-    """A validated 0x0906 record (:func:`hal.lite3_sdk.unpack_state_record`) in SI units, body-frame gyro.
+    """A validated 0x0906 record (:func:`hal.lite3.sdk.unpack_state_record`) in SI units, body-frame gyro.
 
-    ``imu`` is the profile's :class:`~pie_deploy.config.profile.ImuConfig`; ``stamp`` the receive time;
+    ``imu`` is the profile's :class:`~hal.lite3.configuration.ImuConfig`; ``stamp`` the receive time;
     ``position_offset`` the encoder zero error (reading minus true angle, rad) subtracted from the positions.
     """
     rpy = rec["rpy"].astype(np.float64) * imu.orientation_to_rad

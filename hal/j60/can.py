@@ -1,6 +1,6 @@
 """DEEP Robotics J60 joint motors on CAN (python-can): frame packing and a :class:`~hal.base.JointBus` for 12 of them.
 
-On a Lite3 the joints are reached through the Motion SDK (:mod:`hal.lite3_udp`); this driver is for J60 motors on
+On a Lite3 the joints are reached through the Motion SDK (:mod:`hal.lite3.udp`); this driver is for J60 motors on
 a bench or a custom leg, wired to a CAN adapter (``socketcan`` on Linux; python-can's ``virtual`` in tests).
 
 Protocol (classic CAN, 1 Mbit/s): the CAN ID is ``cmd << 5 | motor_id`` (receive: ``cmd = id >> 5 & 0x3f``,
@@ -26,11 +26,11 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from hal import lite3_sdk as sdk
 from hal.base import JointBus
 from hal.clock import Clock, MonotonicClock
+from hal.errors import UserError
+from hal.lite3 import sdk
 from hal.types import NUM_JOINTS, JointCommand, RobotState
-from pie_deploy.errors import UserError
 
 
 class J60Cmd(enum.IntEnum):

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from pie_deploy.config.schema import FieldError, build, to_dict
+from hal.errors import FieldError
 
 
 @dataclass(frozen=True)
@@ -105,19 +105,11 @@ class Randomisation:
             raise FieldError("system_delay_s", "must be >= 0")
 
     def to_dict(self) -> dict[str, Any]:
-        return to_dict(self)
+        """Plain data (tuples as lists), ready for JSON."""
+        return {f.name: list(v) if isinstance(v := getattr(self, f.name), (list, tuple)) else v for f in fields(self)}
 
     def with_(self, **changes: Any) -> Randomisation:
         return replace(self, **changes)
-
-
-def randomisation_from_dict(data: dict[str, Any], source: str = "<randomisation>") -> Randomisation:
-    return build(Randomisation, data, source)
-
-
-def ranges_from_dict(data: dict[str, Any], source: str = "<ranges>") -> RandomisationRanges:
-    """Table II ranges with the given keys replaced; errors name ``source`` and the field."""
-    return build(RandomisationRanges, data, source)
 
 
 def rng_for(seed: int, *stream: int) -> np.random.Generator:

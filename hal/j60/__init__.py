@@ -1,0 +1,1 @@
+"""DEEP Robotics J60 joint motors on CAN (standalone joints)."""

@@ -1,0 +1,22 @@
+"""Configuration of standalone J60 joints on CAN (:mod:`hal.j60.can`): interface, channel, bitrate, motor ids."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hal.errors import FieldError, check_len
+from hal.joints import NUM_JOINTS
+
+
+@dataclass(frozen=True)
+class J60Config:
+    interface: str
+    channel: str
+    bitrate: int
+    motor_ids: list[int]
+    reply_timeout_s: float = 0.003
+
+    def __post_init__(self) -> None:
+        check_len("motor_ids", self.motor_ids, NUM_JOINTS)
+        if any(not 0 <= i <= 15 for i in self.motor_ids) or len(set(self.motor_ids)) != len(self.motor_ids):
+            raise FieldError("motor_ids", "motor ids must be unique and within 0..15")

@@ -1,0 +1,30 @@
+"""Terrain track files: ``scenarios/terrains/<name>.yaml`` or a path, loaded into :class:`hal.sim.terrain.TrackFile`
+and built into a :class:`hal.sim.terrain.Terrain`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hal.sim.terrain import Terrain, TrackFile, track_from_file
+from pie_deploy.config.schema import build, read_yaml
+from pie_deploy.errors import UserError
+
+TERRAINS_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "terrains"
+
+
+def load_track(name_or_path: str | Path) -> Terrain:
+    """A track from a YAML file, or by name from ``scenarios/terrains/<name>.yaml``. Raises
+    :class:`~pie_deploy.errors.ConfigError` naming the file and field for a bad file, :class:`UserError` for an
+    unknown name."""
+    path = Path(name_or_path)
+    if path.suffix not in (".yaml", ".yml"):
+        path = TERRAINS_DIR / f"{name_or_path}.yaml"
+        if not path.exists():
+            known = ", ".join(list_tracks()) or "none"
+            raise UserError(f"unknown terrain {name_or_path!r} (known: {known}; or give a .yaml path)")
+    return track_from_file(build(TrackFile, read_yaml(path), str(path)))
+
+
+def list_tracks() -> list[str]:
+    """Names of the tracks shipped in ``scenarios/terrains/``."""
+    return sorted(p.stem for p in TERRAINS_DIR.glob("*.yaml"))
