@@ -8,7 +8,8 @@ import typer
 
 from pie_deploy.config.profile import load_profile
 from pie_deploy.errors import CheckFailed
-from pie_deploy.parity.compare import ParityLog, check_parity
+from pie_deploy.parity.compare import check_parity
+from pie_deploy.parity.log import ParityLog
 from pie_deploy.policy.card import load_card_yaml
 
 

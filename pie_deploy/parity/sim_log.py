@@ -31,7 +31,7 @@ from hal.sim.robot import SimRobot, Spawn
 from hal.types import JointCommand
 from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.control.depth import reference_preprocess
-from pie_deploy.parity.compare import ParityLog, card_json
+from pie_deploy.parity.log import ParityLog, card_json
 from pie_deploy.policy.card import DepthSpec, PolicyCard, card_from_dict, pie_reference_card_dict
 
 #: (step, o_t, the depth input (stack, H, W) or None) as the training environment built them -> raw action (12,),

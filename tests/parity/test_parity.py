@@ -19,7 +19,8 @@ from typer.testing import CliRunner
 from hal.geometry import quat_to_rpy, rpy_to_matrix
 from pie_deploy.cli import app
 from pie_deploy.errors import UserError
-from pie_deploy.parity.compare import ParityLog, check_parity
+from pie_deploy.parity.compare import check_parity
+from pie_deploy.parity.log import ParityLog
 from pie_deploy.parity.sim_log import record_sim_log, training_depth_inputs
 from pie_deploy.policy.card import card_from_dict, pie_reference_card_dict
 
