@@ -91,7 +91,7 @@ class StatusDisplay:
 
 
 def _command_source(cmd: str | None, cmd_profile: Path | None, teleop: Any) -> Any:
-    from pie_deploy.control.velocity import CommandProfile, ConstantCommand
+    from pie_deploy.control.inputs.velocity import CommandProfile, ConstantCommand
 
     given = [x for x in (cmd, cmd_profile) if x is not None]
     if len(given) > 1:
@@ -136,8 +136,8 @@ def run_command(
     from hal.clock import MonotonicClock
     from pie_deploy.config.profile import load_profile
     from pie_deploy.control.controller import Controller
-    from pie_deploy.control.operator import KEY_HELP, KeyboardOperator, TerminalKeys
-    from pie_deploy.control.velocity import KeyboardCommand
+    from pie_deploy.control.inputs.operator import KEY_HELP, KeyboardOperator, TerminalKeys
+    from pie_deploy.control.inputs.velocity import KeyboardCommand
     from pie_deploy.policy.runner import PolicyRunner
 
     # ---- validate everything first ----

@@ -50,8 +50,9 @@ from hal.base import DepthCamera, JointBus
 from hal.clock import Clock
 from hal.types import DepthFrame, JointCommand, RobotState
 from pie_deploy.config.profile import RobotProfile
+from pie_deploy.control.inputs.operator import OperatorEvent, OperatorInput
+from pie_deploy.control.inputs.velocity import CommandSource, ConstantCommand
 from pie_deploy.control.loop import RateLoop, TimingSummary
-from pie_deploy.control.operator import OperatorEvent, OperatorInput
 from pie_deploy.control.safety import (
     DepthStatus,
     Fault,
@@ -62,7 +63,6 @@ from pie_deploy.control.safety import (
     damping_command,
     guard,
 )
-from pie_deploy.control.velocity import CommandSource, ConstantCommand
 from pie_deploy.errors import ConfigError, UserError
 
 log = logging.getLogger("pie_deploy.control.controller")

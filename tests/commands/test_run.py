@@ -12,8 +12,8 @@ import yaml
 from typer.testing import CliRunner
 
 from pie_deploy.cli import app
-from pie_deploy.control.operator import KeyboardOperator, OperatorEvent, ScriptedOperator, TerminalKeys
-from pie_deploy.control.velocity import CommandProfile, ConstantCommand, KeyboardCommand, parse_cmd
+from pie_deploy.control.inputs.operator import KeyboardOperator, OperatorEvent, ScriptedOperator, TerminalKeys
+from pie_deploy.control.inputs.velocity import CommandProfile, ConstantCommand, KeyboardCommand, parse_cmd
 from pie_deploy.errors import ConfigError, UserError
 
 ROOT = Path(__file__).resolve().parents[2]

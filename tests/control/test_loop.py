@@ -108,11 +108,11 @@ def test_gc_is_restored_after_an_exception():
 
 
 def test_real_clock_collects_in_slack():
-    loop = RateLoop(MonotonicClock(), 0.005)
+    loop = RateLoop(MonotonicClock(), 0.05)  # 50 ms: slack remains even on a loaded machine
     with loop:
         for _ in range(10):
             loop.tick()
-            loop.done()  # nearly the whole 5 ms is slack
+            loop.done()  # nearly the whole period is slack
     s = loop.stats.summary()
     assert s.gc_collections == 10
     assert s.periods == 10 and s.period_error_p50_s >= 0.0

@@ -255,7 +255,7 @@ def test_recorded_simulated_run_matches_what_the_loop_produced(tmp_path: Path) -
     from hal.sim.robot import SimRobot
     from pie_deploy.config.profile import load_profile
     from pie_deploy.control.controller import Controller
-    from pie_deploy.control.velocity import ConstantCommand
+    from pie_deploy.control.inputs.velocity import ConstantCommand
     from pie_deploy.policy.runner import PolicyRunner
 
     root = Path(__file__).resolve().parents[2]

@@ -23,7 +23,7 @@ from enum import StrEnum
 from types import TracebackType
 from typing import Protocol
 
-from pie_deploy.control.velocity import KeyboardCommand
+from pie_deploy.control.inputs.velocity import KeyboardCommand
 
 
 class OperatorEvent(StrEnum):
