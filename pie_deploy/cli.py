@@ -34,6 +34,7 @@ COMMAND_MODULES: list[str] = [
     "calibrate",
     "fake_robot",
     "record",
+    "train",
 ]
 
 

@@ -138,5 +138,21 @@
     <gyro name="imu_gyro" site="imu"/>
     <accelerometer name="imu_acc" site="imu"/>
     <framequat name="imu_quat" objtype="site" objname="imu"/>
+    <!-- Contact sensors (any contact of the named geom/body; the robot has no self-collision, so only terrain):
+         feet "found force" (net force, world frame), torso, thighs and shanks "found". Read by the training
+         environment (foot air time, collision penalty, base-contact termination) without walking mjData.contact. -->
+    <contact name="FL_foot_contact" geom1="FL_foot" data="found force" reduce="netforce" num="1"/>
+    <contact name="FR_foot_contact" geom1="FR_foot" data="found force" reduce="netforce" num="1"/>
+    <contact name="HL_foot_contact" geom1="HL_foot" data="found force" reduce="netforce" num="1"/>
+    <contact name="HR_foot_contact" geom1="HR_foot" data="found force" reduce="netforce" num="1"/>
+    <contact name="TORSO_contact" body1="TORSO" data="found" num="1"/>
+    <contact name="FL_THIGH_contact" body1="FL_THIGH" data="found" num="1"/>
+    <contact name="FL_SHANK_contact" body1="FL_SHANK" data="found" num="1"/>
+    <contact name="FR_THIGH_contact" body1="FR_THIGH" data="found" num="1"/>
+    <contact name="FR_SHANK_contact" body1="FR_SHANK" data="found" num="1"/>
+    <contact name="HL_THIGH_contact" body1="HL_THIGH" data="found" num="1"/>
+    <contact name="HL_SHANK_contact" body1="HL_SHANK" data="found" num="1"/>
+    <contact name="HR_THIGH_contact" body1="HR_THIGH" data="found" num="1"/>
+    <contact name="HR_SHANK_contact" body1="HR_SHANK" data="found" num="1"/>
   </sensor>
 </mujoco>

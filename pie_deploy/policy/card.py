@@ -25,7 +25,11 @@ import numpy as np
 from hal.errors import FieldError
 from pie_deploy.config.schema import build, deep_merge, read_yaml, to_dict
 
-CARD_VERSION = 1
+#: Version 2 added ``provenance``; version-1 cards (no provenance) still load.
+CARD_VERSION = 2
+SUPPORTED_CARD_VERSIONS = (1, 2)
+#: The provenance keys a version-2 card's ``provenance`` block must carry (values free-form).
+PROVENANCE_KEYS = ("trainer", "steps", "wall_time_s", "seed", "git_commit", "terrain", "randomisation", "validation")
 METADATA_KEY = "pie_deploy.card"
 NUM_ACTIONS = 12
 
@@ -324,12 +328,21 @@ class PolicyCard:
     command_ranges: list[tuple[float, float]] = field(default_factory=lambda: [(0.0, 1.5), (0.0, 0.0), (-1.2, 1.2)])
     #: Network sizes (written by the exporter; free-form for other policies).
     model: dict[str, Any] = field(default_factory=dict)
+    #: Where a trained policy came from (card version 2): the ``PROVENANCE_KEYS``; ``validation`` says whether it
+    #: ever ran on hardware (the trainer writes "trained in simulation only; never validated on hardware").
+    provenance: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if not self.name:
             raise FieldError("name", "a card needs a name")
-        if self.card_version != CARD_VERSION:
-            raise FieldError("card_version", f"unsupported card version {self.card_version} (this tool reads 1)")
+        if self.card_version not in SUPPORTED_CARD_VERSIONS:
+            raise FieldError("card_version", f"unsupported card version {self.card_version} (this tool reads 1, 2)")
+        if self.provenance is not None:
+            if self.card_version < 2:
+                raise FieldError("provenance", "needs card_version 2")
+            missing = [k for k in PROVENANCE_KEYS if k not in self.provenance]
+            if missing:
+                raise FieldError("provenance", f"missing {', '.join(missing)}")
         if len(self.joint_names) != NUM_ACTIONS or len(set(self.joint_names)) != NUM_ACTIONS:
             raise FieldError("joint_names", f"expected {NUM_ACTIONS} unique joint names")
         if self.kind == "pie" and self.depth is None:

@@ -33,7 +33,8 @@ BAD_FIELDS: list[tuple[str, str, str, Any]] = [
     ("name", "mlp", "name", ""),
     ("kind", "mlp", "kind", "cnn"),
     ("joint_names", "mlp", "joint_names", ["FL_HipX"] * 12),
-    ("card_version", "mlp", "card_version", 2),
+    ("card_version", "mlp", "card_version", 3),
+    ("provenance", "mlp", "provenance", {"trainer": "x"}),
     ("description", "mlp", "description", 3),
     ("trained", "mlp", "trained", "yes"),
     ("depth", "pie", "depth", None),
@@ -191,3 +192,15 @@ def test_embedded_card_that_is_not_json_is_refused():
         card_from_json("{name: oops", "policy.onnx")
     with pytest.raises(ConfigError, match="not a JSON object"):
         card_from_json("[1, 2]", "policy.onnx")
+
+
+def test_card_version_1_still_loads_and_provenance_needs_version_2():
+    from pie_deploy.card import CARD_VERSION, PROVENANCE_KEYS
+
+    old = dict(vendor_blind_card_dict(), card_version=1)
+    assert card_from_dict(old).card_version == 1
+    assert card_from_dict(vendor_blind_card_dict()).card_version == CARD_VERSION == 2
+    block = {k: "x" for k in PROVENANCE_KEYS}
+    assert card_from_dict(dict(vendor_blind_card_dict(), provenance=block)).provenance == block
+    with pytest.raises(ConfigError, match="provenance: needs card_version 2"):
+        card_from_dict(dict(old, provenance=block))

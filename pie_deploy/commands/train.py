@@ -1,0 +1,37 @@
+"""``pie-deploy train``: train a reference policy in the project's own simulator (optional extra ``train``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from pie_deploy.errors import UserError
+
+
+def train_command(
+    stage: str = typer.Argument(..., help="blind (PPO walker) or pie (teacher-student PIE)."),
+    out: Path = typer.Option(..., "--out", help="Run directory: checkpoint.pt, train.log, curves.png, the .onnx."),
+    steps: int | None = typer.Option(None, "--steps", help="Total policy steps over all robots (default 50M)."),
+    envs: int | None = typer.Option(None, "--envs", help="Simulated robots stepped together (default 512)."),
+    seed: int | None = typer.Option(None, "--seed", help="Seed of a new run (default 0; a resumed run keeps its own)."),
+    resume: Path | None = typer.Option(None, "--resume", help="Run directory whose checkpoint.pt to continue."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+) -> None:
+    """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
+    try:
+        from pie_deploy.train.stages import resolve_config, run_stage
+    except ImportError as exc:
+        missing = exc.name
+        raise UserError(f"train needs the train extra ({missing} is missing): pip install 'pie-deploy[train]'") from None
+    cfg = resolve_config(stage, steps, envs, seed, resume)
+    report = run_stage(cfg, out, resume=resume, progress=progress)
+    r = report.result
+    state = "stopped by signal" if r.stopped else "done"
+    typer.echo(f"{state}: {r.iterations} iterations, {r.env_steps:,} env steps, {r.wall_s / 60:.1f} min; "
+               f"checkpoint {out / 'checkpoint.pt'}")  # fmt: skip
+    typer.echo(f"wrote {report.onnx} (card {report.card.name!r}, parity {report.parity_max_abs:.2g})")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train")(train_command)

@@ -1,0 +1,182 @@
+"""Every number of a training run, as dataclasses (saved into each checkpoint so a resumed run is the same run).
+
+Units: seconds, metres, radians; velocities m/s and rad/s in the base frame (x forward, y left, z up).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from pie_deploy.randomisation import RandomisationRanges
+
+
+@dataclass(frozen=True)
+class CommandConfig:
+    """Velocity commands, sampled uniformly per robot at reset and every ``resample_s``.
+
+    A command whose planar speed is below ``still_below`` m/s is set to zero linear velocity (standing still is a
+    command too, as in legged_gym).
+    """
+
+    vx: tuple[float, float] = (-0.5, 1.0)
+    vy: tuple[float, float] = (-0.5, 0.5)
+    wz: tuple[float, float] = (-1.0, 1.0)
+    resample_s: float = 10.0
+    still_below: float = 0.15
+
+
+@dataclass(frozen=True)
+class TerrainConfig:
+    """Rough box terrain: a ``size`` x ``size`` m patch of ``tile`` m tiles centred on the spawn, each tile's top
+    drawn in [0, level * ``step_per_level``] m. Level 0 is flat. The curriculum moves a robot's level up after an
+    episode it survives to the time limit while tracking within ``promote_error`` m/s, down after a fall."""
+
+    size: float = 6.0
+    tile: float = 0.5
+    step_per_level: float = 0.01
+    max_level: int = 4
+    initial_max_level: int = 1
+    promote_error: float = 0.25
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Uniform noise on the measured quantities fed to the policy (half-widths, before the card's scales)."""
+
+    gyro: float = 0.1  #: rad/s
+    gravity: float = 0.05
+    joint_pos: float = 0.01  #: rad
+    joint_vel: float = 1.0  #: rad/s
+
+
+@dataclass(frozen=True)
+class RewardScales:
+    """Weights of the reward terms (see :mod:`pie_deploy.train.rewards` for each definition); 0 switches a term
+    off. The step reward is the weighted sum times the policy period (legged_gym's convention), clipped at 0 from
+    below (``only_positive_rewards``) so that early training does not learn to end episodes."""
+
+    tracking_lin_vel: float = 1.0
+    tracking_ang_vel: float = 0.5
+    lin_vel_z: float = -2.0
+    ang_vel_xy: float = -0.05
+    orientation: float = -1.0
+    base_height: float = -10.0
+    torques: float = -2e-4
+    dof_acc: float = -2.5e-7
+    action_rate: float = -0.01
+    feet_air_time: float = 1.0
+    collision: float = -1.0
+    dof_pos_limits: float = -10.0
+    #: Width of the tracking kernels exp(-err^2 / sigma), (m/s)^2 and (rad/s)^2.
+    tracking_sigma: float = 0.25
+    #: Target base height above the terrain below it (m): the stand pose's height with a 1 cm margin.
+    base_height_target: float = 0.30
+    #: Air time (s) that earns nothing; longer swings earn, shorter ones cost.
+    air_time_target: float = 0.5
+    #: Soft joint range for the limit penalty: this fraction of the hard range, about its middle.
+    soft_dof_pos_limit: float = 0.9
+    only_positive: bool = True
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The vectorised environment: robots, physics, episode and randomisation."""
+
+    num_envs: int = 512
+    #: Physics step (s) and substeps per action: legged_gym's 5 ms x 4 = one 50 Hz policy period.
+    physics_dt: float = 0.005
+    decimation: int = 4
+    episode_s: float = 20.0
+    threads: int = 2
+    #: Fall: projected gravity z above this (tilt beyond about 60 deg), or base lower than ``min_height`` m.
+    fall_gravity_z: float = -0.5
+    min_height: float = 0.12
+    #: Actions are clipped to +-this before the action scale (written into the card as ``action_clip``).
+    action_clip: float = 10.0
+    randomise: bool = True
+    ranges: RandomisationRanges = field(default_factory=RandomisationRanges)
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    rewards: RewardScales = field(default_factory=RewardScales)
+
+    @property
+    def policy_dt(self) -> float:
+        return self.physics_dt * self.decimation
+
+    @property
+    def max_episode_length(self) -> int:
+        return round(self.episode_s / self.policy_dt)
+
+
+@dataclass(frozen=True)
+class PpoConfig:
+    """rsl-rl PPO and model settings (legged_gym's defaults, smaller networks for a 2-core CPU)."""
+
+    num_steps_per_env: int = 24
+    actor_hidden: tuple[int, ...] = (256, 128, 64)
+    critic_hidden: tuple[int, ...] = (256, 128, 64)
+    init_std: float = 1.0
+    learning_rate: float = 1e-3
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    entropy_coef: float = 0.01
+    desired_kl: float = 0.01
+    max_grad_norm: float = 1.0
+
+    def rsl_rl_cfg(self) -> dict[str, Any]:
+        """The runner configuration rsl-rl-lib 5.x reads (``PPO.construct_algorithm``)."""
+        dist = {"class_name": "GaussianDistribution", "init_std": self.init_std, "std_type": "scalar"}
+        return {
+            "num_steps_per_env": self.num_steps_per_env,
+            "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+            "multi_gpu": None,
+            "algorithm": {
+                "class_name": "PPO",
+                "learning_rate": self.learning_rate,
+                "num_learning_epochs": self.num_learning_epochs,
+                "num_mini_batches": self.num_mini_batches,
+                "clip_param": self.clip_param,
+                "gamma": self.gamma,
+                "lam": self.lam,
+                "value_loss_coef": 1.0,
+                "entropy_coef": self.entropy_coef,
+                "max_grad_norm": self.max_grad_norm,
+                "use_clipped_value_loss": True,
+                "schedule": "adaptive",
+                "desired_kl": self.desired_kl,
+            },
+            "actor": {
+                "class_name": "MLPModel",
+                "hidden_dims": list(self.actor_hidden),
+                "activation": "elu",
+                "obs_normalization": False,
+                "distribution_cfg": dist,
+            },
+            "critic": {
+                "class_name": "MLPModel",
+                "hidden_dims": list(self.critic_hidden),
+                "activation": "elu",
+                "obs_normalization": False,
+            },
+        }
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One run: what to train, how long, and how often to write checkpoints and curves."""
+
+    stage: str = "blind"
+    total_steps: int = 50_000_000  #: policy steps summed over robots
+    seed: int = 0
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PpoConfig = field(default_factory=PpoConfig)
+    checkpoint_every_s: float = 180.0
+    log_every: int = 10  #: iterations between train.log lines
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)

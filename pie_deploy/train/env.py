@@ -1,0 +1,391 @@
+"""The vectorised Lite3 training environment (rsl-rl ``VecEnv``): N robots, each in its own MuJoCo model.
+
+Data flow, one policy step (50 Hz) for all N robots at once::
+
+    actions (N, 12) policy order, raw
+      -> clip to +-action_clip; q_des = stand + action * action_scale (card), to SDK order (JointMap, by name)
+      -> safety.clip_targets (the deploy guard: per-step target limit, torque feasibility, soft joint limits)
+      -> control (N, decimation, 12): the previous target for each robot's system delay, then the new one
+      -> mujoco.rollout over N models (thread pool; PD in the actuators; 5 ms x 4 substeps, no Python per step)
+      -> qpos, qvel (N, ...) + contact sensors (N, decimation, ...)
+      -> rewards (pie_deploy.train.rewards), terminations, curriculum, resets (new randomisation and terrain)
+      -> observations: "policy" = o_t built with the card's terms, scales and clips (the ObservationBuilder's
+         numbers and joint map) from noisy measurements; "critic" = noise-free o_t + privileged quantities
+
+Frames and units: world z up; base frame x forward, y left, z up; the free joint's qvel[0:3] is the world-frame
+linear velocity and qvel[3:6] the body-frame angular velocity (the IMU gyro), as :class:`hal.sim.robot.SimRobot`
+reads them. Joint arrays inside are in SDK order, actions and observations in the card's policy order.
+
+Each robot's model differs (Table II randomisation, terrain level), all with the same size signature. A reset
+redraws a robot's randomisation and terrain (rebuilding its model) when its curriculum level changed or with
+probability ``REDRAW_P``; otherwise it restarts in the model it had, which keeps resets cheap while falls are frequent.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from hal.sim import kinematics
+from hal.sim.model import FOOT_GEOMS
+from pie_deploy.card import PolicyCard
+from pie_deploy.observation import ObservationBuilder, projected_gravity, quat_to_rpy, rpy_to_matrix
+from pie_deploy.profile import RobotProfile
+from pie_deploy.randomisation import Randomisation, draw, rng_for
+from pie_deploy.safety import GuardLimits, clip_targets
+from pie_deploy.train import rewards
+from pie_deploy.train.config import EnvConfig
+from pie_deploy.train.plant import Plant, build_plant
+from pie_deploy.train.terrain import draw_tops, patch_height, patch_terrain
+
+#: Probability that a reset without a level change still redraws the robot's randomisation and terrain.
+REDRAW_P = 0.25
+LEGS = ("FL", "FR", "HL", "HR")
+#: Privileged critic inputs after o_t: base velocity x2 (3), base height (1), foot contacts (4), friction (1),
+#: payload (1).
+PRIVILEGED_SIZE = 10
+#: Random stream labels (pie_deploy.randomisation.rng_for) of the environment's own draws.
+ENV_STREAM = 0x454E56
+
+
+@dataclass
+class EpisodeStats:
+    """Finished episodes since the last :meth:`LeggedEnv.pop_stats`: returns, lengths (steps), mean planar
+    tracking error (m/s), and how each ended."""
+
+    returns: list[float]
+    lengths: list[int]
+    tracking_error: list[float]
+    falls: int
+    timeouts: int
+
+
+def batch_observation(
+    builder: ObservationBuilder,
+    gyro: np.ndarray,
+    gravity: np.ndarray,
+    command: np.ndarray,
+    q_sdk: np.ndarray,
+    dq_sdk: np.ndarray,
+    last_action: np.ndarray,
+) -> np.ndarray:
+    """o_t for N robots (N, obs_size) float32, with ``builder``'s term layout, scales, clips, stand pose and joint
+    map (the numbers the robot's :meth:`ObservationBuilder.build` uses). Inputs as its raw terms: body gyro rad/s,
+    projected gravity, command, SDK-order q and dq, policy-order last action."""
+    raw = np.empty((len(gyro), builder.size))
+    jm = builder.joint_map
+    values = {
+        "base_ang_vel": gyro,
+        "projected_gravity": gravity,
+        "command": command,
+        "joint_pos": jm.to_policy(q_sdk) - builder._stand,
+        "joint_vel": jm.to_policy(dq_sdk),
+        "last_action": last_action,
+    }
+    for name, sl in builder.slices.items():
+        raw[:, sl] = values[name]
+    np.multiply(raw, builder._scale, out=raw)
+    np.clip(raw, builder._lo, builder._hi, out=raw)
+    return raw.astype(np.float32)
+
+
+class LeggedEnv(VecEnv):
+    """N simulated Lite3 robots under one policy card (see the module docstring)."""
+
+    def __init__(self, card: PolicyCard, profile: RobotProfile, cfg: EnvConfig, seed: int = 0) -> None:
+        self.card, self.profile, self.cfg = card, profile, cfg
+        self.num_envs = n = cfg.num_envs
+        self.num_actions = 12
+        self.max_episode_length = cfg.max_episode_length
+        self.device = "cpu"
+        self.seed = seed
+        self._rng = rng_for(seed, ENV_STREAM)
+        self.builder = ObservationBuilder(card, profile)
+        jm = self.builder.joint_map
+        ctl = card.control
+        self._stand_pol = ctl.stand_pose_array
+        self._scale_pol = ctl.action_scale_array
+        self._stand_sdk = jm.to_sdk(self._stand_pol)
+        self._kp_cmd = jm.to_sdk(ctl.kp_array)
+        self._kd_cmd = jm.to_sdk(ctl.kd_array)
+        self._limits = GuardLimits.from_profile(profile, cfg.policy_dt)
+        j = profile.joints
+        self._q_lo, self._q_hi = j.lower_array, j.upper_array
+        self._soft_lo, self._soft_hi = rewards.soft_limits(
+            self._q_lo, self._q_hi, cfg.rewards.soft_dof_pos_limit
+        )
+        self.levels = self._rng.integers(0, cfg.terrain.initial_max_level + 1, n)
+        self._tops = np.zeros((n, round(cfg.terrain.size / cfg.terrain.tile) ** 2))
+        self._rand: list[Randomisation] = [Randomisation()] * n
+        self._kp = np.zeros((n, 12))  # per-robot drive numbers of its plant (see Plant), kept as arrays
+        self._kd = np.zeros((n, 12))
+        self._torque_limit = np.zeros((n, 12))
+        self._delay = np.zeros(n, dtype=np.int64)
+        self._privileged_plant = np.zeros((n, 2))  # friction, payload kg
+        self.plants: list[Plant] = [self._new_plant(i) for i in range(n)]
+        m0 = self.plants[0].model
+        if mujoco.mj_stateSize(m0, mujoco.mjtState.mjSTATE_FULLPHYSICS) != 1 + m0.nq + m0.nv:
+            raise RuntimeError("unexpected MuJoCo state layout (expected time, qpos, qvel)")
+        self._nq = m0.nq
+        self._sensor = {m0.sensor(i).name: (int(m0.sensor_adr[i]), int(m0.sensor_dim[i])) for i in range(m0.nsensor)}
+        self._foot_adr = np.array([self._sensor[f"{g}_contact"][0] for g in FOOT_GEOMS])
+        self._torso_adr = self._sensor["TORSO_contact"][0]
+        self._limb_adr = np.array([self._sensor[f"{leg}_{ln}_contact"][0] for leg in LEGS for ln in ("THIGH", "SHANK")])
+        self._roller = rollout.Rollout(nthread=cfg.threads)
+        self._datas = [mujoco.MjData(m0) for _ in range(max(1, cfg.threads))]
+        self.state = np.zeros((n, 1 + m0.nq + m0.nv))
+        self._control = np.zeros((n, cfg.decimation, 12))
+        self._substep = np.arange(cfg.decimation)
+        self.commands = np.zeros((n, 3))
+        self.last_action = np.zeros((n, 12))
+        self.prev_target = np.tile(self._stand_sdk, (n, 1))
+        self._dq_prev = np.zeros((n, 12))
+        self._air_time = np.zeros((n, 4))
+        self._last_contact = np.zeros((n, 4), dtype=bool)
+        self._ep_len = np.zeros(n, dtype=np.int64)
+        self.episode_length_buf = torch.from_numpy(self._ep_len)
+        self._ep_return = np.zeros(n)
+        self._ep_track = np.zeros(n)
+        self._stats = EpisodeStats([], [], [], 0, 0)
+        self.reward_parts: dict[str, float] = {}
+        self._step_track: deque[float] = deque(maxlen=50)
+        self._reset(np.arange(n), redraw=False)
+        # Spread the episodes over the time limit so that time-outs do not come all at once.
+        self._ep_len[:] = self._rng.integers(0, self.max_episode_length, n)
+        self._obs = self._observe()
+
+    # ------------------------------------------------------------------------------------------- models
+    def _new_plant(self, i: int) -> Plant:
+        cfg = self.cfg
+        seed = int(self._rng.integers(0, 2**31))
+        self._rand[i] = draw(seed, cfg.ranges) if cfg.randomise else Randomisation()
+        self._tops[i] = draw_tops(int(self.levels[i]), cfg.terrain, self._rng)
+        plant = build_plant(
+            self.profile,
+            self._kp_cmd,
+            self._kd_cmd,
+            self._rand[i],
+            patch_terrain(self._tops[i], cfg.terrain),
+            cfg.physics_dt,
+            cfg.decimation,
+        )
+        self._kp[i], self._kd[i], self._torque_limit[i] = plant.kp, plant.kd, plant.torque_limit
+        self._delay[i] = plant.delay_substeps
+        self._privileged_plant[i] = (self._rand[i].friction, self._rand[i].payload_kg)
+        return plant
+
+    @property
+    def models(self) -> list[mujoco.MjModel]:
+        return [p.model for p in self.plants]
+
+    # ------------------------------------------------------------------------------------------- reset
+    def _reset(self, ids: np.ndarray, redraw: bool = True, rebuild: np.ndarray | None = None) -> None:
+        if len(ids) == 0:
+            return
+        rng = self._rng
+        for k, i in enumerate(ids):
+            if redraw and (rebuild is None or rebuild[k] or rng.random() < REDRAW_P):
+                self.plants[i] = self._new_plant(int(i))
+        factor = np.array([self._rand[i].initial_joint_factor for i in ids])
+        q0 = np.clip(self._stand_sdk[None] * factor[:, None], self._q_lo, self._q_hi)
+        yaw = rng.uniform(-math.pi, math.pi, len(ids))
+        st = self.state[ids]
+        st[:] = 0.0
+        st[:, 1:3] = 0.0
+        st[:, 3] = [kinematics.stand_height(q) for q in q0]
+        st[:, 4] = np.cos(yaw / 2)
+        st[:, 7] = np.sin(yaw / 2)
+        st[:, 8 : 8 + 12] = q0
+        self.state[ids] = st
+        self.prev_target[ids] = q0
+        self.last_action[ids] = 0.0
+        self._dq_prev[ids] = 0.0
+        self._air_time[ids] = 0.0
+        self._last_contact[ids] = False
+        self._ep_len[ids] = 0
+        self._ep_return[ids] = 0.0
+        self._ep_track[ids] = 0.0
+        self._resample(ids)
+
+    def _resample(self, ids: np.ndarray) -> None:
+        c, rng = self.cfg.commands, self._rng
+        cmd = np.stack(
+            [rng.uniform(*c.vx, len(ids)), rng.uniform(*c.vy, len(ids)), rng.uniform(*c.wz, len(ids))], axis=-1
+        )
+        still = np.linalg.norm(cmd[:, :2], axis=1) < c.still_below
+        cmd[still, :2] = 0.0
+        self.commands[ids] = cmd
+
+    # ------------------------------------------------------------------------------------------- state
+    def _kinematic_state(self) -> dict[str, np.ndarray]:
+        nq = self._nq
+        qpos, qvel = self.state[:, 1 : 1 + nq], self.state[:, 1 + nq :]
+        rpy = quat_to_rpy(qpos[:, 3:7])
+        rot = rpy_to_matrix(rpy)
+        return {
+            "pos": qpos[:, 0:3],
+            "rpy": rpy,
+            "gravity": projected_gravity(rpy),
+            "lin_vel": np.einsum("nji,nj->ni", rot, qvel[:, 0:3]),
+            "ang_vel": qvel[:, 3:6],
+            "q": qpos[:, 7:19],
+            "dq": qvel[:, 6:18],
+        }
+
+    def _observe(self) -> TensorDict:
+        k = self._kin = self._kinematic_state()
+        noise = self.cfg.noise
+        rng = self._rng
+        n = self.num_envs
+
+        def u(scale: float, dim: int) -> np.ndarray:
+            return rng.uniform(-scale, scale, (n, dim)) if scale else 0.0
+
+        policy = batch_observation(
+            self.builder,
+            k["ang_vel"] + u(noise.gyro, 3),
+            k["gravity"] + u(noise.gravity, 3),
+            self.commands,
+            k["q"] + u(noise.joint_pos, 12),
+            k["dq"] + u(noise.joint_vel, 12),
+            self.last_action,
+        )
+        clean = batch_observation(
+            self.builder, k["ang_vel"], k["gravity"], self.commands, k["q"], k["dq"], self.last_action
+        )
+        height = k["pos"][:, 2] - patch_height(self._tops, k["pos"][:, None, :2], self.cfg.terrain)[:, 0]
+        priv = np.concatenate(
+            [
+                k["lin_vel"] * 2.0,
+                height[:, None],
+                self._last_contact.astype(np.float64),
+                self._privileged_plant,
+            ],
+            axis=1,
+        ).astype(np.float32)
+        return TensorDict(
+            {"policy": torch.from_numpy(policy), "critic": torch.from_numpy(np.concatenate([clean, priv], axis=1))},
+            batch_size=[n],
+        )
+
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    # ------------------------------------------------------------------------------------------- step
+    def physics(self, target: np.ndarray) -> np.ndarray:
+        """Advance every robot one policy period towards SDK-order targets (N, 12); returns the sensor data
+        (N, decimation, nsensordata). The previous target acts for each robot's delay substeps first."""
+        hold = self._substep[None, :] < self._delay[:, None]
+        np.copyto(self._control, np.where(hold[..., None], self.prev_target[:, None], target[:, None]))
+        states, sensordata = self._roller.rollout(self.models, self._datas, self.state, self._control)
+        self.state[:] = states[:, -1]
+        return sensordata
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        cfg = self.cfg
+        action = np.clip(actions.detach().cpu().numpy().astype(np.float64), -cfg.action_clip, cfg.action_clip)
+        before = self._kin
+        q_des = self.builder.joint_map.to_sdk(self._stand_pol + action * self._scale_pol)
+        target, _, _, _ = clip_targets(
+            self._limits, q_des, self._kp_cmd, self._kd_cmd, before["q"], before["dq"], self.prev_target
+        )
+        sensordata = self.physics(target)
+        self.prev_target[:] = target
+        k = self._kinematic_state()
+
+        contact = np.any(sensordata[:, :, self._foot_adr] > 0, axis=1)
+        touch = contact | self._last_contact
+        first_contact = (self._air_time > 0) & touch
+        self._air_time += cfg.policy_dt
+        air_before = self._air_time.copy()
+        self._air_time[touch] = 0.0
+        self._last_contact = contact
+        torso = np.any(sensordata[:, :, self._torso_adr] > 0, axis=1)
+        limbs = np.sum(sensordata[:, -1, self._limb_adr] > 0, axis=1)
+
+        lim = self._torque_limit
+        torque = np.clip(self._kp * (target - k["q"]) - self._kd * k["dq"], -lim, lim)
+        height = k["pos"][:, 2] - patch_height(self._tops, k["pos"][:, None, :2], cfg.terrain)[:, 0]
+        q = rewards.StepQuantities(
+            command=self.commands,
+            lin_vel=k["lin_vel"],
+            ang_vel=k["ang_vel"],
+            gravity=k["gravity"],
+            base_height=height,
+            torque=torque,
+            dq=k["dq"],
+            dq_prev=self._dq_prev,
+            q=k["q"],
+            q_soft_lo=self._soft_lo,
+            q_soft_hi=self._soft_hi,
+            action=action,
+            action_prev=self.last_action,
+            first_contact=first_contact,
+            air_time=air_before,
+            collisions=limbs,
+            policy_dt=cfg.policy_dt,
+        )
+        reward, parts = rewards.compute(q, cfg.rewards)
+        self.reward_parts = {name: float(v.mean()) for name, v in parts.items()}
+        self._dq_prev = k["dq"].copy()
+        self.last_action = action
+
+        track_err = np.linalg.norm(self.commands[:, :2] - k["lin_vel"][:, :2], axis=1)
+        self._step_track.append(float(track_err.mean()))
+        self._ep_len += 1
+        self._ep_return += reward
+        self._ep_track += track_err
+        fell = torso | (k["gravity"][:, 2] > cfg.fall_gravity_z) | (height < cfg.min_height)
+        timeout = (self._ep_len >= self.max_episode_length) & ~fell
+        done = fell | timeout
+        resample = (self._ep_len % max(1, round(cfg.commands.resample_s / cfg.policy_dt)) == 0) & ~done
+        self._resample(np.flatnonzero(resample))
+
+        ids = np.flatnonzero(done)
+        rebuild = self._curriculum(ids, timeout[ids])
+        self._stats.returns.extend(self._ep_return[ids].tolist())
+        self._stats.lengths.extend(self._ep_len[ids].tolist())
+        self._stats.tracking_error.extend((self._ep_track[ids] / np.maximum(self._ep_len[ids], 1)).tolist())
+        self._stats.falls += int(fell.sum())
+        self._stats.timeouts += int(timeout.sum())
+        self._reset(ids, rebuild=rebuild)
+        self._obs = self._observe()  # also refreshes self._kin after the resets
+        extras = {"time_outs": torch.from_numpy(timeout)}
+        return (
+            self._obs,
+            torch.from_numpy(reward.astype(np.float32)),
+            torch.from_numpy(done),
+            extras,
+        )
+
+    def _curriculum(self, ids: np.ndarray, timed_out: np.ndarray) -> np.ndarray:
+        """Terrain level up after a time-out with small tracking error, down after a fall; returns which robots'
+        level changed (their model is rebuilt)."""
+        t = self.cfg.terrain
+        err = self._ep_track[ids] / np.maximum(self._ep_len[ids], 1)
+        old = self.levels[ids].copy()
+        up = timed_out & (err < t.promote_error)
+        new = np.clip(old + up.astype(np.int64) - (~timed_out).astype(np.int64), 0, t.max_level)
+        self.levels[ids] = new
+        return new != old
+
+    # ------------------------------------------------------------------------------------------- stats
+    def pop_stats(self) -> EpisodeStats:
+        stats, self._stats = self._stats, EpisodeStats([], [], [], 0, 0)
+        return stats
+
+    @property
+    def step_tracking_error(self) -> float:
+        """Mean planar tracking error (m/s) over the last 50 policy steps, all robots."""
+        return float(np.mean(self._step_track)) if self._step_track else float("nan")
+
+    def close(self) -> None:
+        self._roller.close()

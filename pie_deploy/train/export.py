@@ -1,0 +1,93 @@
+"""The trained policy's card and its ONNX export through the project's exporter (:mod:`pie_deploy.model.export`).
+
+The blind walker's card is the vendor Lite3 interface (``obs [1,45] -> actions [1,12]``, kp 30 / kd 1, stand
+pose (0, -0.8, 1.6) per leg, action scale 0.125 HipX / 0.25 others, 50 Hz) with legged_gym's observation scales
+(angular velocity 0.25, command (2, 2, 0.25), joint velocity 0.05), the training command ranges, the training
+action clip and a ``provenance`` block (card version 2).
+"""
+
+from __future__ import annotations
+
+import subprocess
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from pie_deploy.card import LEGGED_GYM_TERMS, PolicyCard, card_from_dict, vendor_blind_card_dict
+from pie_deploy.card_check import check_card_against_graph
+from pie_deploy.errors import CheckFailed
+from pie_deploy.model.export import PARITY_TOLERANCE, build_model, export, load_weights, parity_check, save
+from pie_deploy.train.config import EnvConfig, TrainConfig
+
+SIM_ONLY = "trained in simulation only; never validated on hardware"
+TRAINER = "pie-deploy train (rsl-rl-lib PPO, MuJoCo rollout)"
+
+
+def blind_card_dict(env: EnvConfig, hidden: tuple[int, ...]) -> dict[str, Any]:
+    """The card a blind walker is trained under (see the module docstring); ``trained: false`` until export."""
+    data = vendor_blind_card_dict()
+    data["name"] = "lite3-blind-sim"
+    data["description"] = "Blind walker trained by pie-deploy in its own MuJoCo Lite3 (PPO)."
+    data["observation"]["terms"] = [dict(t) for t in LEGGED_GYM_TERMS]
+    data["control"]["action_clip"] = env.action_clip
+    c = env.commands
+    data["command_ranges"] = [list(c.vx), list(c.vy), list(c.wz)]
+    data["model"] = {"hidden": list(hidden)}
+    data["trained"] = False
+    return data
+
+
+def git_commit(root: Path | None = None) -> str:
+    """The repository's HEAD commit (with ``+dirty`` when the tree has changes), or ``unknown``."""
+    cwd = root or Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
+                               capture_output=True, text=True, check=True)  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def provenance(cfg: TrainConfig, env_steps: int, wall_s: float) -> dict[str, Any]:
+    """The card's provenance block for a run of ``cfg`` that took ``env_steps`` and ``wall_s``."""
+    e = cfg.env
+    return {
+        "trainer": TRAINER,
+        "stage": cfg.stage,
+        "steps": int(env_steps),
+        "wall_time_s": round(float(wall_s), 1),
+        "seed": cfg.seed,
+        "git_commit": git_commit(),
+        "terrain": f"flat and rough box patches, tile tops up to {e.terrain.max_level * e.terrain.step_per_level} m "
+        f"({e.terrain.tile} m tiles, curriculum levels 0-{e.terrain.max_level})",
+        "randomisation": {"enabled": e.randomise, "ranges": asdict(e.ranges)} if e.randomise else {"enabled": False},
+        "physics": f"MuJoCo {e.physics_dt * 1000:g} ms x {e.decimation} substeps per action",
+        "validation": SIM_ONLY,
+    }
+
+
+def actor_state_dict(alg: Any) -> dict[str, torch.Tensor]:
+    """The rsl-rl actor's MLP weights renamed onto :class:`pie_deploy.model.pie.BlindMLP` (``mlp.`` -> ``actor.``);
+    the action-noise parameters are left out (the exported policy is the mean action)."""
+    state = alg.get_policy().state_dict()
+    return {"actor." + k[len("mlp.") :]: v.detach().clone() for k, v in state.items() if k.startswith("mlp.")}
+
+
+def export_policy(alg: Any, card_data: dict[str, Any], cfg: TrainConfig, env_steps: int, wall_s: float,
+                  path: Path) -> tuple[PolicyCard, float]:  # fmt: skip
+    """Export the actor to ``path`` with a ``trained: true`` card carrying provenance; returns (card, largest
+    torch-onnxruntime action difference). Nothing is written if the graph and card disagree or parity fails."""
+    data = dict(card_data, trained=True, provenance=provenance(cfg, env_steps, wall_s))
+    card = card_from_dict(data, "trained card")
+    model = build_model(card, cfg.seed)
+    load_weights(model, actor_state_dict(alg), "trained actor")
+    proto = export(model, card)
+    check_card_against_graph(card, proto, f"{path} (exported graph)")
+    worst = parity_check(model, proto, card)
+    if not worst <= PARITY_TOLERANCE:
+        raise CheckFailed(f"torch and onnxruntime disagree: largest action difference {worst:.3g}")
+    save(proto, path)
+    return card, worst

@@ -1,0 +1,61 @@
+"""Training terrain: gently rough box patches from :class:`hal.sim.terrain.Box` (the trials' terrain type).
+
+Every robot's terrain has the same number of boxes whatever its level (``mujoco.rollout`` steps models of one size
+signature), so a level only changes box heights. World frame, metres: the patch is centred on the spawn point
+(0, 0); its tiles' tops lie in [0, height]. Flat tiles (every tile at level 0, and the four around the spawn so that
+a robot always starts on level ground) are sunk ``FLAT_SINK`` m under the ground plane at z = 0, so that a foot
+never touches a plane and a box at the same height (two contacts for one), and deep enough that no foot's bounding
+box reaches them (MuJoCo then skips their narrow phase: flat robots step about 25 % faster). Beyond the patch is
+the plane.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hal.sim.terrain import Box, Terrain
+from pie_deploy.train.config import TerrainConfig
+
+#: Depth of every tile below z = 0 (m): tiles are slabs from -BASE_DEPTH up to their top.
+BASE_DEPTH = 0.1
+#: Top of a flat tile (m): just under the ground plane, which then carries the robot alone.
+FLAT_SINK = -0.05
+
+
+def tile_centres(cfg: TerrainConfig) -> np.ndarray:
+    """(n_tiles, 2) centres (m) of the patch's tiles, row-major in x then y."""
+    n = round(cfg.size / cfg.tile)
+    c = (np.arange(n) + 0.5) * cfg.tile - cfg.size / 2
+    xx, yy = np.meshgrid(c, c, indexing="ij")
+    return np.stack([xx.ravel(), yy.ravel()], axis=-1)
+
+
+def draw_tops(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> np.ndarray:
+    """Tile tops (n_tiles,) in m at curriculum ``level`` (0 = flat): uniform in [0, level * step_per_level]."""
+    centres = tile_centres(cfg)
+    if level <= 0:
+        return np.full(len(centres), FLAT_SINK)
+    top = rng.uniform(0.0, level * cfg.step_per_level, len(centres))
+    top[np.all(np.abs(centres) < cfg.tile, axis=-1)] = FLAT_SINK
+    return top
+
+
+def patch_terrain(tops: np.ndarray, cfg: TerrainConfig) -> Terrain:
+    """The patch as a :class:`Terrain` of one box per tile (what :func:`hal.sim.model.build_model` adds)."""
+    half = cfg.tile / 2
+    boxes = [
+        Box(center=(float(x), float(y), (float(h) - BASE_DEPTH) / 2), half_size=(half, half, (float(h) + BASE_DEPTH) / 2))
+        for (x, y), h in zip(tile_centres(cfg), tops)
+    ]
+    return Terrain(boxes=boxes, width=cfg.size, name="rough")
+
+
+def patch_height(tops: np.ndarray, xy: np.ndarray, cfg: TerrainConfig) -> np.ndarray:
+    """Terrain height (m) under world points ``xy`` (N, ..., 2) for per-robot tile tops ``tops`` (N, n_tiles):
+    the tile's top (or the plane, for a sunk tile) inside the patch, 0 outside. Vectorised over robots."""
+    n = round(cfg.size / cfg.tile)
+    ij = np.floor((xy + cfg.size / 2) / cfg.tile).astype(np.int64)
+    inside = np.all((ij >= 0) & (ij < n), axis=-1)
+    flat = np.clip(ij[..., 0], 0, n - 1) * n + np.clip(ij[..., 1], 0, n - 1)
+    rows = np.arange(len(tops)).reshape((-1,) + (1,) * (flat.ndim - 1))
+    return np.where(inside, np.maximum(tops[rows, flat], 0.0), 0.0)

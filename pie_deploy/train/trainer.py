@@ -1,0 +1,276 @@
+"""The PPO training loop (rsl-rl-lib's PPO), with checkpoints that survive a kill, a log, curves and a progress bar.
+
+Files in the run directory ``out``:
+
+* ``checkpoint.pt``: the latest compact checkpoint (actor, critic, optimiser state, iteration, env steps, wall time,
+  the run's config, curriculum levels, history). Written atomically every ``checkpoint_every_s`` and at every
+  stop (end, Ctrl-C, SIGTERM), replacing the previous one; :func:`train` with ``resume`` continues from it.
+* ``train.log``: one line per ``log_every`` iterations (and the start/stop lines).
+* ``curves.png``: episode return, tracking error, episode length and terrain level against env steps.
+
+One iteration: ``num_steps_per_env`` policy steps of all robots (actions sampled by PPO, stepped by
+:class:`~pie_deploy.train.env.LeggedEnv`), returns computed, then PPO's update epochs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pie_deploy.card import PolicyCard
+from pie_deploy.profile import RobotProfile
+from pie_deploy.train.config import TrainConfig
+from pie_deploy.train.env import LeggedEnv
+
+CHECKPOINT = "checkpoint.pt"
+LOG = "train.log"
+CURVES = "curves.png"
+
+
+@dataclass
+class History:
+    """Per-iteration figures for the curves (lists of equal length)."""
+
+    env_steps: list[int] = field(default_factory=list)
+    #: Mean reward per robot per policy step over the iteration's rollout.
+    step_reward: list[float] = field(default_factory=list)
+    mean_return: list[float] = field(default_factory=list)
+    tracking_error: list[float] = field(default_factory=list)
+    episode_length_s: list[float] = field(default_factory=list)
+    terrain_level: list[float] = field(default_factory=list)
+    steps_per_s: list[float] = field(default_factory=list)
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    iterations: int
+    env_steps: int
+    wall_s: float
+    history: History
+    stopped: bool  #: True when a signal ended the run before ``total_steps``
+
+
+class _StopFlag:
+    """Set by SIGTERM/SIGINT; the loop finishes its iteration, checkpoints and returns."""
+
+    def __init__(self) -> None:
+        self.set = False
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopFlag:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            with contextlib.suppress(ValueError):  # not the main thread (tests): no handler
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.set = True
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def build_ppo(env: LeggedEnv, cfg: TrainConfig) -> Any:
+    """rsl-rl-lib's PPO (actor and critic MLPs, Gaussian action noise) for ``env``."""
+    from rsl_rl.algorithms import PPO
+
+    rsl_cfg = cfg.ppo.rsl_rl_cfg()
+    return PPO.construct_algorithm(env.get_observations(), env, rsl_cfg, "cpu")
+
+
+def save_checkpoint(path: Path, alg: Any, meta: dict[str, Any]) -> None:
+    """Write ``path`` atomically (a kill during the write leaves the previous checkpoint intact)."""
+    tmp = path.with_suffix(".tmp")
+    torch.save({**alg.save(), **meta}, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def _log(out: Path, line: str) -> None:
+    with open(out / LOG, "a") as f:
+        f.write(line + "\n")
+
+
+def plot_curves(history: History, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.asarray(history.env_steps) / 1e6
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    for ax, (values, label) in zip(
+        axes.ravel(),
+        [
+            (history.mean_return, "mean episode return"),
+            (history.tracking_error, "planar tracking error (m/s)"),
+            (history.episode_length_s, "mean episode length (s)"),
+            (history.terrain_level, "mean terrain level"),
+        ],
+    ):
+        ax.plot(x, values)
+        ax.set_xlabel("env steps (millions)")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def train(
+    cfg: TrainConfig,
+    card: PolicyCard,
+    profile: RobotProfile,
+    out: Path,
+    resume: Path | None = None,
+    progress: bool = True,
+) -> tuple[TrainResult, Any, LeggedEnv]:
+    """Train (or continue training) until ``cfg.total_steps`` env steps; returns the result, the PPO object and the
+    environment (for export)."""
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(max(1, cfg.env.threads))
+    env = LeggedEnv(card, profile, cfg.env, seed=cfg.seed)
+    alg = build_ppo(env, cfg)
+    history, iteration, env_steps, wall0 = History(), 0, 0, 0.0
+    if resume is not None:
+        ckpt = load_checkpoint(resume / CHECKPOINT)
+        alg.load(ckpt, None, True)
+        iteration, env_steps, wall0 = int(ckpt["iteration"]), int(ckpt["env_steps"]), float(ckpt["wall_s"])
+        history = History(**ckpt["history"])
+        levels = np.asarray(ckpt["levels"])
+        if len(levels) == env.num_envs:
+            env.levels[:] = levels
+        # Seed the continuation from where the run stood, so a resumed run does not replay the first draws.
+        torch.manual_seed(cfg.seed + iteration)
+    per_iter = env.num_envs * cfg.ppo.num_steps_per_env
+    remaining = max(0, math.ceil((cfg.total_steps - env_steps) / per_iter))
+    _log(out, f"# start: iteration {iteration}, env steps {env_steps}, {remaining} iterations to go, "
+              f"{env.num_envs} robots, config {json.dumps(cfg.to_dict(), default=str)}")  # fmt: skip
+    returns: deque[float] = deque(maxlen=400)
+    track: deque[float] = deque(maxlen=400)
+    lengths: deque[float] = deque(maxlen=400)
+    t_start = time.monotonic()
+    last_ckpt = t_start
+    obs = env.get_observations()
+    alg.train_mode()
+
+    def meta() -> dict[str, Any]:
+        return {
+            "iteration": iteration,
+            "env_steps": env_steps,
+            "wall_s": wall0 + time.monotonic() - t_start,
+            "config": cfg.to_dict(),
+            "levels": env.levels.copy(),
+            "history": history.__dict__,
+            "stage": cfg.stage,
+        }
+
+    bar = _Progress(remaining * per_iter, enabled=progress)
+    stopped = False
+    with _StopFlag() as stop, bar:
+        for _ in range(remaining):
+            t0 = time.monotonic()
+            reward_sum = 0.0
+            with torch.inference_mode():
+                for _ in range(cfg.ppo.num_steps_per_env):
+                    actions = alg.act(obs)
+                    obs, rew, dones, extras = env.step(actions)
+                    alg.process_env_step(obs, rew, dones, extras)
+                    reward_sum += float(rew.mean())
+                alg.compute_returns(obs)
+            losses = alg.update()
+            iteration += 1
+            env_steps += per_iter
+            stats = env.pop_stats()
+            returns.extend(stats.returns)
+            track.extend(stats.tracking_error)
+            lengths.extend(np.asarray(stats.lengths) * cfg.env.policy_dt)
+            sps = per_iter / (time.monotonic() - t0)
+            history.env_steps.append(env_steps)
+            history.step_reward.append(reward_sum / cfg.ppo.num_steps_per_env)
+            history.mean_return.append(float(np.mean(returns)) if returns else float("nan"))
+            history.tracking_error.append(float(np.mean(track)) if track else env.step_tracking_error)
+            history.episode_length_s.append(float(np.mean(lengths)) if lengths else float("nan"))
+            history.terrain_level.append(float(env.levels.mean()))
+            history.steps_per_s.append(sps)
+            bar.update(per_iter, sps, history.mean_return[-1], history.tracking_error[-1])
+            if iteration % cfg.log_every == 0:
+                _log(out, _log_line(iteration, env_steps, history, stats, losses, env, alg))
+            now = time.monotonic()
+            if now - last_ckpt >= cfg.checkpoint_every_s:
+                save_checkpoint(out / CHECKPOINT, alg, meta())
+                plot_curves(history, out / CURVES)
+                last_ckpt = now
+            if stop.set:
+                stopped = True
+                break
+    save_checkpoint(out / CHECKPOINT, alg, meta())
+    if history.env_steps:
+        plot_curves(history, out / CURVES)
+    wall = wall0 + time.monotonic() - t_start
+    _log(out, f"# stop: iteration {iteration}, env steps {env_steps}, wall {wall:.0f} s, "
+              f"{'signal' if stopped else 'done'}")  # fmt: skip
+    return TrainResult(out, iteration, env_steps, wall, history, stopped), alg, env
+
+
+def _log_line(
+    iteration: int, env_steps: int, h: History, stats: Any, losses: dict[str, float], env: LeggedEnv, alg: Any
+) -> str:
+    parts = " ".join(f"{k}={v:+.4f}" for k, v in env.reward_parts.items())
+    std = float(alg.get_policy().output_std.detach().mean())
+    loss = " ".join(f"{k}={v:.4f}" for k, v in losses.items() if v is not None)
+    return (
+        f"it {iteration} steps {env_steps} sps {h.steps_per_s[-1]:.0f} step_rew {h.step_reward[-1]:.4f} "
+        f"return {h.mean_return[-1]:.3f} "
+        f"track_err {h.tracking_error[-1]:.3f} ep_len_s {h.episode_length_s[-1]:.2f} level {h.terrain_level[-1]:.2f} "
+        f"falls {stats.falls} timeouts {stats.timeouts} std {std:.3f} lr {alg.learning_rate:.2e} {loss} | {parts}"
+    )
+
+
+class _Progress:
+    """A rich progress bar over env steps with steps/s, ETA, mean return and tracking error (no-op if disabled)."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.enabled = enabled
+        if enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self._p = Progress(
+                TextColumn("[bold]train"),
+                BarColumn(),
+                TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
+                TextColumn("{task.fields[sps]:,.0f} steps/s"),
+                TimeRemainingColumn(),
+                TextColumn("return {task.fields[ret]:.2f}  track err {task.fields[err]:.3f} m/s"),
+            )
+            self._task = self._p.add_task("train", total=total, sps=0.0, ret=float("nan"), err=float("nan"))
+
+    def __enter__(self) -> _Progress:
+        if self.enabled:
+            self._p.start()
+        return self
+
+    def update(self, steps: int, sps: float, ret: float, err: float) -> None:
+        if self.enabled:
+            self._p.update(self._task, advance=steps, sps=sps, ret=ret, err=err)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.enabled:
+            self._p.stop()
