@@ -22,8 +22,8 @@ def train_command(
     try:
         from pie_deploy.train.stages import resolve_config, run_stage
     except ImportError as exc:
-        missing = exc.name
-        raise UserError(f"train needs the train extra ({missing} is missing): pip install 'pie-deploy[train]'") from None
+        hint = "pip install 'pie-deploy[train]'"
+        raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
     cfg = resolve_config(stage, steps, envs, seed, resume)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result

@@ -3,8 +3,8 @@
 Nothing here runs on the robot. The environment (:mod:`pie_deploy.train.env`) is built from the same parts as a
 ``sim-check`` trial: ``hal/sim/lite3.xml`` through :func:`hal.sim.model.build_model`, the PD drive in MuJoCo's
 actuators with the card's gains and the deploy safety guard's target clipping, the Table II randomisation
-(:mod:`pie_deploy.randomisation`), box terrain (:mod:`hal.sim.terrain`) and the deployment's
-:class:`~pie_deploy.observation.ObservationBuilder` scales, clips and joint map.
+(:mod:`hal.sim.randomisation`), box terrain (:mod:`hal.sim.terrain`) and the deployment's
+:class:`~pie_deploy.control.observation.ObservationBuilder` scales, clips and joint map.
 
 Modules: :mod:`.config` (every number of a run), :mod:`.terrain` (training terrain), :mod:`.plant` (one robot's
 randomised MuJoCo model), :mod:`.rewards` (the reward terms), :mod:`.env` (the vectorised environment),

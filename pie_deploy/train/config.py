@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from pie_deploy.randomisation import RandomisationRanges
+from hal.sim.randomisation import RandomisationRanges
 
 
 @dataclass(frozen=True)

@@ -34,13 +34,14 @@ from mujoco import rollout
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from hal.sim import kinematics
+from hal import geometry
+from hal.geometry import quat_to_rpy, rpy_to_matrix
 from hal.sim.model import FOOT_GEOMS
-from pie_deploy.card import PolicyCard
-from pie_deploy.observation import ObservationBuilder, projected_gravity, quat_to_rpy, rpy_to_matrix
-from pie_deploy.profile import RobotProfile
-from pie_deploy.randomisation import Randomisation, draw, rng_for
-from pie_deploy.safety import GuardLimits, clip_targets
+from hal.sim.randomisation import Randomisation, draw, rng_for
+from pie_deploy.config.profile import RobotProfile
+from pie_deploy.control.observation import ObservationBuilder, projected_gravity
+from pie_deploy.control.safety import GuardLimits, clip_targets
+from pie_deploy.policy.card import PolicyCard
 from pie_deploy.train import rewards
 from pie_deploy.train.config import EnvConfig
 from pie_deploy.train.plant import Plant, build_plant
@@ -52,7 +53,7 @@ LEGS = ("FL", "FR", "HL", "HR")
 #: Privileged critic inputs after o_t: base velocity x2 (3), base height (1), foot contacts (4), friction (1),
 #: payload (1).
 PRIVILEGED_SIZE = 10
-#: Random stream labels (pie_deploy.randomisation.rng_for) of the environment's own draws.
+#: Random stream labels (hal.sim.randomisation.rng_for) of the environment's own draws.
 ENV_STREAM = 0x454E56
 
 
@@ -119,9 +120,7 @@ class LeggedEnv(VecEnv):
         self._limits = GuardLimits.from_profile(profile, cfg.policy_dt)
         j = profile.joints
         self._q_lo, self._q_hi = j.lower_array, j.upper_array
-        self._soft_lo, self._soft_hi = rewards.soft_limits(
-            self._q_lo, self._q_hi, cfg.rewards.soft_dof_pos_limit
-        )
+        self._soft_lo, self._soft_hi = rewards.soft_limits(self._q_lo, self._q_hi, cfg.rewards.soft_dof_pos_limit)
         self.levels = self._rng.integers(0, cfg.terrain.initial_max_level + 1, n)
         self._tops = np.zeros((n, round(cfg.terrain.size / cfg.terrain.tile) ** 2))
         self._rand: list[Randomisation] = [Randomisation()] * n
@@ -200,7 +199,7 @@ class LeggedEnv(VecEnv):
         st = self.state[ids]
         st[:] = 0.0
         st[:, 1:3] = 0.0
-        st[:, 3] = [kinematics.stand_height(q) for q in q0]
+        st[:, 3] = [geometry.stand_height(q) for q in q0]
         st[:, 4] = np.cos(yaw / 2)
         st[:, 7] = np.sin(yaw / 2)
         st[:, 8 : 8 + 12] = q0

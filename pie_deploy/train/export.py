@@ -1,4 +1,4 @@
-"""The trained policy's card and its ONNX export through the project's exporter (:mod:`pie_deploy.model.export`).
+"""The trained policy's card and its ONNX export through the project's exporter (:mod:`pie_deploy.policy.export`).
 
 The blind walker's card is the vendor Lite3 interface (``obs [1,45] -> actions [1,12]``, kp 30 / kd 1, stand
 pose (0, -0.8, 1.6) per leg, action scale 0.125 HipX / 0.25 others, 50 Hz) with legged_gym's observation scales
@@ -15,10 +15,10 @@ from typing import Any
 
 import torch
 
-from pie_deploy.card import LEGGED_GYM_TERMS, PolicyCard, card_from_dict, vendor_blind_card_dict
-from pie_deploy.card_check import check_card_against_graph
 from pie_deploy.errors import CheckFailed
-from pie_deploy.model.export import PARITY_TOLERANCE, build_model, export, load_weights, parity_check, save
+from pie_deploy.policy.card import LEGGED_GYM_TERMS, PolicyCard, card_from_dict, vendor_blind_card_dict
+from pie_deploy.policy.card_check import check_card_against_graph
+from pie_deploy.policy.export import PARITY_TOLERANCE, build_model, export, load_weights, parity_check, save
 from pie_deploy.train.config import EnvConfig, TrainConfig
 
 SIM_ONLY = "trained in simulation only; never validated on hardware"
@@ -70,7 +70,7 @@ def provenance(cfg: TrainConfig, env_steps: int, wall_s: float) -> dict[str, Any
 
 
 def actor_state_dict(alg: Any) -> dict[str, torch.Tensor]:
-    """The rsl-rl actor's MLP weights renamed onto :class:`pie_deploy.model.pie.BlindMLP` (``mlp.`` -> ``actor.``);
+    """The rsl-rl actor's MLP weights renamed onto :class:`pie_deploy.policy.pie_net.BlindMLP` (``mlp.`` -> ``actor.``);
     the action-noise parameters are left out (the exported policy is the mean action)."""
     state = alg.get_policy().state_dict()
     return {"actor." + k[len("mlp.") :]: v.detach().clone() for k, v in state.items() if k.startswith("mlp.")}

@@ -17,9 +17,9 @@ import mujoco
 import numpy as np
 
 from hal.sim.model import BASE_BODY, build_model, joint_ids
+from hal.sim.randomisation import Randomisation
 from hal.sim.terrain import Terrain
-from pie_deploy.profile import RobotProfile
-from pie_deploy.randomisation import Randomisation
+from pie_deploy.config.profile import RobotProfile
 
 
 @dataclass(frozen=True)

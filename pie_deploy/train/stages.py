@@ -9,9 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from pie_deploy.card import PolicyCard, card_from_dict
+from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import UserError
-from pie_deploy.profile import RobotProfile, load_profile
+from pie_deploy.policy.card import PolicyCard, card_from_dict
 from pie_deploy.train.config import EnvConfig, PpoConfig, TrainConfig
 from pie_deploy.train.export import blind_card_dict, export_policy
 from pie_deploy.train.trainer import CHECKPOINT, TrainResult, load_checkpoint, train
@@ -30,7 +30,7 @@ class StageReport:
 
 def config_from_dict(data: dict) -> TrainConfig:
     """A :class:`TrainConfig` back from its ``to_dict`` form (as stored in a checkpoint)."""
-    from pie_deploy.randomisation import RandomisationRanges
+    from hal.sim.randomisation import RandomisationRanges
     from pie_deploy.train import config as c
 
     env = dict(data["env"])

@@ -43,10 +43,11 @@ def draw_tops(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> np.nd
 def patch_terrain(tops: np.ndarray, cfg: TerrainConfig) -> Terrain:
     """The patch as a :class:`Terrain` of one box per tile (what :func:`hal.sim.model.build_model` adds)."""
     half = cfg.tile / 2
-    boxes = [
-        Box(center=(float(x), float(y), (float(h) - BASE_DEPTH) / 2), half_size=(half, half, (float(h) + BASE_DEPTH) / 2))
-        for (x, y), h in zip(tile_centres(cfg), tops)
-    ]
+    boxes = []
+    for (x, y), top in zip(tile_centres(cfg), tops):
+        h = float(top)
+        centre = (float(x), float(y), (h - BASE_DEPTH) / 2)
+        boxes.append(Box(center=centre, half_size=(half, half, (h + BASE_DEPTH) / 2)))
     return Terrain(boxes=boxes, width=cfg.size, name="rough")
 
 

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from pie_deploy.card import PolicyCard
-from pie_deploy.profile import RobotProfile
+from pie_deploy.config.profile import RobotProfile
+from pie_deploy.policy.card import PolicyCard
 from pie_deploy.train.config import TrainConfig
 from pie_deploy.train.env import LeggedEnv
 

@@ -195,7 +195,7 @@ def test_embedded_card_that_is_not_json_is_refused():
 
 
 def test_card_version_1_still_loads_and_provenance_needs_version_2():
-    from pie_deploy.card import CARD_VERSION, PROVENANCE_KEYS
+    from pie_deploy.policy.card import CARD_VERSION, PROVENANCE_KEYS
 
     old = dict(vendor_blind_card_dict(), card_version=1)
     assert card_from_dict(old).card_version == 1

@@ -10,8 +10,8 @@ import pytest
 
 pytest.importorskip("rsl_rl")
 
-from pie_deploy.card import card_from_dict
-from pie_deploy.policy import PolicyRunner
+from pie_deploy.policy.card import card_from_dict
+from pie_deploy.policy.runner import PolicyRunner
 from pie_deploy.train.config import EnvConfig, NoiseConfig, PpoConfig, TrainConfig
 from pie_deploy.train.export import SIM_ONLY
 from pie_deploy.train.stages import run_stage
