@@ -1,4 +1,5 @@
-"""``pie-deploy export``: a torch checkpoint (or a seeded initialisation) to an ONNX policy with its card."""
+"""``pie-deploy export``: a torch checkpoint or TorchScript module (or a seeded initialisation) to an ONNX policy
+with its card."""
 
 from __future__ import annotations
 
@@ -11,7 +12,9 @@ from pie_deploy.errors import UserError
 
 def export_command(
     checkpoint: Path | None = typer.Argument(
-        None, help="torch state_dict (.pt); leave out for an untrained, seeded initialisation."
+        None,
+        help="torch state_dict or TorchScript module (.pt, torch.jit.save); leave out for an untrained, seeded "
+        "initialisation.",
     ),
     output: Path = typer.Option(..., "--output", "-o", help="Where to write the .onnx file."),
     card: Path | None = typer.Option(None, "--card", help="YAML card layered on the reference card of its kind."),

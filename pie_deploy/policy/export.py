@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import logging
 import warnings
+import zipfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ from pie_deploy.errors import CheckFailed, ConfigError, UserError
 from pie_deploy.policy.card import (
     ESTIMATE_NAMES,
     METADATA_KEY,
+    NUM_ACTIONS,
     PolicyCard,
     card_from_dict,
     pie_reference_card_dict,
@@ -116,6 +118,44 @@ def load_checkpoint(path: str | Path, renames: Mapping[str, str] | None = None) 
     return adapt_state_dict(data, renames or {})
 
 
+def is_torchscript(path: str | Path) -> bool:
+    """True when ``path`` is a TorchScript archive (``torch.jit.save``: a zip holding ``code/`` and
+    ``constants.pkl``), as rl_sar and legged_gym's ``export_policy_as_jit`` ship policies."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+    return any(n.endswith("/constants.pkl") for n in names) and any("/code/" in n for n in names)
+
+
+def load_torchscript(path: str | Path, card: PolicyCard) -> torch.jit.ScriptModule:
+    """The TorchScript module at ``path``, checked on the card's input: a blind policy (``mlp`` or ``mlp_history``)
+    taking ``card.proprio_input_shape`` and returning one ``[1, 12]`` action tensor. Refusals are one line."""
+    if card.kind == "pie":
+        raise UserError(
+            f"{path}: a TorchScript module exports as a blind policy (kind mlp or mlp_history); "
+            "export a PIE network from its state dict"
+        )
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # the format users ship, deprecated or not
+            module = torch.jit.load(str(path), map_location="cpu").eval()
+    except Exception as exc:
+        raise UserError(f"{path}: not a loadable TorchScript module ({type(exc).__name__})") from None
+    shape = list(card.proprio_input_shape)
+    try:
+        with torch.no_grad():
+            out = module(torch.zeros(shape))
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise UserError(f"{path}: the module does not take the card's input {shape} ({first})") from None
+    if not isinstance(out, torch.Tensor) or tuple(out.shape) != (1, NUM_ACTIONS):
+        got = list(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+        raise UserError(f"{path}: the module returns {got} for the card's input {shape}, expected [1, {NUM_ACTIONS}]")
+    return module
+
+
 def load_weights(model: nn.Module, state: Mapping[str, torch.Tensor], source: str) -> None:
     """Load ``state`` strictly; a missing, unexpected or wrongly shaped key is one line naming it."""
     own = model.state_dict()
@@ -182,6 +222,21 @@ def _to_onnx(
     return model
 
 
+def _script_to_onnx(
+    module: torch.jit.ScriptModule, args: tuple[torch.Tensor, ...], input_names: list[str], output_names: list[str]
+) -> onnx.ModelProto:
+    """A TorchScript module through torch's TorchScript-based exporter: ``torch.export`` (the dynamo path of
+    :func:`_to_onnx`) cannot trace a ScriptModule, whose graph is already fixed."""
+    buffer = io.BytesIO()
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            module, args, buffer, input_names=input_names, output_names=output_names, opset_version=OPSET,
+            dynamo=False,
+        )  # fmt: skip
+    return onnx.load_model_from_string(buffer.getvalue())
+
+
 def _pie_example(card: PolicyCard, cfg: PieConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     assert card.depth is not None
     return (
@@ -230,8 +285,10 @@ def export_pie(model: PieModel, card: PolicyCard) -> onnx.ModelProto:
     return _finish(merged, card)
 
 
-def export_blind(model: BlindMLP, card: PolicyCard) -> onnx.ModelProto:
-    proto = _to_onnx(model, (torch.zeros(card.proprio_input_shape),), [card.io.proprio], [card.io.action])
+def export_blind(model: nn.Module, card: PolicyCard) -> onnx.ModelProto:
+    """A blind policy (the project's :class:`BlindMLP` or a user's TorchScript module) as one graph."""
+    to_onnx = _script_to_onnx if isinstance(model, torch.jit.ScriptModule) else _to_onnx
+    proto = to_onnx(model, (torch.zeros(card.proprio_input_shape),), [card.io.proprio], [card.io.action])
     proto.graph.name = card.name
     return _finish(proto, card)
 
@@ -257,7 +314,7 @@ def export(model: nn.Module, card: PolicyCard) -> onnx.ModelProto:
     if card.kind == "pie":
         assert isinstance(model, PieModel)
         return export_pie(model, card)
-    assert isinstance(model, BlindMLP)
+    assert isinstance(model, (BlindMLP, torch.jit.ScriptModule))
     return export_blind(model, card)
 
 
@@ -386,11 +443,17 @@ def run_export(
 ) -> ExportReport:
     """Build, load weights (or keep the seeded initialisation), export, check parity, write ``output``.
 
-    Without ``checkpoint`` the card says ``trained: false``. A parity failure raises CheckFailed and writes nothing.
+    ``checkpoint`` is a state dict (loaded into the network the card describes) or a TorchScript module (exported
+    as it is, its input and output checked against the card). Without ``checkpoint`` the card says
+    ``trained: false``. A parity failure raises CheckFailed and writes nothing.
     """
     card = resolve_export_card(kind, card_yaml, trained=checkpoint is not None)
-    model = build_model(card, seed)
-    if checkpoint is not None:
+    model: nn.Module
+    if checkpoint is not None and is_torchscript(checkpoint):
+        model = load_torchscript(checkpoint, card)
+    else:
+        model = build_model(card, seed)
+    if checkpoint is not None and not isinstance(model, torch.jit.ScriptModule):
         renames = read_yaml(key_map) if key_map is not None else {}
         if not all(isinstance(k, str) and isinstance(v, str) for k, v in renames.items()):
             raise ConfigError(str(key_map), "", "expected a mapping of old key prefix -> new key prefix")

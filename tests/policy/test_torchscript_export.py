@@ -1,0 +1,93 @@
+"""TorchScript policies (``torch.jit.save`` archives, as rl_sar and legged_gym deployments ship them) export to
+ONNX with their card, match torch through onnxruntime and pass the sim-check contract stage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+torch = pytest.importorskip("torch")
+
+from pie_deploy.errors import UserError  # noqa: E402
+from pie_deploy.policy import export as ex  # noqa: E402
+from pie_deploy.policy.runner import PolicyRunner  # noqa: E402
+from pie_deploy.simcheck.check import contract_stage  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.(script|load)` is deprecated:DeprecationWarning")
+
+HISTORY = 6
+OBS = 45
+
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def worked_cards() -> dict[str, dict]:
+    """The YAML cards of policies/README.md's "Worked cards" section, by name."""
+    text = (ROOT / "policies" / "README.md").read_text().split("## Worked cards", 1)[1].split("\n## ", 1)[0]
+    blocks = [yaml.safe_load(b.split("```", 1)[0]) for b in text.split("```yaml\n")[1:]]
+    return {b["name"]: b for b in blocks}
+
+
+def _history_card(tmp_path: Path) -> Path:
+    """The README's 6-frame newest-first history, flattened to [1, 270]."""
+    path = tmp_path / "card.yaml"
+    path.write_text(yaml.safe_dump(worked_cards()["lite3-history6"]))
+    return path
+
+
+def test_the_worked_cards_are_valid_cards(tmp_path: Path):
+    cards = {}
+    for name, data in worked_cards().items():
+        (tmp_path / f"{name}.yaml").write_text(yaml.safe_dump(data))
+        cards[name] = ex.resolve_export_card("mlp", tmp_path / f"{name}.yaml", trained=True)
+    assert set(cards) == {"lite3-legged-gym", "lite3-history6", "lite3-per-joint"}
+    assert cards["lite3-legged-gym"].obs_size == OBS and cards["lite3-legged-gym"].control.action_clip == 100.0
+    assert cards["lite3-history6"].proprio_input_shape == (1, HISTORY * OBS)
+    np.testing.assert_array_equal(cards["lite3-per-joint"].control.action_scale_array, [0.125, 0.25, 0.25] * 4)
+
+
+def _scripted_policy(tmp_path: Path, inputs: int = HISTORY * OBS) -> Path:
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(inputs, 128), torch.nn.ELU(), torch.nn.Linear(128, 64), torch.nn.ELU(), torch.nn.Linear(64, 12)
+    )
+    with torch.no_grad():
+        net[-1].weight.mul_(0.01)  # small actions: the policy holds the stand pose, within every joint range
+    path = tmp_path / "policy.pt"
+    torch.jit.script(net).save(str(path))
+    return path
+
+
+def test_torchscript_270_to_12_newest_first_exports_and_passes_the_contract(tmp_path: Path):
+    pt, card_yaml = _scripted_policy(tmp_path), _history_card(tmp_path)
+    assert ex.is_torchscript(pt) and not ex.is_torchscript(card_yaml)
+    out = tmp_path / "policy.onnx"
+    report = ex.run_export(out, pt, card_yaml, steps=50, sequences=1)
+    assert report.parity_max_abs <= ex.PARITY_TOLERANCE
+    assert report.card.trained is True and report.card.observation.history_order == "newest_first"
+
+    runner = PolicyRunner.load(out)  # the card travels inside the file
+    assert [(n, s) for n, s, _ in runner.graph_inputs()] == [("obs", [1, HISTORY * OBS])]
+    module = torch.jit.load(str(pt))
+    x = np.random.default_rng(1).standard_normal((1, HISTORY * OBS)).astype(np.float32)
+    with torch.no_grad():
+        expected = module(torch.from_numpy(x)).numpy()[0]
+    np.testing.assert_allclose(runner.step(x).action, expected, atol=1e-5)
+
+    contract = contract_stage(out, probe_steps=20, latency_steps=30)
+    failed = [c.name for c in contract.checks if not (c.passed or c.warn)]
+    assert contract.passed, failed
+    assert contract.graph["inputs"][0]["shape"] == [1, HISTORY * OBS]
+
+
+def test_torchscript_that_disagrees_with_the_card_is_one_line(tmp_path: Path):
+    pt = _scripted_policy(tmp_path, inputs=48)
+    with pytest.raises(UserError, match=r"policy\.pt: the module does not take the card's input \[1, 270\]"):
+        ex.run_export(tmp_path / "x.onnx", pt, _history_card(tmp_path))
+    with pytest.raises(UserError, match="exports as a blind policy"):
+        ex.run_export(tmp_path / "x.onnx", _scripted_policy(tmp_path), kind="pie")
+    assert not (tmp_path / "x.onnx").exists()
