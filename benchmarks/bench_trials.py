@@ -4,7 +4,7 @@ casting and preprocessing, policy inference, observation, guard, controller, tri
 Three figures measured in the same run, on one core:
 
 * bare physics: SimRobot stepping the Lite3 under a constant PD command (the baseline);
-* a blind MLP trial (the untrained reference blind policy) through :func:`pie_deploy.simcheck.trials.run_trial`;
+* a blind MLP trial (the untrained reference blind policy) through :func:`pie_deploy.simcheck.trial.run.run_trial`;
 * a PIE trial with depth (the untrained reference PIE policy, SimDepthCamera at 10 Hz) the same way.
 
 The untrained policies would fall within a second and end their trials, so each runs at its full inference cost
@@ -33,7 +33,8 @@ import yaml
 from hal.sim.robot import SimRobot
 from hal.types import JointCommand
 from pie_deploy.config.profile import load_profile
-from pie_deploy.simcheck.trials import Phase, TerrainRef, TrialSpec, run_trial
+from pie_deploy.simcheck.trial.run import run_trial
+from pie_deploy.simcheck.trial.spec import Phase, TerrainRef, TrialSpec
 
 REPO = Path(__file__).resolve().parent.parent
 

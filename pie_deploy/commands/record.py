@@ -1,6 +1,6 @@
 """``pie-deploy record trial``: run one trial through the controller and record it as a ROS 2 bag.
 
-In simulation the trial runs in lockstep through :func:`pie_deploy.simcheck.trials.run_trial` (the same code as
+In simulation the trial runs in lockstep through :func:`pie_deploy.simcheck.trial.run.run_trial` (the same code as
 ``sim-check``) and is judged there: success means the base crossed the track's finish line within the time limit
 with no fall and no body collision; the reason is stored. On the real Lite3 the run goes through ``pie-deploy run``
 and the operator is asked for the outcome at the end.
@@ -39,7 +39,7 @@ def expected_bag_bytes(duration_s: float, depth_pixels: int = 0, state_hz: float
 def parse_scenario(name: str, level: int) -> Any:
     """``gap`` + level -> TerrainRef(gap, level); ``gap-column`` -> the column of ten levels; ``flat``."""
     from hal.errors import FieldError
-    from pie_deploy.simcheck.trials import TERRAIN_KINDS, TerrainRef
+    from pie_deploy.simcheck.trial.spec import TERRAIN_KINDS, TerrainRef
 
     m = _SCENARIO.match(name.strip().lower())
     if m is None or m["kind"] not in TERRAIN_KINDS:
@@ -60,7 +60,9 @@ def _sim_trial(
     from pie_deploy.config.profile import load_profile
     from pie_deploy.policy.runner import PolicyRunner
     from pie_deploy.recording.recorder import Recorder, RecorderConfig, TrialInfo, preflight
-    from pie_deploy.simcheck.trials import Phase, TrialSpec, build_terrain, run_trial, trial_id
+    from pie_deploy.simcheck.trial.run import run_trial
+    from pie_deploy.simcheck.trial.spec import Phase, TrialSpec, trial_id
+    from pie_deploy.simcheck.trial.terrain import build_terrain
 
     ref = parse_scenario(scenario, level)
     if not (math.isfinite(time_limit) and time_limit > 0):
@@ -162,7 +164,7 @@ def _lite3_trial(
     from pie_deploy import __version__
     from pie_deploy.commands.run import run_command
     from pie_deploy.recording.recorder import TrialInfo, preflight
-    from pie_deploy.simcheck.trials import file_sha256
+    from pie_deploy.simcheck.trial.spec import file_sha256
 
     ref = parse_scenario(scenario, level)
     name = f"lite3-{ref.label}-{_timestamp()}"

@@ -56,7 +56,7 @@ def sim_check(
     from pie_deploy.simcheck.report import print_contract, print_summary, write_report
     from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
     from pie_deploy.simcheck.summary import summarise
-    from pie_deploy.simcheck.trials import spec_from_id
+    from pie_deploy.simcheck.trial.spec import spec_from_id
 
     console = Console(stderr=as_json)
     # Everything the user gave is checked before anything runs.

@@ -7,7 +7,7 @@ measure the step latency (p50/p99) against the control period and an optional bu
 example the Lite3's RK3588: ``--budget-ms`` with ``--target-slowdown``, the target's speed relative to this machine).
 
 Trial stage (:func:`run_trials`): the suite's trials run in worker processes (default: every core), each through
-:func:`pie_deploy.simcheck.trials.run_trial`; results come back in trial order, so the summary is the same for any
+:func:`pie_deploy.simcheck.trial.run.run_trial`; results come back in trial order, so the summary is the same for any
 number of workers. Each worker loads the policy once and resets it per trial.
 """
 
@@ -25,7 +25,8 @@ import numpy as np
 
 from hal.sim.randomisation import rng_for
 from pie_deploy.config.profile import RobotProfile, load_profile
-from pie_deploy.simcheck.trials import TrialResult, TrialSpec
+from pie_deploy.simcheck.trial.results import TrialResult
+from pie_deploy.simcheck.trial.spec import TrialSpec
 
 #: Random stream label of the contract probes.
 PROBE_STREAM = 0x50524F42
@@ -343,7 +344,7 @@ def _worker_init(options: dict[str, Any]) -> None:
 
 
 def _worker_run(item: tuple[int, TrialSpec]) -> tuple[int, TrialResult]:
-    from pie_deploy.simcheck.trials import run_trial
+    from pie_deploy.simcheck.trial.run import run_trial
 
     index, spec = item
     return index, run_trial(spec, **_WORKER)
@@ -365,7 +366,7 @@ def run_trials(
     ``workers`` 1 runs in this process; more use a spawn-context pool (each process loads the policy once).
     ``progress`` is called as each trial finishes (in completion order) with its index and result.
     """
-    from pie_deploy.simcheck.trials import load_runner
+    from pie_deploy.simcheck.trial.run import load_runner
 
     n = default_workers() if workers is None else workers
     options = {"record_dir": None if record_dir is None else str(record_dir)}

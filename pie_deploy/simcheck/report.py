@@ -20,7 +20,7 @@ from rich.table import Table
 
 from pie_deploy.errors import UserError
 from pie_deploy.simcheck.summary import SuiteSummary
-from pie_deploy.simcheck.trials import TrialResult
+from pie_deploy.simcheck.trial.results import TrialResult
 
 
 def _fmt(value: float, digits: int = 3) -> str:

@@ -1,5 +1,5 @@
 """Trial suites: YAML files under ``scenarios/suites/`` that expand into lists of
-:class:`~pie_deploy.simcheck.trials.TrialSpec`.
+:class:`~pie_deploy.simcheck.trial.spec.TrialSpec`.
 
 A suite names groups of trials. Each group lists terrains, levels (or a column of ten levels), terrain variants
 (the paper's "sets of environments"), robots per point (each a fresh seed with its own Table II draw), optional
@@ -19,7 +19,7 @@ from hal.sim.camera import CameraErrors
 from hal.sim.randomisation import RandomisationRanges, draw
 from pie_deploy.config.schema import build, read_yaml
 from pie_deploy.errors import UserError
-from pie_deploy.simcheck.trials import NUM_LEVELS, TERRAIN_KINDS, Phase, Termination, TerrainRef, TrialSpec
+from pie_deploy.simcheck.trial.spec import NUM_LEVELS, TERRAIN_KINDS, Phase, Termination, TerrainRef, TrialSpec
 
 SUITES_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "suites"
 CAMERA_ERROR_KINDS = tuple(f.name for f in fields(CameraErrors))

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pie_deploy.simcheck.suites import Suite
-from pie_deploy.simcheck.trials import ErrorStats, TrialResult
+from pie_deploy.simcheck.trial.results import ErrorStats, TrialResult
 
 
 @dataclass

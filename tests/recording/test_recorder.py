@@ -350,7 +350,7 @@ def test_record_trial_in_simulation_stores_the_judged_outcome(tmp_path: Path, mo
 
 def test_record_trial_ctrl_c_closes_the_bag_as_aborted(tmp_path: Path, monkeypatch, capsys) -> None:
     from pie_deploy.recording.bag import is_unclosed, load_trial
-    from pie_deploy.simcheck import trials
+    from pie_deploy.simcheck.trial import run as trials
 
     def interrupted(spec, observers=(), **kw):
         from pie_deploy.control.controller import Mode, PeriodTimings, StepRecord
@@ -417,7 +417,7 @@ def test_real_robot_trial_calls_run_with_every_option() -> None:
 
 
 def test_record_trial_on_an_unwritable_path_fails_before_the_trial(tmp_path: Path, monkeypatch, capsys) -> None:
-    from pie_deploy.simcheck import trials
+    from pie_deploy.simcheck.trial import run as trials
 
     ran = []
     monkeypatch.setattr(trials, "run_trial", lambda *a, **k: ran.append(1))

@@ -18,8 +18,6 @@ BLIND = REPO / "policies" / "blind_reference.onnx"
 PIE = REPO / "policies" / "pie_reference.onnx"
 
 
-
-
 @pytest.fixture(scope="module")
 def zero_policy(tmp_path_factory) -> tuple[Path, Path]:
     return make_constant_policy(tmp_path_factory.mktemp("zero"))
@@ -93,7 +91,7 @@ def test_contract_runs_the_pie_reference_with_depth():
 
 
 def _fake_result(spec, success, reason, level=None, estimates=None):
-    from pie_deploy.simcheck.trials import PhaseResult, TrialResult, trial_id
+    from pie_deploy.simcheck.trial import PhaseResult, TrialResult, trial_id
 
     phases = [PhaseResult(p.name, success, "completed" if success else reason, 1.0, 0.5) for p in spec.phases]
     return TrialResult(
@@ -113,7 +111,7 @@ def _fake_result(spec, success, reason, level=None, estimates=None):
 def test_summary_groups_and_thresholds():
     from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
     from pie_deploy.simcheck.summary import summarise
-    from pie_deploy.simcheck.trials import ErrorStats
+    from pie_deploy.simcheck.trial import ErrorStats
 
     cam = with_overrides(load_suite("camera-errors"), robots=1)
     specs = expand(cam)
@@ -150,7 +148,7 @@ def test_report_markdown_and_html(tmp_path):
     from pie_deploy.simcheck.report import write_report
     from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
     from pie_deploy.simcheck.summary import summarise
-    from pie_deploy.simcheck.trials import ErrorStats
+    from pie_deploy.simcheck.trial import ErrorStats
 
     levels = with_overrides(load_suite("levels"), robots=1)
     specs = expand(levels)
@@ -266,3 +264,22 @@ def test_cli_pie_reference_every_stage_with_record_and_report(tmp_path):
         info = json.loads(open_bag(tmp_path / "bags" / name).custom_data["pie_deploy.trial_info"])
         assert info["outcome"] == "failure" and info["reason"] in FALLS and info["terminated_level"] == 1.0
     assert (tmp_path / "r.html").read_text().count("<img") == 2  # terminated level, estimator errors
+
+
+# ---- trial stage: the same results for any number of workers ---------------------------------------------------
+
+
+def test_one_and_two_workers_give_identical_results(zero_policy):
+    from pie_deploy.simcheck.check import run_trials
+    from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
+    from tests.support.trials import shorten, smoke_spec
+
+    table3 = with_overrides(load_suite("paper-table3"), robots=1, variants=1)
+    specs = [s.with_policy(BLIND) for s in expand(table3)]  # three columns, each ends within about a second
+    specs.append(shorten(smoke_spec(*zero_policy), 1.0))
+    one = run_trials(specs, workers=1)
+    two = run_trials(specs, workers=2)
+    assert [r.comparable() for r in one] == [r.comparable() for r in two]
+    assert [r.spec.name for r in two] == [s.name for s in specs]
+    assert all(r.terminated_level == 1 for r in one[:3])  # falls in the first level of each column
+    assert one[3].phases[0].success

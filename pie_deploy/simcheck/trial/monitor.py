@@ -1,0 +1,303 @@
+"""How a trial ends: :class:`TrialMonitor` (phase progress and the termination rules, pure bookkeeping) and
+:class:`TrialObserver` (fed every control period by the controller: ground truth, metrics, trajectory, estimator
+errors), then :func:`trial_result` from what they saw.
+
+Termination reasons: ``fall_attitude`` (|roll| or |pitch| above the spec's limits), ``fall_height`` (base below the
+minimum height above the terrain under it), ``body_collision`` (the body, not a foot, touches the terrain),
+``stuck`` (under ``stuck_distance_m`` of forward progress within ``stuck_window_s`` while commanded forward),
+``safety`` (the controller's guard left the policy for another reason), ``timeout`` (a phase's time limit ran out
+before its goal), ``completed`` (every phase met its goal).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pie_deploy.simcheck.trial.results import ErrorStats, PhaseResult, TrialResult
+from pie_deploy.simcheck.trial.spec import Phase, TrialSpec, trial_id
+from pie_deploy.simcheck.trial.terrain import Track
+
+#: Trajectory summary sampling period (s, simulated time).
+TRAJECTORY_DT_S = 0.1
+
+
+class TrialMonitor:
+    """Follows a trial's phases and decides when it ends, from the simulator's ground truth once per period.
+
+    Pure bookkeeping (no simulator here), so the rules are testable on their own. Call :meth:`start` when the
+    policy takes over, then :meth:`update` every control period until it returns True; the outcome is then in
+    :attr:`reason`, :attr:`phase_results` and :meth:`terminated_level`.
+    """
+
+    def __init__(self, spec: TrialSpec, *, finish_x: float = float("inf"), level_starts: list[float] | None = None):
+        self.spec = spec
+        self.finish_x = finish_x
+        #: World x where each level begins (column trials), ascending.
+        self.level_starts = list(level_starts or [])
+        self.phase_index = 0
+        self.phase_results: list[PhaseResult] = []
+        self.reason: str | None = None
+        self.done = False
+        self._phase_t0 = 0.0
+        self._phase_x0 = 0.0
+        self._t = 0.0
+        self._x = 0.0
+        self._window: list[tuple[float, float]] = []
+        self._window_head = 0
+
+    @property
+    def phase(self) -> Phase:
+        return self.spec.phases[min(self.phase_index, len(self.spec.phases) - 1)]
+
+    @property
+    def command(self) -> tuple[float, float, float]:
+        return self.phase.command
+
+    def start(self, t: float, x: float) -> None:
+        self._begin_phase(t, x)
+
+    def _begin_phase(self, t: float, x: float) -> None:
+        self._phase_t0, self._phase_x0 = t, x
+        self._window = [(t, x)]
+        self._window_head = 0
+
+    def _end_phase(self, success: bool, reason: str) -> None:
+        self.phase_results.append(
+            PhaseResult(self.phase.name, success, reason, self._t - self._phase_t0, self._x - self._phase_x0)
+        )
+        if not success:
+            self.reason, self.done = reason, True
+            return
+        self.phase_index += 1
+        if self.phase_index >= len(self.spec.phases):
+            self.reason, self.done = "completed", True
+        else:
+            self._begin_phase(self._t, self._x)
+
+    def fall_reason(self, rpy: Any, height_above_terrain: float, body_collision: bool) -> str | None:
+        """The termination reason these readings call for, or None (rpy in rad, height in m)."""
+        import math
+
+        term = self.spec.termination
+        if abs(math.degrees(rpy[0])) > term.max_roll_deg or abs(math.degrees(rpy[1])) > term.max_pitch_deg:
+            return "fall_attitude"
+        if height_above_terrain < term.min_base_height_m:
+            return "fall_height"
+        if term.body_collision and body_collision:
+            return "body_collision"
+        return None
+
+    def update(
+        self,
+        t: float,
+        x: float,
+        rpy: Any,
+        height_above_terrain: float,
+        body_collision: bool = False,
+        safety_reason: str | None = None,
+    ) -> bool:
+        """Advance to simulated time ``t`` with base world x ``x``; True once the trial has ended."""
+        if self.done:
+            return True
+        self._t, self._x = t, x
+        reason = self.fall_reason(rpy, height_above_terrain, body_collision)
+        if reason is None and safety_reason:
+            reason = "safety"
+        if reason is not None:
+            self._end_phase(False, reason)
+            return True
+        phase = self.phase
+        elapsed = t - self._phase_t0
+        reached = (phase.goal == "distance" and x - self._phase_x0 >= phase.distance_m) or (
+            phase.goal == "finish" and x >= self.finish_x
+        )
+        if reached:
+            self._end_phase(True, "completed")
+        elif elapsed >= phase.duration_s - 1e-9:
+            if phase.goal == "survive":
+                self._end_phase(True, "completed")
+            else:
+                self._end_phase(False, "timeout")
+        elif phase.goal != "survive" and phase.command[0] > 0.05 and self._stuck(t, x):
+            self._end_phase(False, "stuck")
+        return self.done
+
+    def _stuck(self, t: float, x: float) -> bool:
+        """No more than ``stuck_distance_m`` of forward progress over the last ``stuck_window_s``."""
+        term = self.spec.termination
+        self._window.append((t, x))
+        # Oldest sample still inside the window (the list only grows within a phase; a head index keeps it cheap).
+        while (
+            self._window_head + 1 < len(self._window)
+            and self._window[self._window_head + 1][0] <= t - term.stuck_window_s
+        ):
+            self._window_head += 1
+        t_old, x_old = self._window[self._window_head]
+        return t - t_old >= term.stuck_window_s - 1e-9 and x - x_old < term.stuck_distance_m
+
+    def terminated_level(self) -> int | None:
+        """Column trials: the level the base was on when the trial ended (the last level when it finished)."""
+        if not self.spec.terrain.column or not self.level_starts:
+            return None
+        if self.reason == "completed":
+            return len(self.level_starts)
+        level = sum(1 for start in self.level_starts if self._x >= start)
+        return max(1, min(level, len(self.level_starts)))
+
+
+class TrialObserver:
+    """Per control period: phase progress and termination (:class:`TrialMonitor`), metrics, the trajectory and
+    the estimator errors against the simulator's ground truth. Estimates made from the state read at the start of
+    a period are compared with the truth at that time (the previous period's post-step truth)."""
+
+    def __init__(self, spec: TrialSpec, card: Any, robot: Any, track: Track) -> None:
+        import numpy as np
+
+        self.spec, self.card, self.robot, self.track = spec, card, robot, track
+        self.monitor = TrialMonitor(spec, finish_x=track.finish_x, level_starts=track.level_starts)
+        self.started = False
+        self.t0 = 0.0
+        self.x0 = 0.0
+        self.traj: dict[str, list[float]] = {k: [] for k in ("t", "x", "y", "z", "roll", "pitch", "yaw")}
+        self.traj_every = max(1, round(TRAJECTORY_DT_S / card.control.period_s))
+        self.estimates: dict[str, ErrorStats] = {name: ErrorStats() for name in card.io.estimates}
+        self.prev_truth: Any = None
+        self.max_roll = self.max_pitch = self.max_torque = 0.0
+        self.min_height = float("inf")
+        self.vx_err_sq = 0.0
+        self.vx_n = 0
+        self.policy_steps = 0
+        hm = card.height_map
+        self.grid = hm.points() if hm is not None and "height_map" in card.io.estimates else None
+        legs = [name.split("_")[0] for name in card.joint_names[::3]]
+        sdk_legs = ["FL", "FR", "HL", "HR"]
+        self.foot_order = np.array([sdk_legs.index(leg) for leg in legs]) if sorted(legs) == sorted(sdk_legs) else None
+        self.settle_end = spec.settle_s
+        self.safety_detail = ""
+
+    @property
+    def command(self) -> tuple[float, float, float]:
+        if not self.started or self.robot.clock.now() - self.t0 < self.settle_end:
+            return (0.0, 0.0, 0.0)
+        return self.monitor.command
+
+    def true_height_map(self, truth: Any) -> Any:
+        """The card's height-map grid around the base (yaw frame), in metres: clip(base_z - offset - h, +-clip)."""
+        import numpy as np
+
+        hm = self.card.height_map
+        yaw = float(truth.rpy[2])
+        c, s = np.cos(yaw), np.sin(yaw)
+        pts = self.grid @ np.array([[c, s], [-s, c]]) + truth.base_pos[:2]
+        h = self.robot.terrain_heights(pts)
+        return np.clip(truth.base_pos[2] - hm.offset - h, -hm.clip, hm.clip)
+
+    def observe(self, record: Any) -> None:
+        import math
+
+        import numpy as np
+
+        truth = record.ground_truth
+        if truth is None:
+            return
+        mode = getattr(record.mode, "value", record.mode)
+        t = float(truth.time)
+        if not self.started:
+            if mode != "POLICY":
+                self.prev_truth = truth
+                return
+            self.started, self.t0, self.x0 = True, t - self.card.control.period_s, float(truth.base_pos[0])
+            self.monitor.start(self.t0 + self.settle_end, self.x0)
+        # estimator errors against the truth when the state was read
+        if record.action is not None:
+            self.policy_steps += 1
+        if record.estimates and self.prev_truth is not None:
+            self._add_estimates(record.estimates, self.prev_truth)
+        self.prev_truth = truth
+        rpy = truth.rpy
+        ground = float(self.robot.terrain_heights(truth.base_pos[None, :2])[0])
+        height = float(truth.base_pos[2]) - ground
+        self.max_roll = max(self.max_roll, abs(math.degrees(rpy[0])))
+        self.max_pitch = max(self.max_pitch, abs(math.degrees(rpy[1])))
+        self.max_torque = max(self.max_torque, float(np.max(np.abs(truth.tau))))
+        self.min_height = min(self.min_height, height)
+        if record.velocity_command is not None and record.velocity_command[0] > 0:
+            self.vx_err_sq += (float(truth.lin_vel_body[0]) - float(record.velocity_command[0])) ** 2
+            self.vx_n += 1
+        if record.index % self.traj_every == 0:
+            for key, value in zip(self.traj, (t - self.t0, *truth.base_pos, *rpy)):
+                self.traj[key].append(round(float(value), 6))
+        if t - self.t0 < self.settle_end - 1e-9:
+            return
+        safety = None
+        if mode in ("DAMP", "RELEASE"):
+            self.safety_detail = record.mode_reason
+            safety = record.mode_reason or "damping"
+            fault = getattr(record.safety, "fault", None)
+            if getattr(fault, "value", fault) == "attitude":
+                rpy = np.array([math.pi, math.pi, 0.0])  # the guard's attitude cutoff: a fall by attitude
+        self.monitor.update(t, float(truth.base_pos[0]), rpy, height, bool(truth.body_collision), safety)
+
+    def _add_estimates(self, estimates: dict[str, Any], truth: Any) -> None:
+        import numpy as np
+
+        for name, value in estimates.items():
+            v = np.asarray(value, dtype=np.float64).ravel()
+            if name == "v_hat" and v.size >= 3:
+                self.estimates[name].add(v[:3] - truth.lin_vel_body)
+            elif name == "foot_clearance" and v.size == 4 and self.foot_order is not None:
+                self.estimates[name].add(v - truth.foot_clearance[self.foot_order])
+            elif name == "height_map" and self.grid is not None and v.size == len(self.grid):
+                self.estimates[name].add(v / self.card.height_map.scale - self.true_height_map(truth))
+
+    def done(self, record: Any) -> bool:
+        return self.monitor.done
+
+
+class PhaseCommand:
+    """The controller's command source during a trial: the current phase's command."""
+
+    def __init__(self, observer: TrialObserver) -> None:
+        self.observer = observer
+
+    def command(self, t: float) -> Any:
+        import numpy as np
+
+        return np.asarray(self.observer.command, dtype=np.float64)
+
+
+def trial_result(spec: TrialSpec, w: TrialObserver, robot: Any, wall_s: float) -> TrialResult:
+    mon = w.monitor
+    if not mon.done:  # the controller stopped before the monitor decided (never started, or ran out of time)
+        mon.reason, mon.done = ("safety" if w.safety_detail else "timeout"), True
+        if len(mon.phase_results) < len(spec.phases):
+            mon.phase_results.append(PhaseResult(mon.phase.name, False, mon.reason, 0.0, 0.0))
+    reason = mon.reason or "timeout"
+    traj = w.traj
+    distance = (traj["x"][-1] - w.x0) if traj["x"] else 0.0
+    elapsed = (traj["t"][-1]) if traj["t"] else 0.0
+    metrics = {
+        "distance_m": round(distance, 6),
+        "mean_vx": round(distance / elapsed, 6) if elapsed > 0 else 0.0,
+        "vx_rmse": round((w.vx_err_sq / w.vx_n) ** 0.5, 6) if w.vx_n else float("nan"),
+        "max_roll_deg": round(w.max_roll, 4),
+        "max_pitch_deg": round(w.max_pitch, 4),
+        "max_torque_nm": round(w.max_torque, 4),
+        "min_base_height_m": round(w.min_height, 6) if w.min_height != float("inf") else float("nan"),
+        "policy_steps": float(w.policy_steps),
+    }
+    return TrialResult(
+        trial_id=trial_id(spec),
+        spec=spec,
+        outcome="success" if reason == "completed" else "fail",
+        reason=reason,
+        phase=mon.phase_results[-1].name if mon.phase_results else spec.phases[0].name,
+        sim_time_s=round(float(robot.clock.now()), 6),
+        phases=mon.phase_results,
+        terminated_level=mon.terminated_level(),
+        metrics=metrics,
+        estimates={k: v for k, v in w.estimates.items() if v.n},
+        trajectory=traj,
+        detail=w.safety_detail,
+        wall_s=wall_s,
+    )

@@ -1,0 +1,104 @@
+"""What one trial gave: :class:`TrialResult` (outcome, termination reason, the level where a column trial ended,
+per-phase outcomes, metrics, estimator errors and a trajectory summary) and its parts."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from pie_deploy.config.schema import to_dict
+from pie_deploy.simcheck.trial.spec import TrialSpec, spec_to_dict
+
+
+@dataclass
+class ErrorStats:
+    """Running sums of an estimate's error (estimate - truth), pooled over elements and steps; mergeable."""
+
+    n: int = 0
+    total: float = 0.0
+    total_sq: float = 0.0
+
+    def add(self, error: Any) -> None:
+        import numpy as np
+
+        e = np.asarray(error, dtype=np.float64).ravel()
+        e = e[np.isfinite(e)]
+        self.n += int(e.size)
+        self.total += float(e.sum())
+        self.total_sq += float(np.dot(e, e))
+
+    def merge(self, other: ErrorStats) -> ErrorStats:
+        return ErrorStats(self.n + other.n, self.total + other.total, self.total_sq + other.total_sq)
+
+    @property
+    def bias(self) -> float:
+        return self.total / self.n if self.n else float("nan")
+
+    @property
+    def rmse(self) -> float:
+        return (self.total_sq / self.n) ** 0.5 if self.n else float("nan")
+
+
+@dataclass
+class PhaseResult:
+    """How one phase went: ``success``, the reason it ended, simulated seconds spent, forward distance (m)."""
+
+    name: str
+    success: bool
+    reason: str
+    duration_s: float
+    distance_m: float
+
+
+@dataclass
+class TrialResult:
+    """The outcome of one trial. Everything but ``wall_s`` is a deterministic function of the spec and policy."""
+
+    trial_id: str
+    spec: TrialSpec
+    outcome: Literal["success", "fail"]
+    reason: str
+    #: Phase during which the trial ended (the last phase when it completed).
+    phase: str
+    sim_time_s: float
+    phases: list[PhaseResult]
+    #: Column trials: the level the robot was on when it terminated (10 when it finished the column).
+    terminated_level: int | None = None
+    #: distance_m, mean_vx, vx_rmse (against the command), max_roll_deg, max_pitch_deg, max_torque_nm, ...
+    metrics: dict[str, float] = field(default_factory=dict)
+    #: Estimate name -> error statistics against the simulator's ground truth (v_hat m/s, others m).
+    estimates: dict[str, ErrorStats] = field(default_factory=dict)
+    #: Sampled every TRAJECTORY_DT_S: t, x, y, z (world, m), roll, pitch, yaw (rad).
+    trajectory: dict[str, list[float]] = field(default_factory=dict)
+    #: Why the controller left the policy, when it did (its transition reason), else "".
+    detail: str = ""
+    wall_s: float = 0.0
+
+    @property
+    def success(self) -> bool:
+        return self.outcome == "success"
+
+    def to_dict(self) -> dict[str, Any]:
+        out = to_dict(self)
+        out["spec"] = spec_to_dict(self.spec)
+        out["estimates"] = {
+            k: {"n": v.n, "rmse": v.rmse, "bias": v.bias, "total": v.total, "total_sq": v.total_sq}
+            for k, v in self.estimates.items()
+        }
+        return out
+
+    def comparable(self) -> dict[str, Any]:
+        """Everything deterministic (for replay and worker-count checks): the dict without wall time, NaN as None."""
+        out = self.to_dict()
+        out.pop("wall_s")
+        return _nan_to_none(out)
+
+
+def _nan_to_none(obj: Any) -> Any:
+    if isinstance(obj, float) and obj != obj:
+        return None
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_nan_to_none(v) for v in obj]
+    return obj

@@ -1,0 +1,219 @@
+"""What one trial is: a self-contained unit (terrain, level, seed, randomisation, camera errors, command phases,
+time limits and termination rules) and its id.
+
+:class:`TrialSpec` carries everything a trial needs except the policy file itself, which it names by path and
+checks by content hash. :func:`trial_id` encodes a spec into a shell-safe token (readable prefix plus the whole
+spec, compressed) and :func:`spec_from_id` decodes it, so ``sim-check POLICY --replay TRIAL_ID`` reruns exactly the
+same trial on any machine.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import re
+import zlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from hal.errors import FieldError
+from hal.sim.camera import CameraErrors
+from hal.sim.randomisation import Randomisation
+from pie_deploy.config.schema import build, to_dict
+from pie_deploy.errors import UserError
+
+#: Version of the trial-id encoding (first characters of the payload).
+ID_VERSION = "t1"
+
+TerminationReason = Literal["completed", "fall_attitude", "fall_height", "body_collision", "stuck", "safety", "timeout"]
+TERMINATION_REASONS: tuple[str, ...] = (
+    "completed",
+    "fall_attitude",
+    "fall_height",
+    "body_collision",
+    "stuck",
+    "safety",
+    "timeout",
+)
+TERRAIN_KINDS = ("flat", "step", "gap", "stairs", "hurdle", "ramp")
+NUM_LEVELS = 10
+
+
+@dataclass(frozen=True)
+class Phase:
+    """A stretch of a trial under one velocity command (vx m/s, vy m/s, wz rad/s).
+
+    ``goal``: ``survive`` succeeds when ``duration_s`` passes without a termination; ``distance`` when the base
+    has moved ``distance_m`` forward (world x) since the phase began; ``finish`` when the base crosses the
+    terrain's finish line. ``duration_s`` is the phase's time limit for the last two.
+    """
+
+    name: str
+    command: tuple[float, float, float]
+    duration_s: float
+    goal: Literal["survive", "distance", "finish"] = "survive"
+    distance_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.duration_s <= 0:
+            raise FieldError("duration_s", "must be positive")
+        if self.goal == "distance" and self.distance_m <= 0:
+            raise FieldError("distance_m", "a distance goal needs a positive distance")
+
+
+@dataclass(frozen=True)
+class TerrainRef:
+    """Which terrain a trial runs on: flat ground, one level of a track, or a column of ten levels in a row.
+
+    ``variant`` seeds the terrain's own randomness (one "set of environments" in the paper's Table III).
+    """
+
+    kind: str = "flat"
+    level: int = 1
+    column: bool = False
+    variant: int = 0
+
+    def __post_init__(self) -> None:
+        if self.kind not in TERRAIN_KINDS:
+            raise FieldError("kind", f"unknown terrain {self.kind!r} (known: {', '.join(TERRAIN_KINDS)})")
+        if not 1 <= self.level <= NUM_LEVELS:
+            raise FieldError("level", f"must be within 1..{NUM_LEVELS}")
+        if self.column and self.kind == "flat":
+            raise FieldError("column", "flat ground has no column of levels")
+
+    @property
+    def label(self) -> str:
+        if self.kind == "flat":
+            return "flat"
+        return f"{self.kind}-column" if self.column else f"{self.kind}-L{self.level}"
+
+
+@dataclass(frozen=True)
+class Termination:
+    """When a trial ends early. Angles in degrees, heights and distances in metres, windows in seconds."""
+
+    max_roll_deg: float = 60.0
+    max_pitch_deg: float = 60.0
+    #: Base height above the terrain directly below it.
+    min_base_height_m: float = 0.12
+    body_collision: bool = True
+    stuck_window_s: float = 3.0
+    stuck_distance_m: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("max_roll_deg", "max_pitch_deg", "stuck_window_s"):
+            if getattr(self, name) <= 0:
+                raise FieldError(name, "must be positive")
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """Everything one trial needs. ``policy`` and ``card`` are paths (not part of the trial id, which carries the
+    policy's content hash instead); ``labels`` group trials in the summary (terrain, level, camera error)."""
+
+    suite: str
+    name: str
+    seed: int
+    terrain: TerrainRef
+    phases: list[Phase]
+    randomisation: Randomisation = field(default_factory=Randomisation)
+    camera_errors: CameraErrors = field(default_factory=CameraErrors)
+    termination: Termination = field(default_factory=Termination)
+    #: Seconds of simulated time with the robot standing under the controller before the first phase starts.
+    settle_s: float = 0.0
+    #: Label -> value for aggregation, e.g. {"terrain": "gap", "level": 10, "error": "gaussian_std_m", ...}.
+    labels: dict[str, Any] = field(default_factory=dict)
+    policy_sha256: str = ""
+    policy: str = ""
+    card: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.phases:
+            raise FieldError("phases", "a trial needs at least one phase")
+        names = [p.name for p in self.phases]
+        if len(set(names)) != len(names):
+            raise FieldError("phases", "phase names must be unique")
+        if self.settle_s < 0:
+            raise FieldError("settle_s", "must be >= 0")
+
+    @property
+    def time_limit_s(self) -> float:
+        return self.settle_s + sum(p.duration_s for p in self.phases)
+
+    def with_policy(self, policy: str | Path, card: str | Path | None = None) -> TrialSpec:
+        """The same trial for the policy file at ``policy`` (hash recorded)."""
+        return replace(
+            self, policy=str(policy), card=None if card is None else str(card), policy_sha256=file_sha256(policy)
+        )
+
+
+def file_sha256(path: str | Path) -> str:
+    """First 16 hex digits of the file's SHA-256 (enough to tell policies apart)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read the policy file ({exc.strerror})") from None
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def spec_to_dict(spec: TrialSpec) -> dict[str, Any]:
+    return to_dict(spec)
+
+
+def spec_from_dict(data: dict[str, Any], source: str = "<trial>") -> TrialSpec:
+    return build(TrialSpec, data, source)
+
+
+_SAFE = re.compile(r"[^A-Za-z0-9_-]+")
+
+
+def safe_name(text: str) -> str:
+    """``text`` with every run of characters other than letters, digits, ``_`` and ``-`` replaced by ``_``."""
+    return _SAFE.sub("_", text)
+
+
+def trial_id(spec: TrialSpec) -> str:
+    """Shell-safe id ``<suite>.<name>.s<seed>.<payload>``; the payload is the whole spec without the policy paths
+    (JSON, zlib, base64url), so the id alone replays the trial."""
+    data = _without_defaults(spec)
+    data.pop("policy", None)
+    data.pop("card", None)
+    raw = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
+    payload = base64.urlsafe_b64encode(zlib.compress(raw, 9)).decode().rstrip("=")
+    prefix = ".".join(safe_name(part) for part in (spec.suite, spec.name, f"s{spec.seed}"))
+    return f"{prefix}.{ID_VERSION}{payload}"
+
+
+def _without_defaults(obj: Any) -> Any:
+    """Plain-data form of a dataclass tree leaving out fields equal to their defaults (the loader fills them in)."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {}
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if f.default is not dataclasses.MISSING and value == f.default:
+                continue
+            if f.default_factory is not dataclasses.MISSING and value == f.default_factory():
+                continue
+            out[f.name] = _without_defaults(value)
+        return out
+    return to_dict(obj)
+
+
+def spec_from_id(token: str) -> TrialSpec:
+    """Decode a trial id made by :func:`trial_id`; a malformed id is a :class:`UserError`."""
+    payload = token.strip().rsplit(".", 1)[-1]
+    if not payload.startswith(ID_VERSION):
+        raise UserError(f"trial id {token[:40]!r}...: not a trial id of this tool (expected version {ID_VERSION})")
+    body = payload[len(ID_VERSION) :]
+    try:
+        raw = zlib.decompress(base64.urlsafe_b64decode(body + "=" * (-len(body) % 4)))
+        data = json.loads(raw)
+    except (ValueError, zlib.error):
+        raise UserError(f"trial id {token[:40]!r}...: damaged (cannot decode its payload)") from None
+    data.setdefault("policy", "")
+    data.setdefault("card", None)
+    return spec_from_dict(data, "trial id")

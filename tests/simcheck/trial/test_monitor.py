@@ -1,0 +1,80 @@
+"""The termination rules and phase progress (no simulator), and error statistics."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from pie_deploy.simcheck.trial.monitor import TrialMonitor
+from pie_deploy.simcheck.trial.results import ErrorStats
+from pie_deploy.simcheck.trial.spec import Phase, Termination, TerrainRef, TrialSpec
+from tests.support.trials import make_spec as _spec
+
+
+def _run_monitor(spec: TrialSpec, xs, dt=0.02, rpy=(0.0, 0.0, 0.0), height=0.3, collision_at=None, **kw):
+    mon = TrialMonitor(spec, **kw)
+    mon.start(0.0, xs(0.0))
+    t = 0.0
+    while not mon.done and t < 100:
+        t = round(t + dt, 9)
+        mon.update(t, xs(t), rpy, height, collision_at is not None and t >= collision_at)
+    return mon, t
+
+
+def test_stand_then_walk_completes():
+    spec = _spec()
+    mon, t = _run_monitor(spec, lambda t: max(0.0, t - 1.0) * 0.5)
+    assert mon.reason == "completed"
+    assert [p.success for p in mon.phase_results] == [True, True]
+    assert mon.phase_results[1].distance_m >= 1.0
+    assert t == pytest.approx(3.0, abs=0.03)
+
+
+def test_standing_still_while_commanded_forward_is_stuck():
+    mon, t = _run_monitor(_spec(), lambda t: 0.0)
+    assert mon.reason == "stuck"
+    assert [p.success for p in mon.phase_results] == [True, False]
+    assert t == pytest.approx(1.0 + Termination().stuck_window_s, abs=0.03)
+
+
+def test_slow_progress_times_out():
+    spec = _spec(termination=Termination(stuck_distance_m=0.01))
+    mon, t = _run_monitor(spec, lambda t: max(0.0, t - 1.0) * 0.1)
+    assert mon.reason == "timeout" and t == pytest.approx(5.0, abs=0.03)
+
+
+@pytest.mark.parametrize(
+    ("kw", "reason"),
+    [
+        ({"rpy": (math.radians(70), 0.0, 0.0)}, "fall_attitude"),
+        ({"rpy": (0.0, math.radians(-61), 0.0)}, "fall_attitude"),
+        ({"height": 0.05}, "fall_height"),
+        ({"collision_at": 0.5}, "body_collision"),
+    ],
+)
+def test_falls_and_collisions_end_the_trial(kw, reason):
+    mon, _ = _run_monitor(_spec(), lambda t: 0.0, **kw)
+    assert mon.reason == reason
+    assert mon.phase_results[-1].success is False
+
+
+def test_column_terminated_level():
+    spec = _spec(
+        terrain=TerrainRef(kind="gap", column=True),
+        phases=[Phase("column", (0.8, 0, 0), 30.0, goal="finish")],
+    )
+    starts = [2.0 * i for i in range(10)]
+    mon, _ = _run_monitor(spec, lambda t: 0.8 * t, collision_at=9.0, level_starts=starts, finish_x=20.0)
+    assert mon.reason == "body_collision" and mon.terminated_level() == 4  # x = 7.2 m: fourth level
+    mon, _ = _run_monitor(spec, lambda t: 0.8 * t, level_starts=starts, finish_x=20.0)
+    assert mon.reason == "completed" and mon.terminated_level() == 10
+
+
+def test_error_stats_pool_and_merge():
+    a, b = ErrorStats(), ErrorStats()
+    a.add([1.0, -1.0])
+    b.add([3.0, float("nan")])
+    m = a.merge(b)
+    assert m.n == 3 and m.bias == pytest.approx(1.0) and m.rmse == pytest.approx(math.sqrt(11 / 3))
+    assert math.isnan(ErrorStats().rmse)

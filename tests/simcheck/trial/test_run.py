@@ -1,0 +1,108 @@
+"""Closed loop: one trial through the real controller on the simulated robot."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
+from pie_deploy.simcheck.trial.monitor import TrialObserver
+from pie_deploy.simcheck.trial.run import run_trial
+from pie_deploy.simcheck.trial.spec import Phase, TerrainRef, spec_from_id
+from pie_deploy.simcheck.trial.terrain import build_terrain
+from tests.support.paths import BLIND_POLICY as BLIND
+from tests.support.paths import PIE_POLICY as PIE
+from tests.support.policies import make_constant_policy
+from tests.support.trials import make_spec as _spec
+from tests.support.trials import shorten as _short
+from tests.support.trials import smoke_spec as _smoke
+
+
+@pytest.fixture(scope="module")
+def zero_policy(tmp_path_factory):
+    return make_constant_policy(tmp_path_factory.mktemp("zero"))
+
+
+def test_zero_action_policy_stands_but_does_not_walk(zero_policy):
+
+    result = run_trial(_smoke(*zero_policy))
+    stand, walk = result.phases
+    assert stand.name == "stand" and stand.success and stand.duration_s == pytest.approx(5.0, abs=0.03)
+    assert walk.name == "walk" and not walk.success and walk.reason == "stuck"
+    assert result.outcome == "fail" and result.reason == "stuck" and result.phase == "walk"
+    assert abs(result.metrics["distance_m"]) < 0.1
+    assert result.metrics["min_base_height_m"] > 0.25  # held up by PD the whole time
+    assert result.metrics["vx_rmse"] == pytest.approx(0.5, abs=0.05)  # commanded 0.5 m/s, stood still
+    assert result.trajectory["t"][0] == pytest.approx(0.0, abs=0.03)
+    assert len(result.trajectory["x"]) == pytest.approx(result.sim_time_s / 0.1, abs=2)
+
+
+@pytest.mark.parametrize("policy", [BLIND, PIE], ids=["blind", "pie"])
+def test_untrained_reference_fails_deterministically_with_the_reason(policy):
+
+    spec = _smoke(policy)
+    first, again = run_trial(spec), run_trial(spec)
+    assert first.outcome == "fail"
+    assert first.reason in ("body_collision", "fall_attitude", "fall_height")
+    assert first.phase == "stand" and first.sim_time_s < 5.0  # it never stands
+    assert first.comparable() == again.comparable()
+    if policy == PIE:  # the estimator is measured against the simulator's truth
+        assert set(first.estimates) == {"v_hat", "foot_clearance", "height_map"}
+        for stats in first.estimates.values():
+            assert stats.n > 0 and math.isfinite(stats.rmse) and stats.rmse >= abs(stats.bias)
+
+
+def test_replaying_a_trial_id_reproduces_outcome_and_trajectory():
+
+    specs = expand(with_overrides(load_suite("levels"), robots=1))
+    spec = next(s for s in specs if s.terrain.kind == "stairs" and s.terrain.level == 3).with_policy(PIE)
+    original = run_trial(spec)
+    replayed = run_trial(spec_from_id(original.trial_id).with_policy(PIE))
+    assert replayed.comparable() == original.comparable()
+    assert replayed.trajectory == original.trajectory and len(original.trajectory["x"]) > 3
+
+
+def test_a_policy_that_tips_the_robot_over_ends_by_attitude_through_the_guard(tmp_path):
+    action = [0.0, 0.0, 4.0, 0.0, 0.0, -3.0] * 2  # left knees fold, right knees stretch: it rolls over
+    result = run_trial(_smoke(*make_constant_policy(tmp_path, action, name="tip")))
+    assert result.reason == "fall_attitude" and result.phase == "stand"
+    assert "roll" in result.detail and result.metrics["max_roll_deg"] > 30.0
+
+
+def test_true_height_map_follows_the_base_pose():
+    from hal.sim.robot import SimRobot, Spawn
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.card import card_from_dict, pie_reference_card_dict
+
+    card = card_from_dict(pie_reference_card_dict())
+    ref = TerrainRef(kind="step", level=10)
+    track = build_terrain(ref)  # a 0.75 m block from x = 1.5 to 2.5
+    assert track.level_starts == [0.0] and track.finish_x == pytest.approx(1.5 + 1.0 + 1.0)
+    hm = card.height_map
+    px = hm.points()[:, 0]
+    # Facing +x at x = 1.05 the block lies ahead (px >= 0.5); facing -x it lies behind (px <= -0.5).
+    for yaw, on_step in ((0.0, px > 0.45), (math.pi, px < -0.45)):
+        robot = SimRobot(load_profile(), track.terrain, spawn=Spawn("standing", x=1.05, yaw=yaw))
+        truth = robot.ground_truth()
+        values = TrialObserver(_spec(terrain=ref), card, robot, track).true_height_map(truth)
+        expected = np.clip(truth.base_pos[2] - hm.offset - np.where(on_step, 0.75, 0.0), -hm.clip, hm.clip)
+        np.testing.assert_allclose(values, expected, atol=1e-9)
+        assert on_step.sum() == 4 * 11
+
+
+def test_record_writes_a_bag_per_trial_with_its_outcome(zero_policy, tmp_path):
+    import json
+
+    from pie_deploy.recording.bag import open_bag
+
+    spec = replace(_short(_smoke(*zero_policy), 1.0), phases=[Phase("stand", (0.0, 0.0, 0.0), 1.0)])
+    result = run_trial(spec, record_dir=tmp_path)
+    bag = open_bag(tmp_path / spec.name)
+    info = json.loads(bag.custom_data["pie_deploy.trial_info"])
+    assert info["outcome"] == "success" and info["reason"] == "completed"
+    assert info["extra"]["trial_id"] == result.trial_id
+    topics = bag.topics
+    assert topics["/pie/ground_truth"].count >= 49 and topics["/pie/policy_step"].count >= 49
