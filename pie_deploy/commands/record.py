@@ -56,13 +56,13 @@ def _sim_trial(
     out: Path, storage: str, randomise: bool,
 ) -> None:  # fmt: skip
     from hal.sim.randomisation import Randomisation, draw
-    from pie_deploy import __version__
     from pie_deploy.config.profile import load_profile
     from pie_deploy.policy.runner import PolicyRunner
-    from pie_deploy.recording.recorder import Recorder, RecorderConfig, TrialInfo, preflight
-    from pie_deploy.simcheck.trial.run import run_trial
-    from pie_deploy.simcheck.trial.spec import Phase, TrialSpec, trial_id
-    from pie_deploy.simcheck.trial.terrain import build_terrain
+    from pie_deploy.recording.bag import load_trial
+    from pie_deploy.recording.trial import ABORTED
+    from pie_deploy.recording.writer import RecorderConfig, preflight
+    from pie_deploy.simcheck.trial import run as trial_run
+    from pie_deploy.simcheck.trial.spec import Phase, TrialSpec
 
     ref = parse_scenario(scenario, level)
     if not (math.isfinite(time_limit) and time_limit > 0):
@@ -87,90 +87,49 @@ def _sim_trial(
     depth_px = pcard.depth.source_width * pcard.depth.source_height if pcard.depth else 0
     bag = out / name
     preflight(bag, expected_bag_bytes(spec.time_limit_s + 2.0, depth_px))
-    track = build_terrain(ref)
-
-    def heights(points: Any) -> Any:
-        import numpy as np
-
-        pts = np.asarray(points, dtype=np.float64)
-        if track.terrain is None:
-            return np.zeros(pts.shape[:-1])
-        return track.terrain.height_at(pts[..., 0], pts[..., 1])
-
-    info = TrialInfo(
-        robot="sim",
-        scenario=scenario,
-        terrain=ref.kind,
-        level=ref.level,
-        seed=seed,
-        policy=str(policy),
-        policy_sha256=spec.policy_sha256,
-        card_json=pcard.to_json(),
-        profile_json=json.dumps(profile_summary(profile), sort_keys=True),
-        tool_version=__version__,
-        extra={"trial_id": trial_id(spec), "column": ref.column, "command_vx": vx, "time_limit_s": time_limit},
-    )
-    rec = Recorder(
-        bag,
-        list(profile.joints.names),
-        RecorderConfig(storage=storage),  # type: ignore[arg-type]
-        terrain_heights=heights,
-        height_map=pcard.height_map,
-    ).open()
-    rec.write_trial_info(0.0, info)
-    result = None
-    try:
-        result = run_trial(spec, observers=(rec.observe,), profile=profile)
+    interrupted = False
+    try:  # the trial records itself through the path sim-check --record uses
+        config = RecorderConfig(storage=storage)  # type: ignore[arg-type]
+        trial_run.run_trial(spec, record_dir=out, record_config=config, profile=profile, runner=runner)
     except KeyboardInterrupt:
-        info.outcome, info.reason = "aborted", "interrupted by the operator (Ctrl-C)"
-    finally:
-        if result is not None:
-            info.outcome, info.reason = result.outcome, result.reason
-            info.duration = result.sim_time_s
-            info.distance = float(result.metrics.get("distance_m", 0.0))
-            info.terminated_level = math.nan if result.terminated_level is None else float(result.terminated_level)
-        elif not info.outcome:
-            info.outcome, info.reason = "aborted", "the trial did not finish"
-        rec.write_trial_info(rec.last_stamp, info)
-        stats = rec.close()
-    typer.echo(f"{name}: {info.outcome} ({info.reason})" + (f", {info.distance:.2f} m" if result else ""))
-    _report_bag(bag, rec, stats)
-    if result is None:
+        interrupted = True
+    if not bag.exists():
+        raise UserError(f"{bag}: the trial did not record")
+    data = load_trial(bag, depth_inputs=0)
+    info = data.info
+    distance = f", {info['distance']:.2f} m" if info.get("outcome") != ABORTED else ""
+    typer.echo(f"{name}: {info.get('outcome')} ({info.get('reason')}){distance}")
+    _report_bag(bag)
+    if interrupted:
         raise typer.Exit(130)
 
 
-def _report_bag(bag: Path, rec: Any, stats: Any) -> None:
-    typer.echo(f"bag: {bag}  ({stats.written} messages, {stats.bytes / 2**20:.1f} MiB, dropped {stats.dropped})")
-    if rec.error:
-        raise UserError(rec.error)
+def _report_bag(bag: Path) -> None:
+    """One line: messages, size and drops, from the closed bag's ``metadata.yaml``."""
+    from pie_deploy.recording.bag import open_bag
 
-
-def profile_summary(profile: Any) -> dict[str, Any]:
-    """The profile values a reader of the bag needs to interpret it (joint names, stand pose, camera mount)."""
-    from pie_deploy.config.schema import to_dict
-
-    try:
-        return to_dict(profile)
-    except Exception:  # a profile that does not serialise still records: keep the joint names
-        return {"joints": {"names": list(profile.joints.names)}}
+    stats = json.loads(open_bag(bag).custom_data.get("pie_deploy.recorder_stats") or "{}")
+    typer.echo(
+        f"bag: {bag}  ({stats.get('written', 0)} messages, {stats.get('bytes', 0) / 2**20:.1f} MiB, "
+        f"dropped {stats.get('dropped', 0)})"
+    )
 
 
 def _lite3_trial(
     policy: Path, card: Path | None, scenario: str, level: int, out: Path, duration: float | None, host: str | None,
     dry_run: bool,
 ) -> None:  # fmt: skip
-    """The real robot: ``pie-deploy run --robot lite3 --record`` (the operator starts and stops the policy), then
-    the operator's verdict goes into the bag's ``metadata.yaml`` (custom data ``pie_deploy.trial_info``)."""
-    from pie_deploy import __version__
+    """The real robot: ``pie-deploy run --robot lite3 --record`` (the operator starts and stops the policy; the run
+    stores what ran), then the operator's verdict goes into the bag's ``metadata.yaml`` (custom data
+    ``pie_deploy.trial_info``) with the scenario."""
     from pie_deploy.commands.run import run_command
-    from pie_deploy.recording.recorder import TrialInfo, preflight
-    from pie_deploy.simcheck.trial.spec import file_sha256
+    from pie_deploy.recording.trial import scenario_name, store_outcome
+    from pie_deploy.recording.writer import preflight
 
     ref = parse_scenario(scenario, level)
     name = f"lite3-{ref.label}-{_timestamp()}"
     bag = out / name
     preflight(bag, expected_bag_bytes(duration or 600.0, 848 * 480, state_hz=1000.0))
-    sha = file_sha256(policy)
     interrupted = False
     try:
         run_command(
@@ -181,11 +140,7 @@ def _lite3_trial(
     except KeyboardInterrupt:
         interrupted = True
     outcome, reason = ask_outcome(interrupted)
-    info = TrialInfo(
-        robot="lite3", scenario=scenario, terrain=ref.kind, level=ref.level, policy=str(policy),
-        policy_sha256=sha, tool_version=__version__, outcome=outcome, reason=reason,
-    )  # fmt: skip
-    store_outcome(bag, info)
+    store_outcome(bag, outcome, reason, scenario=scenario_name("record", name), terrain=ref.kind, level=ref.level)
     typer.echo(f"{name}: {outcome} ({reason})\nbag: {bag}")
 
 
@@ -193,25 +148,12 @@ def ask_outcome(interrupted: bool = False) -> tuple[str, str]:
     """Ask the operator whether the trial succeeded; returns (outcome, reason)."""
     if interrupted:
         typer.echo("trial interrupted", err=True)
+    from pie_deploy.recording.trial import ABORTED, FAIL, SUCCESS
+
     answer = typer.prompt("outcome? [s]uccess / [f]ail / [a]bort", default="a" if interrupted else "s")
-    outcome = {"s": "success", "f": "fail", "a": "aborted"}.get(answer.strip().lower()[:1], "aborted")
-    reason = typer.prompt("reason (free text)", default="completed" if outcome == "success" else "")
+    outcome = {"s": SUCCESS, "f": FAIL, "a": ABORTED}.get(answer.strip().lower()[:1], ABORTED)
+    reason = typer.prompt("reason (free text)", default="completed" if outcome == SUCCESS else "")
     return outcome, reason or "operator"
-
-
-def store_outcome(bag: Path, info: Any) -> None:
-    """Write the trial info with the operator's outcome into a closed bag's ``metadata.yaml`` custom data."""
-    import yaml
-
-    from pie_deploy.recording.recorder import trial_info_json
-
-    meta = bag / "metadata.yaml"
-    if not meta.exists():
-        raise UserError(f"{bag}: the recording was not closed (no metadata.yaml); recover it with the reader first")
-    data = yaml.safe_load(meta.read_text())
-    section = data["rosbag2_bagfile_information"]
-    section["custom_data"] = {**(section.get("custom_data") or {}), "pie_deploy.trial_info": trial_info_json(info)}
-    meta.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
 def _timestamp() -> str:

@@ -7,6 +7,7 @@ opened; nothing moves on bad input. The same :class:`~pie_deploy.control.control
 from __future__ import annotations
 
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -101,6 +102,35 @@ def _command_source(cmd: str | None, cmd_profile: Path | None, teleop: Any) -> A
     if cmd_profile is not None:
         return CommandProfile.load(cmd_profile)
     return teleop if teleop is not None else ConstantCommand()
+
+
+def _run_info(
+    robot: str, policy: Path, card: Path | None, pcard: Any, profile: Any, profile_files: list[Path],
+    terrain: str | None, level: int, command_source: str,
+) -> Any:  # fmt: skip
+    """What a ``run --record`` bag says ran: policy and hash, card, profile and its override files, command
+    source; scenario ``run/<terrain label>``."""
+    from pie_deploy.recording.trial import TrialInfo
+    from pie_deploy.simcheck.trial.spec import file_sha256
+
+    kind = terrain or "flat"
+    label = kind if terrain is None else f"{kind}-L{level}"
+    return TrialInfo.describe(
+        robot=robot, suite="run", name=label, terrain=kind, level=level if terrain else 0, policy=policy,
+        policy_sha256=file_sha256(policy), card=pcard, profile=profile,
+        extra={"card_file": None if card is None else str(card), "profile_overrides": [str(p) for p in profile_files],
+               "command_source": command_source},
+    )  # fmt: skip
+
+
+def _run_outcome(summary: Any) -> tuple[str, str]:
+    """A run that ended in a fault failed (the fault and its reason); one that ended cleanly succeeded (the
+    controller's last reason, e.g. ``run ended`` or ``operator quit``)."""
+    from pie_deploy.recording.trial import FAIL, SUCCESS
+
+    if summary.fault is not None:
+        return FAIL, f"{summary.fault.value}: {summary.fault_reason}"
+    return SUCCESS, summary.transitions[-1].reason if summary.transitions else "run ended"
 
 
 def run_command(
@@ -221,17 +251,22 @@ def run_command(
         cpus=set(cpu) or None,
     )
     closers: list[Any] = []
-    recorder = None
+    recording = None
     try:
         if record is not None:
-            from pie_deploy.recording.recorder import Recorder
+            from pie_deploy.recording.trial import TrialRecording
 
-            terrain_heights = getattr(bus, "terrain_heights", None)
-            recorder = Recorder(
-                record, list(profile.joints.names), terrain_heights=terrain_heights, height_map=pcard.height_map
+            given = f"constant {cmd}" if cmd is not None else (cmd_profile and f"profile {cmd_profile}")
+            command_source = given or ("keyboard" if teleop is not None else "zero")
+            info = _run_info(robot, policy, card, pcard, profile, profile_files, terrain, level, command_source)
+            recording = TrialRecording(
+                record,
+                info,
+                list(profile.joints.names),
+                terrain_heights=getattr(bus, "terrain_heights", None),
+                height_map=pcard.height_map,
             ).open()
-            closers.append(recorder.close)
-            controller.observers.append(recorder.observe)
+            controller.observers.append(recording.observe)
         if video is not None:
             from pie_deploy.recording.video import SimVideo
 
@@ -246,11 +281,16 @@ def run_command(
             typer.echo(f"{robot}: {pcard.name} ({policy.name}) at {pcard.control.rate_hz:g} Hz, {mode}", err=True)
             if interactive:
                 typer.echo(KEY_HELP, err=True)
+        started = clock.now()
         with keys:
             summary = controller.run(duration_s=duration)
+        if recording is not None:
+            recording.finish(*_run_outcome(summary), duration=clock.now() - started, dry_run=dry_run)
     finally:
         for close in reversed(closers):
             close()
+        if recording is not None:  # left by Ctrl-C or an error: closed as aborted, with why
+            recording.__exit__(*sys.exc_info())
     for note in controller.loop.notes:
         typer.echo(f"scheduling: {note}", err=True)
     t0 = summary.transitions[0].stamp if summary.transitions else 0.0

@@ -32,7 +32,7 @@ from rosbags.typesys.store import Typestore
 from rosbags.typesys.stores import Stores
 
 from pie_deploy.errors import UserError
-from pie_deploy.recording.recorder import TrialInfo
+from pie_deploy.recording.trial import TrialInfo
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_FOOTER, _OP_DATA_END = 0x03, 0x04, 0x05, 0x06, 0x02, 0x0F
@@ -424,8 +424,8 @@ def load_trial(path: str | Path, depth_inputs: int = 8) -> TrialData:
             rows["loop_timing"].append((t, (msg.compute, msg.period_error)))
         elif topic == "/pie/trial_info":
             info = _info_from_msg(msg)
-    if stored and (not info or (stored.get("outcome") and not info.get("outcome"))):
-        info = stored  # metadata.yaml: the closed bag's summary, or the operator's verdict on the real robot
+    if stored:
+        info = stored  # metadata.yaml: the closed bag's last word (the operator's verdict on the real robot)
     if depth_all and depth_inputs > 0:
         idx = np.unique(np.linspace(0, len(depth_all) - 1, min(depth_inputs, len(depth_all))).round().astype(int))
         depth_all = [depth_all[i] for i in idx]

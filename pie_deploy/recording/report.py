@@ -25,17 +25,16 @@ from pathlib import Path
 import numpy as np
 
 from pie_deploy.recording.bag import TrialData
-
-SUCCESS, FAILURE = "success", "fail"
+from pie_deploy.recording.trial import FAIL, SUCCESS
 
 
 def normalise_outcome(outcome: str) -> str:
-    """``success``, ``fail`` or ``""`` (unknown)."""
+    """``success``, ``fail`` or ``""`` (unknown); older bags and other tools' words are mapped onto them."""
     o = (outcome or "").strip().lower()
     if o in ("success", "succeeded", "ok", "pass", "passed"):
         return SUCCESS
     if o in ("fail", "failure", "failed", "fall", "collision"):
-        return FAILURE
+        return FAIL
     return ""
 
 

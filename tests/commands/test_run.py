@@ -59,6 +59,25 @@ def test_recording_a_sim_run(tmp_path):
     assert modes == ["POLICY", "RELEASE"]  # the mode each period ended in
 
 
+def test_a_run_bag_says_what_ran(tmp_path):
+    import json
+
+    from pie_deploy.recording.bag import load_trial
+    from pie_deploy.simcheck.trial.spec import file_sha256
+
+    bag = tmp_path / "run_bag"
+    args = ("--policy", BLIND, "--spawn", "standing", "--cmd", "0.3,0,0", "--terrain", "step", "--level", "2")
+    result = invoke(*args, "--duration", "1", "--record", str(bag), "--quiet")
+    assert result.exit_code == 0, result.output
+    info = load_trial(bag).info
+    assert (info["robot"], info["scenario"], info["terrain"], info["level"]) == ("sim", "run/step-L2", "step", 2)
+    assert info["policy"] == BLIND and info["policy_sha256"] == file_sha256(BLIND)
+    assert json.loads(info["card_json"])["kind"] == "mlp" and json.loads(info["profile_json"])["joints"]["names"]
+    assert info["extra"]["command_source"] == "constant 0.3,0,0" and info["extra"]["profile_overrides"] == []
+    assert (info["outcome"], info["reason"]) == ("success", "run ended")
+    assert info["duration"] == pytest.approx(1.0, abs=0.05)
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

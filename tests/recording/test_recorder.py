@@ -15,7 +15,7 @@ from rosbags.highlevel import AnyReader
 from hal.geometry import rpy_to_quat
 from hal.types import CameraIntrinsics, DepthFrame, JointCommand, RobotState
 from pie_deploy.errors import UserError
-from pie_deploy.recording import recorder as recorder_mod
+from pie_deploy.recording import writer as writer_mod
 from pie_deploy.recording.recorder import GroundTruthSample, Recorder, RecorderConfig, TrialInfo, preflight
 
 NAMES = [f"{leg}_{j}" for leg in ("FL", "FR", "HL", "HR") for j in ("HipX", "HipY", "Knee")]
@@ -218,7 +218,7 @@ def test_preflight_reports_problems_in_one_line(tmp_path: Path, monkeypatch) -> 
         preflight(tmp_path / "afile" / "bag")
     assert "\n" not in str(exc.value)
     Usage = namedtuple("Usage", "total used free")
-    monkeypatch.setattr(recorder_mod.shutil, "disk_usage", lambda _p: Usage(10**9, 10**9 - 2**20, 2**20))
+    monkeypatch.setattr(writer_mod.shutil, "disk_usage", lambda _p: Usage(10**9, 10**9 - 2**20, 2**20))
     with pytest.raises(UserError, match="not enough free disk space") as exc:
         Recorder(tmp_path / "new" / "bag", NAMES, expected_bytes=10**6).open()
     assert "\n" not in str(exc.value)
@@ -339,6 +339,7 @@ def test_record_trial_in_simulation_stores_the_judged_outcome(tmp_path: Path, mo
     assert f"bag: {bag}" in out
     d = load_trial(bag)
     assert d.info["outcome"] in ("success", "fail") and d.info["reason"] and d.info["seed"] == 4
+    assert d.info["scenario"] == "record/step-L2-s4" and d.info["profile_json"] and d.info["duration"] > 0
     assert (d.terrain, d.level, d.info["robot"]) == ("step", 2, "sim")
     assert d.info["policy_sha256"] and '"kind": "mlp"' in d.info["card_json"] and d.info["extra"]["trial_id"]
     assert f"step-L2-s4: {d.info['outcome']} ({d.info['reason']})" in out
@@ -349,20 +350,18 @@ def test_record_trial_in_simulation_stores_the_judged_outcome(tmp_path: Path, mo
 
 
 def test_record_trial_ctrl_c_closes_the_bag_as_aborted(tmp_path: Path, monkeypatch, capsys) -> None:
+    from pie_deploy.control.controller import Controller, Mode, PeriodTimings, StepRecord
     from pie_deploy.recording.bag import is_unclosed, load_trial
-    from pie_deploy.simcheck.trial import run as trials
 
-    def interrupted(spec, observers=(), **kw):
-        from pie_deploy.control.controller import Mode, PeriodTimings, StepRecord
-
+    def interrupted(self, duration_s=None, stop=None):
         for i in range(3):
             rec = StepRecord(0.02 * i, i, Mode.POLICY, "auto", RobotState(stamp=0.02 * i), JointCommand(), None, [],
                              PeriodTimings())  # fmt: skip
-            for obs in observers:
+            for obs in self.observers:
                 obs(rec)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(trials, "run_trial", interrupted)
+    monkeypatch.setattr(Controller, "run", interrupted)
     root = Path(__file__).resolve().parents[2]
     code = _cli(monkeypatch, "record", "trial", "--policy", str(root / "policies" / "blind_reference.onnx"),
                 "--scenario", "flat", "--out", str(tmp_path))  # fmt: skip
@@ -371,6 +370,7 @@ def test_record_trial_ctrl_c_closes_the_bag_as_aborted(tmp_path: Path, monkeypat
     assert not is_unclosed(bag)
     d = load_trial(bag)
     assert d.info["outcome"] == "aborted" and "Ctrl-C" in d.info["reason"]
+    assert d.info["scenario"] == "record/flat-s0" and d.info["profile_json"] and d.info["extra"]["trial_id"]
     assert d.topics["/joint_states"].count == 3
 
 
@@ -393,15 +393,23 @@ def test_record_trial_refuses_bad_input_in_one_line(tmp_path: Path, monkeypatch,
 
 
 def test_operator_outcome_goes_into_the_closed_bag(tmp_path: Path) -> None:
-    from pie_deploy.commands.record import store_outcome
     from pie_deploy.recording.bag import load_trial
+    from pie_deploy.recording.trial import store_outcome
 
     bag = tmp_path / "real"
     with Recorder(bag, NAMES) as rec:
+        rec.write_trial_info(0.0, TrialInfo(robot="lite3", scenario="run/flat", policy="p.onnx", outcome="success"))
         rec.write_state(_state(0))
-    store_outcome(bag, TrialInfo(robot="lite3", terrain="stairs", level=4, outcome="success", reason="operator"))
+    store_outcome(bag, "fail", "slipped on step 2", scenario="record/stairs-L4", terrain="stairs", level=4)
     d = load_trial(bag)
-    assert (d.info["robot"], d.terrain, d.level, d.outcome) == ("lite3", "stairs", 4, "success")
+    assert (d.info["robot"], d.terrain, d.level, d.outcome) == ("lite3", "stairs", 4, "fail")
+    assert (d.info["scenario"], d.info["policy"], d.info["reason"]) == (
+        "record/stairs-L4",
+        "p.onnx",
+        "slipped on step 2",
+    )
+    with pytest.raises(ValueError, match="not one of"):
+        store_outcome(bag, "failure", "old word")
 
 
 def test_real_robot_trial_calls_run_with_every_option() -> None:

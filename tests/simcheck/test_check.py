@@ -262,7 +262,7 @@ def test_cli_pie_reference_every_stage_with_record_and_report(tmp_path):
     assert len(bags) == 3
     for name in bags:
         info = json.loads(open_bag(tmp_path / "bags" / name).custom_data["pie_deploy.trial_info"])
-        assert info["outcome"] == "failure" and info["reason"] in FALLS and info["terminated_level"] == 1.0
+        assert info["outcome"] == "fail" and info["reason"] in FALLS and info["terminated_level"] == 1.0
     assert (tmp_path / "r.html").read_text().count("<img") == 2  # terminated level, estimator errors
 
 

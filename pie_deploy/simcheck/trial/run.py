@@ -78,15 +78,16 @@ def run_trial(
     observers: tuple[Any, ...] = (),
     *,
     record_dir: str | Path | None = None,
+    record_config: Any = None,
     profile: Any = None,
     runner: Any = None,
 ) -> TrialResult:
     """Run ``spec`` through the real :class:`~pie_deploy.control.controller.Controller` on SimRobot (+ SimDepthCamera
     when the policy has depth) in lockstep; ``observers`` get every
     :class:`~pie_deploy.control.controller.StepRecord`. ``record_dir`` records the trial as a bag there (one directory
-    per trial, named after it). ``runner`` replaces the spec's policy (anything the controller accepts as a policy;
-    benchmarks and tests). Deterministic for a given spec and policy file: every random number comes from the spec's
-    seed."""
+    per trial, named after it; ``record_config`` is its ``RecorderConfig``; Ctrl-C closes it as aborted).
+    ``runner`` replaces the spec's policy (anything the controller accepts as a policy; benchmarks and tests).
+    Deterministic for a given spec and policy file: every random number comes from the spec's seed."""
     import time
 
     from hal.sim.camera import SimDepthCamera
@@ -122,10 +123,11 @@ def run_trial(
         )
     watcher = TrialObserver(spec, card, robot, track)
     all_observers = [watcher.observe, *observers]
-    recorder = None
+    recording = None
     if record_dir is not None:
-        recorder = _open_recorder(Path(record_dir) / safe_name(spec.name), spec, profile, card, robot)
-        all_observers.append(recorder.observe)
+        path = Path(record_dir) / safe_name(spec.name)
+        recording = _open_recording(path, spec, profile, card, robot, record_config)
+        all_observers.append(recording.observe)
     controller = Controller(
         robot,
         camera,
@@ -138,60 +140,45 @@ def run_trial(
         skip_stand_up=True,
         record_ground_truth=True,
     )
-    try:
+    if recording is None:
         controller.run(duration_s=spec.time_limit_s + 2.0, stop=watcher.done)
-    finally:
+        return trial_result(spec, watcher, robot, time.perf_counter() - wall0)
+    with recording:  # Ctrl-C or an error: the bag is closed as aborted
+        controller.run(duration_s=spec.time_limit_s + 2.0, stop=watcher.done)
         result = trial_result(spec, watcher, robot, time.perf_counter() - wall0)
-        if recorder is not None:
-            _close_recorder(recorder, spec, card, result, robot.clock.now())
+        recording.finish(
+            result.outcome,
+            result.reason,
+            duration=result.sim_time_s,
+            distance=float(result.metrics.get("distance_m", 0.0)),
+            terminated_level=float("nan") if result.terminated_level is None else float(result.terminated_level),
+        )
     return result
 
 
 # ---- recording -------------------------------------------------------------------------------------------------
 
 
-def _open_recorder(path: Path, spec: TrialSpec, profile: Any, card: Any, robot: Any) -> Any:
-    """A bag for one trial; the recorder adds the terrain height and the true height map to the ground truth."""
-    from pie_deploy import __version__
-    from pie_deploy.recording.recorder import Recorder, TrialInfo
+def _open_recording(path: Path, spec: TrialSpec, profile: Any, card: Any, robot: Any, config: Any) -> Any:
+    """A bag for one trial (the recording path every verb shares); the recorder adds the terrain height and the
+    true height map to the ground truth."""
+    from pie_deploy.recording.trial import TrialInfo, TrialRecording
 
-    rec = Recorder(
-        path, list(profile.joints.names), terrain_heights=robot.terrain_heights, height_map=card.height_map
-    ).open()
-    rec.write_trial_info(0.0, _trial_info(spec, card, __version__, TrialInfo))
-    return rec
-
-
-def _trial_info(spec: TrialSpec, card: Any, version: str, info_cls: Any, **changes: Any) -> Any:
-    return info_cls(
+    info = TrialInfo.describe(
         robot="sim",
-        scenario=f"{spec.suite}/{spec.name}",
-        terrain=spec.terrain.label,
+        suite=spec.suite,
+        name=spec.name,
+        terrain=spec.terrain.kind,
         level=spec.terrain.level,
         seed=spec.seed,
         policy=spec.policy,
         policy_sha256=spec.policy_sha256,
-        card_json=card.to_json(),
-        tool_version=version,
-        extra={"trial_id": trial_id(spec)},
-        **changes,
+        card=card,
+        profile=profile,
+        extra={"trial_id": trial_id(spec), "column": spec.terrain.column},
     )
-
-
-def _close_recorder(rec: Any, spec: TrialSpec, card: Any, result: TrialResult, stamp: float) -> None:
-    from pie_deploy import __version__
-    from pie_deploy.recording.recorder import TrialInfo
-
-    info = _trial_info(
-        spec,
-        card,
-        __version__,
-        TrialInfo,
-        outcome="success" if result.success else "failure",
-        reason=result.reason,
-        duration=result.sim_time_s,
-        distance=float(result.metrics.get("distance_m", 0.0)),
-        terminated_level=float("nan") if result.terminated_level is None else float(result.terminated_level),
+    names = list(profile.joints.names)
+    rec = TrialRecording(
+        path, info, names, config=config, terrain_heights=robot.terrain_heights, height_map=card.height_map
     )
-    rec.write_trial_info(stamp, info)
-    rec.close()
+    return rec.open()
