@@ -145,6 +145,9 @@ class GroundTruth:
     q: np.ndarray  #: (12,) rad, physical joints
     dq: np.ndarray  #: (12,) rad/s
     tau: np.ndarray  #: (12,) Nm, actuator torque
+    #: Bodies (``TORSO``, ``FL_HIP``, ``FL_THIGH``, ``FL_SHANK``, ...) with a non-foot geom touching the terrain,
+    #: sorted; empty when only feet touch.
+    contacts: tuple[str, ...] = ()
 
 
 
@@ -196,6 +199,7 @@ class SimRobot(JointBus):
         self._is_body_geom = robot_geom.copy()
         self._is_body_geom[self._foot_ids] = False
         self._is_terrain_geom = ~robot_geom
+        self._geom_body_name = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "" for b in m.geom_bodyid]
         # Nominal plant values, restored before each randomisation.
         self._nominal_mass = float(m.body_mass[self._base_id])
         self._nominal_inertia = m.body_inertia[self._base_id].copy()
@@ -457,13 +461,10 @@ class SimRobot(JointBus):
             ground = self.terrain_heights(feet[:, :2])
             ncon = d.ncon
             geoms = d.contact.geom[:ncon]
-            body_hit = bool(
-                ncon
-                and np.any(
-                    (self._is_body_geom[geoms[:, 0]] & self._is_terrain_geom[geoms[:, 1]])
-                    | (self._is_body_geom[geoms[:, 1]] & self._is_terrain_geom[geoms[:, 0]])
-                )
-            )
+            first = self._is_body_geom[geoms[:, 0]] & self._is_terrain_geom[geoms[:, 1]]
+            second = self._is_body_geom[geoms[:, 1]] & self._is_terrain_geom[geoms[:, 0]]
+            touching = np.concatenate([geoms[first, 0], geoms[second, 1]])
+            contacts = tuple(sorted({self._geom_body_name[g] for g in touching}))
             return GroundTruth(
                 time=self._steps * self.physics_dt,
                 base_pos=pos,
@@ -474,10 +475,11 @@ class SimRobot(JointBus):
                 rpy=geometry.quat_to_rpy(quat),
                 foot_pos=feet,
                 foot_clearance=feet[:, 2] - self._foot_radius - ground,
-                body_collision=body_hit,
+                body_collision=bool(contacts),
                 q=d.qpos[self._qadr].copy(),
                 dq=d.qvel[self._vadr].copy(),
                 tau=d.actuator_force[self._act].copy(),
+                contacts=contacts,
             )
 
     def terrain_heights(self, points_xy_world: np.ndarray) -> np.ndarray:

@@ -35,6 +35,12 @@ def sim_check(
         None, "--columns", min=1, help="Terrain variants/columns (overrides the suite)."
     ),
     seed: int | None = typer.Option(None, "--seed", help="Base seed of the suite (overrides the suite)."),
+    terrain: list[str] | None = typer.Option(
+        None, "--terrain", help="Run only these of the suite's terrains (repeat or comma-separate: step,stairs)."
+    ),
+    level: str | None = typer.Option(
+        None, "--level", help="Levels of the single-level tracks and sweeps: 3, 1-3 or 1,2,5 (overrides the suite)."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout (tables go to stderr)."),
     report: Path | None = typer.Option(None, "--report", help="Write a report: .md (plots as PNG beside) or .html."),
     record: Path | None = typer.Option(None, "--record", help="Record each trial as a bag in this directory."),
@@ -54,7 +60,7 @@ def sim_check(
 
     from pie_deploy.simcheck.check import contract_stage, run_trials
     from pie_deploy.simcheck.report import print_contract, print_summary, write_report
-    from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
+    from pie_deploy.simcheck.suites import expand, load_suite, parse_levels, with_overrides
     from pie_deploy.simcheck.summary import summarise
     from pie_deploy.simcheck.trial.spec import spec_from_id
 
@@ -78,7 +84,11 @@ def sim_check(
             )
         the_suite = None
     else:
-        the_suite = with_overrides(load_suite(suite), robots=robots, variants=columns, seed=seed)
+        terrains = [t.strip() for item in terrain for t in item.split(",") if t.strip()] if terrain else None
+        levels = parse_levels(level) if level is not None else None
+        the_suite = with_overrides(
+            load_suite(suite), robots=robots, variants=columns, seed=seed, terrains=terrains, levels=levels
+        )
         specs = [s.with_policy(policy, card) for s in expand(the_suite)]
     if record is not None:
         try:

@@ -16,13 +16,21 @@ def load_track(name_or_path: str | Path) -> Terrain:
     """A track from a YAML file, or by name from ``scenarios/terrains/<name>.yaml``. Raises
     :class:`~pie_deploy.errors.ConfigError` naming the file and field for a bad file, :class:`UserError` for an
     unknown name."""
+    return track_from_file(load_track_file(name_or_path))
+
+
+def load_track_file(name_or_path: str | Path, base_dir: Path | None = None) -> TrackFile:
+    """The track file by name (``scenarios/terrains/<name>.yaml``) or path (a relative path is looked for in
+    ``base_dir`` first, e.g. beside the suite that names it, then from the working directory)."""
     path = Path(name_or_path)
     if path.suffix not in (".yaml", ".yml"):
         path = TERRAINS_DIR / f"{name_or_path}.yaml"
         if not path.exists():
             known = ", ".join(list_tracks()) or "none"
             raise UserError(f"unknown terrain {name_or_path!r} (known: {known}; or give a .yaml path)")
-    return track_from_file(build(TrackFile, read_yaml(path), str(path)))
+    elif base_dir is not None and not path.is_absolute() and (base_dir / path).exists():
+        path = base_dir / path
+    return build(TrackFile, read_yaml(path), str(path))
 
 
 def list_tracks() -> list[str]:

@@ -32,6 +32,11 @@ def _fmt(value: float, digits: int = 3) -> str:
 # ---- terminal --------------------------------------------------------------------------------------------------
 
 
+def _contacts(per_m: dict[str, float]) -> str:
+    """``base 0 · hip 0 · thigh 0.12 · shank 0.4`` (terrain contacts per metre, by link)."""
+    return " · ".join(f"{link} {_fmt(v, 2)}" for link, v in per_m.items())
+
+
 def print_contract(console: Console, contract: dict[str, Any]) -> None:
     table = Table(title=f"contract: {contract['policy']}", show_header=True, header_style="bold")
     table.add_column("check")
@@ -58,6 +63,8 @@ def print_summary(console: Console, summary: SuiteSummary, results: list[TrialRe
         table.add_row(f"ended by {reason}", str(count))
     for terrain, level in summary.mean_terminated_level.items():
         table.add_row(f"mean terminated level {terrain}", _fmt(level))
+    if summary.contacts_per_m:
+        table.add_row("contacts per metre", _contacts(summary.contacts_per_m))
     for terrain, by_level in summary.success_by_level.items():
         table.add_row(f"success {terrain} by level", " ".join(f"L{k}:{_fmt(v, 2)}" for k, v in by_level.items()))
     for kind, curve in summary.camera_error_curves.items():
@@ -174,6 +181,8 @@ def _markdown(
             lines.append(f"| ended by {reason} | {count} |")
         for terrain, level in summary.mean_terminated_level.items():
             lines.append(f"| mean terminated level {terrain} | {_fmt(level)} |")
+        if summary.contacts_per_m:
+            lines.append(f"| contacts per metre | {_contacts(summary.contacts_per_m)} |")
         for c in summary.checks:
             sign = ">=" if c.sense == "min" else "<="
             lines.append(

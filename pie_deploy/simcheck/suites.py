@@ -17,9 +17,18 @@ from typing import Any
 from hal.errors import FieldError
 from hal.sim.camera import CameraErrors
 from hal.sim.randomisation import RandomisationRanges, draw
+from hal.sim.terrain import TrackFile
 from pie_deploy.config.schema import build, read_yaml
 from pie_deploy.errors import UserError
-from pie_deploy.simcheck.trial.spec import NUM_LEVELS, TERRAIN_KINDS, Phase, Termination, TerrainRef, TrialSpec
+from pie_deploy.simcheck.trial.spec import (
+    NUM_LEVELS,
+    TERRAIN_KINDS,
+    TRACK_KIND,
+    Phase,
+    Termination,
+    TerrainRef,
+    TrialSpec,
+)
 
 SUITES_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "suites"
 CAMERA_ERROR_KINDS = tuple(f.name for f in fields(CameraErrors))
@@ -29,7 +38,13 @@ CAMERA_ERROR_KINDS = tuple(f.name for f in fields(CameraErrors))
 class TrialGroup:
     name: str
     phases: list[Phase]
-    terrains: list[str] = field(default_factory=lambda: ["flat"])
+    #: Built-in terrain kinds (default: flat ground, unless the group names tracks).
+    terrains: list[str] = field(default_factory=list)
+    #: Track files by name (``scenarios/terrains/<name>.yaml``) or path (relative to the suite's folder): each
+    #: runs as it is, with its explicit sizes or levels (``column: true`` reports the segment where it ended).
+    tracks: list[str] = field(default_factory=list)
+    #: The tracks' content (filled from ``tracks`` when the suite is loaded, or given inline).
+    track_files: list[TrackFile] = field(default_factory=list)
     #: Levels to run each terrain at (single-level tracks); ignored for columns and flat ground.
     levels: list[int] = field(default_factory=lambda: [1])
     #: Run the ten levels as one column per robot (Table III); the result is the level where it terminated.
@@ -48,8 +63,8 @@ class TrialGroup:
         for t in self.terrains:
             if t not in TERRAIN_KINDS:
                 raise FieldError("terrains", f"unknown terrain {t!r} (known: {', '.join(TERRAIN_KINDS)})")
-        if not self.terrains:
-            raise FieldError("terrains", "at least one terrain")
+        if not (self.terrains or self.tracks or self.track_files):
+            object.__setattr__(self, "terrains", ["flat"])  # frozen: the default is set once, here
         if any(not 1 <= lv <= NUM_LEVELS for lv in self.levels) or not self.levels:
             raise FieldError("levels", f"levels are within 1..{NUM_LEVELS}")
         if self.variants < 1 or self.robots < 1:
@@ -105,22 +120,67 @@ def load_suite(name_or_path: str | Path) -> Suite:
         path = SUITES_DIR / f"{name_or_path}.yaml"
         if not path.exists():
             raise UserError(f"unknown suite {name_or_path!r} (known: {', '.join(available_suites())})")
-    return build(Suite, read_yaml(path), str(path))
+    suite = build(Suite, read_yaml(path), str(path))
+    return replace(suite, groups=[_with_track_files(g, path.parent) for g in suite.groups])
+
+
+def _with_track_files(group: TrialGroup, base_dir: Path | None) -> TrialGroup:
+    """``group`` with the content of the track files it names (once, at load: a spec carries the content)."""
+    from pie_deploy.config.tracks import load_track_file
+
+    if not group.tracks or group.track_files:
+        return group
+    return replace(group, track_files=[load_track_file(t, base_dir) for t in group.tracks])
 
 
 def with_overrides(
-    suite: Suite, *, robots: int | None = None, variants: int | None = None, seed: int | None = None
+    suite: Suite,
+    *,
+    robots: int | None = None,
+    variants: int | None = None,
+    seed: int | None = None,
+    terrains: list[str] | None = None,
+    levels: list[int] | None = None,
 ) -> Suite:
-    """The suite with robots per point, terrain variants (columns) or the base seed replaced on every group."""
-    groups = [
-        replace(
+    """The suite with robots per point, terrain variants (columns), the base seed, the terrains or the levels
+    replaced on every group. ``terrains`` keeps only those of each group's built-in terrains (a group left with
+    none is dropped; naming one no group has is a :class:`UserError`); ``levels`` sets the single-level tracks'
+    levels (e.g. the camera-error sweep's level)."""
+    groups = []
+    for g in suite.groups:
+        g = replace(
             g,
             robots=robots if robots is not None else g.robots,
             variants=variants if variants is not None else g.variants,
+            levels=list(levels) if levels is not None else g.levels,
         )
-        for g in suite.groups
-    ]
+        if terrains is not None:
+            kept = [t for t in g.terrains if t in terrains]
+            if not kept:
+                continue
+            g = replace(g, terrains=kept, tracks=[], track_files=[])
+        groups.append(g)
+    if terrains is not None:
+        missing = sorted(set(terrains) - {t for g in groups for t in g.terrains})
+        if missing or not groups:
+            raise UserError(f"suite {suite.name}: no group runs terrain {', '.join(missing or terrains)}")
     return replace(suite, groups=groups, seed=suite.seed if seed is None else seed)
+
+
+def parse_levels(text: str) -> list[int]:
+    """``"3"``, ``"1-3"`` or ``"1,2,5"`` (and mixes: ``"1-3,7"``) -> sorted levels within 1..10; anything else is
+    a :class:`UserError` naming the text."""
+    levels: set[int] = set()
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        try:
+            first, last = int(lo), int(hi if sep else lo)
+        except ValueError:
+            raise UserError(f"--level {text!r}: give levels as 3, 1-3 or 1,2,5") from None
+        if not 1 <= first <= last <= NUM_LEVELS:
+            raise UserError(f"--level {text!r}: levels are within 1..{NUM_LEVELS}, low to high")
+        levels.update(range(first, last + 1))
+    return sorted(levels)
 
 
 def _error_points(group: TrialGroup) -> list[tuple[str | None, float, CameraErrors]]:
@@ -142,12 +202,18 @@ def expand(suite: Suite) -> list[TrialSpec]:
     """Every trial of the suite, in a fixed order (group, terrain, level, variant, camera error, robot)."""
     specs: list[TrialSpec] = []
     for group in suite.groups:
-        for kind in group.terrains:
-            levels = [1] if (kind == "flat" or group.column) else group.levels
+        group = _with_track_files(group, None)
+        points = [(kind, None) for kind in group.terrains] + [(TRACK_KIND, tf) for tf in group.track_files]
+        for kind, track_file in points:
+            levels = [1] if (kind in ("flat", TRACK_KIND) or group.column) else group.levels
             for level in levels:
                 for variant in range(group.variants):
                     terrain = TerrainRef(
-                        kind=kind, level=level, column=group.column and kind != "flat", variant=variant
+                        kind=kind,
+                        level=level,
+                        column=group.column and kind != "flat",
+                        variant=variant,
+                        track=track_file,
                     )
                     for err_kind, err_value, errors in _error_points(group):
                         for robot in range(group.robots):
@@ -159,11 +225,11 @@ def expand(suite: Suite) -> list[TrialSpec]:
                             )
                             labels: dict[str, Any] = {
                                 "group": group.name,
-                                "terrain": kind,
+                                "terrain": terrain.name,
                                 "variant": variant,
                                 "robot": robot,
                             }
-                            if not terrain.column and kind != "flat":
+                            if not terrain.column and kind not in ("flat", TRACK_KIND):
                                 labels["level"] = level
                             if err_kind is not None:
                                 labels["camera_error"] = err_kind

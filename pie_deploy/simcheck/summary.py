@@ -14,6 +14,7 @@ from typing import Any
 
 from pie_deploy.simcheck.suites import Suite
 from pie_deploy.simcheck.trial.results import ErrorStats, TrialResult
+from pie_deploy.simcheck.trial.spec import CONTACT_LINKS
 
 
 @dataclass
@@ -40,6 +41,9 @@ class SuiteSummary:
     camera_error_curves: dict[str, dict[float, float]]
     #: grouping ("terrain=gap", "camera_error=gaussian_std_m:0.1") -> estimate -> {"rmse", "bias", "n"}.
     estimates: dict[str, dict[str, dict[str, float]]]
+    #: Link -> terrain contacts (not terminating ones alone) per metre of forward progress, over all trials:
+    #: total contacts / total distance (trials that went backwards count no distance).
+    contacts_per_m: dict[str, float] = field(default_factory=dict)
     checks: list[ThresholdCheck] = field(default_factory=list)
 
     @property
@@ -83,7 +87,7 @@ def summarise(suite: Suite, results: list[TrialResult]) -> SuiteSummary:
         reached = {p.name: p.success for p in r.phases}
         for phase in r.spec.phases:
             phase_ok[phase.name].append(reached.get(phase.name, False))
-        terrain = r.spec.terrain.kind
+        terrain = r.spec.terrain.name
         if r.terminated_level is not None:
             terminated[terrain].append(float(r.terminated_level))
         elif "level" in labels:
@@ -107,8 +111,16 @@ def summarise(suite: Suite, results: list[TrialResult]) -> SuiteSummary:
         camera_error_curves={k: {x: _rate(v) for x, v in sorted(d.items())} for k, d in sorted(curves.items())},
         estimates={g: {n: _stats_dict(s) for n, s in sorted(d.items())} for g, d in sorted(est.items())},
     )
+    summary.contacts_per_m = contacts_per_metre(results)
     summary.checks = check_thresholds(suite, summary, results)
     return summary
+
+
+def contacts_per_metre(results: list[TrialResult]) -> dict[str, float]:
+    """Link -> contacts per metre pooled over ``results`` (NaN when they went nowhere)."""
+    distance = sum(max(0.0, r.metrics.get("distance_m", 0.0)) for r in results)
+    counts = {link: sum(r.metrics.get(f"contacts_{link}", 0.0) for r in results) for link in CONTACT_LINKS}
+    return {link: (n / distance if distance > 0 else float("nan")) for link, n in counts.items()}
 
 
 def check_thresholds(suite: Suite, summary: SuiteSummary, results: list[TrialResult]) -> list[ThresholdCheck]:

@@ -54,3 +54,20 @@ def test_bad_suite_file_names_the_field(tmp_path):
         load_suite(path)
     with pytest.raises(UserError, match="unknown suite"):
         load_suite("no-such-suite")
+
+
+def test_levels_and_terrains_restrict_a_suite():
+    from pie_deploy.simcheck.suites import parse_levels
+
+    assert parse_levels("1-3") == [1, 2, 3] and parse_levels("2") == [2] and parse_levels("1-2,5") == [1, 2, 5]
+    for bad in ("0", "3-1", "1-11", "x", "", "1.5"):
+        with pytest.raises(UserError, match="--level"):
+            parse_levels(bad)
+    levels = expand(with_overrides(load_suite("levels"), terrains=["step", "stairs"], levels=[1, 2, 3]))
+    assert {(s.terrain.kind, s.terrain.level) for s in levels} == {
+        (k, lv) for k in ("step", "stairs") for lv in (1, 2, 3)
+    }
+    cam = expand(with_overrides(load_suite("camera-errors"), robots=1, levels=[5]))
+    assert {s.terrain.level for s in cam} == {5} and {s.labels["level"] for s in cam} == {5}
+    with pytest.raises(UserError, match="no group runs terrain lava"):
+        with_overrides(load_suite("levels"), terrains=["lava"])

@@ -3,7 +3,8 @@
 errors), then :func:`trial_result` from what they saw.
 
 Termination reasons: ``fall_attitude`` (|roll| or |pitch| above the spec's limits), ``fall_height`` (base below the
-minimum height above the terrain under it), ``body_collision`` (the body, not a foot, touches the terrain),
+minimum height above the terrain under it), ``body_collision`` (a link the suite terminates on, by default the
+base, touches the terrain; other links' contacts are counted by :class:`ContactCounter`),
 ``stuck`` (under ``stuck_distance_m`` of forward progress within ``stuck_window_s`` while commanded forward),
 ``safety`` (the controller's guard left the policy for another reason), ``timeout`` (a phase's time limit ran out
 before its goal), ``completed`` (every phase met its goal).
@@ -14,11 +15,53 @@ from __future__ import annotations
 from typing import Any
 
 from pie_deploy.simcheck.trial.results import ErrorStats, PhaseResult, TrialResult
-from pie_deploy.simcheck.trial.spec import Phase, TrialSpec, trial_id
+from pie_deploy.simcheck.trial.spec import CONTACT_LINKS, Phase, TrialSpec, trial_id
 from pie_deploy.simcheck.trial.terrain import Track
 
 #: Trajectory summary sampling period (s, simulated time).
 TRAJECTORY_DT_S = 0.1
+
+
+def contact_link(body: str) -> str:
+    """The link a robot body belongs to (of :data:`CONTACT_LINKS`): ``FL_THIGH`` -> ``thigh``, ``TORSO`` -> ``base``."""
+    name = body.lower()
+    return next((link for link in CONTACT_LINKS[1:] if name.endswith(link)), "base")
+
+
+class ContactCounter:
+    """Terrain contacts of the robot's links other than the feet, per trial.
+
+    A contact counts once when it begins (a body that was not touching the terrain in the previous control period
+    touches it now), so a shank resting on an edge for a second is one contact, not fifty. :meth:`update` returns
+    True while a link in ``terminate_on`` touches the terrain.
+    """
+
+    def __init__(self, terminate_on: tuple[str, ...]) -> None:
+        self.terminate_on = frozenset(terminate_on)
+        self.counts = dict.fromkeys(CONTACT_LINKS, 0)
+        self._touching: frozenset[str] = frozenset()
+
+    def update(self, bodies: tuple[str, ...]) -> bool:
+        now = frozenset(bodies)
+        for body in now - self._touching:
+            self.counts[contact_link(body)] += 1
+        self._touching = now
+        return any(contact_link(body) in self.terminate_on for body in now)
+
+    def metrics(self, distance_m: float) -> dict[str, float]:
+        """``contacts_<link>`` (count) and ``contacts_<link>_per_m`` (per metre of forward progress; NaN below
+        :data:`MIN_RATE_DISTANCE_M`, where a rate says nothing)."""
+        out: dict[str, float] = {}
+        for link, n in self.counts.items():
+            out[f"contacts_{link}"] = float(n)
+            out[f"contacts_{link}_per_m"] = (
+                round(n / distance_m, 6) if distance_m >= MIN_RATE_DISTANCE_M else float("nan")
+            )
+        return out
+
+
+#: Forward progress (m) below which a trial's contacts per metre are not given.
+MIN_RATE_DISTANCE_M = 0.1
 
 
 class TrialMonitor:
@@ -174,6 +217,8 @@ class TrialObserver:
         self.foot_order = np.array([sdk_legs.index(leg) for leg in legs]) if sorted(legs) == sorted(sdk_legs) else None
         self.settle_end = spec.settle_s
         self.safety_detail = ""
+        term = spec.termination
+        self.contacts = ContactCounter(term.terminate_on if term.body_collision else ())
 
     @property
     def command(self) -> tuple[float, float, float]:
@@ -227,6 +272,7 @@ class TrialObserver:
         if record.index % self.traj_every == 0:
             for key, value in zip(self.traj, (t - self.t0, *truth.base_pos, *rpy)):
                 self.traj[key].append(round(float(value), 6))
+        terminal_contact = self.contacts.update(truth.contacts)
         if t - self.t0 < self.settle_end - 1e-9:
             return
         safety = None
@@ -236,7 +282,7 @@ class TrialObserver:
             fault = getattr(record.safety, "fault", None)
             if getattr(fault, "value", fault) == "attitude":
                 rpy = np.array([math.pi, math.pi, 0.0])  # the guard's attitude cutoff: a fall by attitude
-        self.monitor.update(t, float(truth.base_pos[0]), rpy, height, bool(truth.body_collision), safety)
+        self.monitor.update(t, float(truth.base_pos[0]), rpy, height, terminal_contact, safety)
 
     def _add_estimates(self, estimates: dict[str, Any], truth: Any) -> None:
         import numpy as np
@@ -285,6 +331,7 @@ def trial_result(spec: TrialSpec, w: TrialObserver, robot: Any, wall_s: float) -
         "max_torque_nm": round(w.max_torque, 4),
         "min_base_height_m": round(w.min_height, 6) if w.min_height != float("inf") else float("nan"),
         "policy_steps": float(w.policy_steps),
+        **w.contacts.metrics(distance),
     }
     return TrialResult(
         trial_id=trial_id(spec),

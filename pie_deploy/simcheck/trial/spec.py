@@ -21,6 +21,7 @@ from typing import Any, Literal
 from hal.errors import FieldError
 from hal.sim.camera import CameraErrors
 from hal.sim.randomisation import Randomisation
+from hal.sim.terrain import TrackFile
 from pie_deploy.config.schema import build, to_dict
 from pie_deploy.errors import UserError
 
@@ -39,6 +40,11 @@ TERMINATION_REASONS: tuple[str, ...] = (
 )
 TERRAIN_KINDS = ("flat", "step", "gap", "stairs", "hurdle", "ramp")
 NUM_LEVELS = 10
+#: The kind of a terrain given by a track file (its whole content travels in the spec).
+TRACK_KIND = "track"
+#: Robot links whose contact with the terrain a suite may count or terminate on (body name -> link: ``TORSO`` is
+#: the base, ``FL_THIGH`` a thigh, ...); feet are the intended contacts and never count.
+CONTACT_LINKS = ("base", "hip", "thigh", "shank")
 
 
 @dataclass(frozen=True)
@@ -74,19 +80,35 @@ class TerrainRef:
     level: int = 1
     column: bool = False
     variant: int = 0
+    #: Kind ``track``: the track file's whole content (explicit sizes or levels per segment), so the trial id
+    #: replays it without the file. With ``column`` its segments count as levels (the terminated segment).
+    track: TrackFile | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in TERRAIN_KINDS:
-            raise FieldError("kind", f"unknown terrain {self.kind!r} (known: {', '.join(TERRAIN_KINDS)})")
+        if self.kind == TRACK_KIND:
+            if self.track is None:
+                raise FieldError("track", "a track terrain needs its track file")
+        elif self.kind not in TERRAIN_KINDS:
+            known = ", ".join((*TERRAIN_KINDS, TRACK_KIND))
+            raise FieldError("kind", f"unknown terrain {self.kind!r} (known: {known})")
+        elif self.track is not None:
+            raise FieldError("track", f"only kind {TRACK_KIND!r} takes a track file")
         if not 1 <= self.level <= NUM_LEVELS:
             raise FieldError("level", f"must be within 1..{NUM_LEVELS}")
         if self.column and self.kind == "flat":
             raise FieldError("column", "flat ground has no column of levels")
 
     @property
+    def name(self) -> str:
+        """The terrain's name in summaries: the built-in kind, or the track file's name."""
+        return self.track.name if self.track is not None else self.kind
+
+    @property
     def label(self) -> str:
         if self.kind == "flat":
             return "flat"
+        if self.track is not None:
+            return self.track.name
         return f"{self.kind}-column" if self.column else f"{self.kind}-L{self.level}"
 
 
@@ -98,7 +120,12 @@ class Termination:
     max_pitch_deg: float = 60.0
     #: Base height above the terrain directly below it.
     min_base_height_m: float = 0.12
+    #: False: no terrain contact ends the trial (contacts are still counted).
     body_collision: bool = True
+    #: Links whose terrain contact ends the trial as ``body_collision`` (of :data:`CONTACT_LINKS`). The default,
+    #: the base alone, is the legged_gym / extreme-parkour convention the paper trains under: thigh, shank and hip
+    #: contacts are penalties there, and here they are counted per trial (contacts per metre, by link).
+    terminate_on: tuple[str, ...] = ("base",)
     stuck_window_s: float = 3.0
     stuck_distance_m: float = 0.1
 
@@ -106,6 +133,9 @@ class Termination:
         for name in ("max_roll_deg", "max_pitch_deg", "stuck_window_s"):
             if getattr(self, name) <= 0:
                 raise FieldError(name, "must be positive")
+        for link in self.terminate_on:
+            if link not in CONTACT_LINKS:
+                raise FieldError("terminate_on", f"unknown link {link!r} (known: {', '.join(CONTACT_LINKS)})")
 
 
 @dataclass(frozen=True)

@@ -20,11 +20,17 @@ class Track:
 
 
 def build_terrain(ref: TerrainRef) -> Track:
-    """The terrain of ``ref`` from the simulator's terrain builder (None for flat ground). Tracks are the same for
-    every variant (the builder has no randomness); a variant only changes the robots' seeds."""
+    """The terrain of ``ref`` from the simulator's terrain builder (None for flat ground): one level, a column of
+    ten, or the spec's own track file. Tracks are the same for every variant (the builder has no randomness); a
+    variant only changes the robots' seeds."""
     if ref.kind == "flat":
         return Track(None)
     from hal.sim import terrain as terrain_mod
 
-    t = terrain_mod.build_column(ref.kind) if ref.column else terrain_mod.build_track(ref.kind, ref.level)
+    if ref.track is not None:
+        t = terrain_mod.track_from_file(ref.track)
+    elif ref.column:
+        t = terrain_mod.build_column(ref.kind)
+    else:
+        t = terrain_mod.build_track(ref.kind, ref.level)
     return Track(t, 0.0, float(t.finish_x), [float(a) for a, _ in t.level_bounds])

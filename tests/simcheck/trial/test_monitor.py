@@ -78,3 +78,26 @@ def test_error_stats_pool_and_merge():
     m = a.merge(b)
     assert m.n == 3 and m.bias == pytest.approx(1.0) and m.rmse == pytest.approx(math.sqrt(11 / 3))
     assert math.isnan(ErrorStats().rmse)
+
+
+def test_contacts_count_once_per_touch_by_link_and_only_terminating_links_end_a_trial():
+    from pie_deploy.simcheck.trial.monitor import ContactCounter, contact_link
+
+    assert [contact_link(b) for b in ("TORSO", "FL_HIP", "HR_THIGH", "FR_SHANK")] == ["base", "hip", "thigh", "shank"]
+    counter = ContactCounter(("base",))
+    touches = [(), ("FL_SHANK",), ("FL_SHANK",), ("FL_SHANK", "FR_THIGH"), (), ("FL_SHANK",)]
+    assert [counter.update(t) for t in touches] == [False] * 6
+    assert counter.update(("TORSO", "FL_SHANK")) is True
+    m = counter.metrics(2.0)
+    assert (m["contacts_shank"], m["contacts_thigh"], m["contacts_base"], m["contacts_hip"]) == (2.0, 1.0, 1.0, 0.0)
+    assert m["contacts_shank_per_m"] == 1.0 and math.isnan(counter.metrics(0.05)["contacts_shank_per_m"])
+
+
+def test_termination_names_its_links():
+    from pie_deploy.config.schema import build
+    from pie_deploy.errors import ConfigError
+    from pie_deploy.simcheck.suites import TrialGroup
+
+    assert Termination().terminate_on == ("base",)
+    with pytest.raises(ConfigError, match="terminate_on"):
+        build(TrialGroup, {"name": "g", "phases": [], "termination": {"terminate_on": ["knee"]}}, "suite.yaml")

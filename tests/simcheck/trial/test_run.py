@@ -11,7 +11,7 @@ import pytest
 from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
 from pie_deploy.simcheck.trial.monitor import TrialObserver
 from pie_deploy.simcheck.trial.run import run_trial
-from pie_deploy.simcheck.trial.spec import Phase, TerrainRef, spec_from_id
+from pie_deploy.simcheck.trial.spec import Phase, TerrainRef, spec_from_id, trial_id
 from pie_deploy.simcheck.trial.terrain import build_terrain
 from tests.support.paths import BLIND_POLICY as BLIND
 from tests.support.paths import PIE_POLICY as PIE
@@ -45,9 +45,12 @@ def test_untrained_reference_fails_deterministically_with_the_reason(policy):
 
     spec = _smoke(policy)
     first, again = run_trial(spec), run_trial(spec)
-    assert first.outcome == "fail"
-    assert first.reason in ("body_collision", "fall_attitude", "fall_height")
-    assert first.phase == "stand" and first.sim_time_s < 5.0  # it never stands
+    # It sinks onto its shanks and stays there (the base never touches): it survives the stand phase, its shank
+    # contacts counted rather than ending the trial, and goes nowhere when commanded to walk.
+    assert first.outcome == "fail" and first.reason == "stuck" and first.phase == "walk"
+    assert [p.success for p in first.phases] == [True, False]
+    assert first.metrics["contacts_shank"] >= 1 and first.metrics["contacts_base"] == 0
+    assert abs(first.metrics["distance_m"]) < 0.2
     assert first.comparable() == again.comparable()
     if policy == PIE:  # the estimator is measured against the simulator's truth
         assert set(first.estimates) == {"v_hat", "foot_clearance", "height_map"}
@@ -106,3 +109,57 @@ def test_record_writes_a_bag_per_trial_with_its_outcome(zero_policy, tmp_path):
     assert info["extra"]["trial_id"] == result.trial_id
     topics = bag.topics
     assert topics["/pie/ground_truth"].count >= 49 and topics["/pie/policy_step"].count >= 49
+
+
+# ---- which contacts end a trial ----------------------------------------------------------------------------------
+
+EDGE_TRACK = """name: shank_edge
+description: A 0.10 m bar 0.15 m ahead of the start, so the standing Lite3's front shanks rest on its edge.
+approach: 0.15
+landing: 0.5
+segments:
+  - {kind: hurdle, size: 0.10}
+"""
+EDGE_SUITE = """name: edge
+groups:
+  - name: edge
+    tracks: [tracks/shank_edge.yaml]
+    randomise: false
+    phases:
+      - {name: stand, command: [0.0, 0.0, 0.0], duration_s: 1.0, goal: survive}
+"""
+
+
+@pytest.fixture(scope="module")
+def edge_spec(tmp_path_factory, zero_policy):
+    """The one trial of a suite that names a track file (explicit sizes) by a path beside the suite."""
+    folder = tmp_path_factory.mktemp("edge")
+    (folder / "tracks").mkdir()
+    (folder / "tracks" / "shank_edge.yaml").write_text(EDGE_TRACK)
+    (folder / "edge.yaml").write_text(EDGE_SUITE)
+    (spec,) = expand(load_suite(folder / "edge.yaml"))
+    return spec.with_policy(*zero_policy)
+
+
+def test_a_suite_names_a_track_file_with_explicit_sizes_and_its_id_carries_it(edge_spec):
+    assert edge_spec.terrain.kind == "track" and edge_spec.terrain.label == "shank_edge"
+    assert edge_spec.terrain.track.segments[0].size == 0.10 and edge_spec.terrain.track.approach == 0.15
+    replayed = spec_from_id(trial_id(edge_spec))  # the file's content travels in the id, not its path
+    assert replayed.terrain == edge_spec.terrain
+    (bar,) = build_terrain(replayed.terrain).terrain.boxes
+    assert bar.top == pytest.approx(0.10) and bar.center[0] - bar.half_size[0] == pytest.approx(0.15)
+
+
+@pytest.mark.parametrize("suite", ["smoke", "paper-table3", "levels", "camera-errors"])
+def test_a_shank_on_an_obstacle_edge_is_counted_not_a_failure_under_the_shipped_suites(edge_spec, suite):
+    (termination,) = {g.termination for g in load_suite(suite).groups}
+    result = run_trial(replace(edge_spec, termination=termination))
+    assert result.outcome == "success" and result.reason == "completed"
+    assert result.metrics["contacts_shank"] == 2.0  # both front shanks, each touching once
+    assert result.metrics["contacts_base"] == result.metrics["contacts_thigh"] == 0.0
+
+
+def test_a_suite_that_terminates_on_shanks_ends_the_same_trial_by_collision(edge_spec):
+    strict = replace(edge_spec.termination, terminate_on=("base", "shank"))
+    result = run_trial(replace(edge_spec, termination=strict))
+    assert result.outcome == "fail" and result.reason == "body_collision" and result.sim_time_s < 0.2
