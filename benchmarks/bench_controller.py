@@ -32,9 +32,10 @@ from hal.sim.camera import SimDepthCamera
 from hal.sim.robot import SimRobot
 from hal.types import DepthFrame, JointCommand, RobotState
 from pie_deploy.config.profile import load_profile
-from pie_deploy.control.controller import Controller, Mode
+from pie_deploy.control.controller import Controller
 from pie_deploy.control.inputs.velocity import ConstantCommand
 from pie_deploy.control.loop import RateLoop
+from pie_deploy.control.modes import Mode
 from pie_deploy.policy.runner import PolicyRunner
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -37,6 +37,8 @@ stand:
   crouch_height: 0.12
   crouch_duration_s: 1.5
   rise_duration_s: 1.5
+  # Control period of a stand-only run (no policy; a policy's card sets its own rate).
+  control_period_s: 0.02
 damping:
   kd: 2.5
   release_kd: 5.0
@@ -107,6 +109,11 @@ safety:
   state_stale_periods: 2.0
   max_target_step: 0.25
   velocity_limit_factor: 1.0
+  # Joint readings this far (rad) outside the hard range still let WAIT_STATE pass (encoder slack at rest); this
+  # far (rad) outside is an encoder/state error (fault). WAIT_STATE refuses after wait_state_timeout_s.
+  wait_joint_tolerance: 0.05
+  joint_range_tolerance: 0.2
+  wait_state_timeout_s: 2.0
 
 # Simulated robot (MuJoCo): physics step and the sensor imperfections SimRobot adds.
 sim:

@@ -81,7 +81,8 @@ def normalise_joint_name(name: str) -> str:
 class StandConfig:
     """The stand pose (rad, SDK order) and the vendor-style stand-up: a spline from the current pose to a crouch
     whose feet lie ``crouch_height`` m below the thigh joints (leg IK of :mod:`hal.geometry`) over
-    ``crouch_duration_s``, then to the stand pose over ``rise_duration_s``, at ``kp``/``kd``."""
+    ``crouch_duration_s``, then to the stand pose over ``rise_duration_s``, at ``kp``/``kd``. A controller
+    without a policy (stand only) runs at ``control_period_s``."""
 
     pose: list[float]
     kp: float
@@ -89,11 +90,17 @@ class StandConfig:
     crouch_height: float
     crouch_duration_s: float
     rise_duration_s: float
+    control_period_s: float = 0.02
 
     def __post_init__(self) -> None:
         check_len("pose", self.pose, NUM_JOINTS)
-        if self.kp < 0 or self.kd < 0:
+        if not (self.kp >= 0 and self.kd >= 0):
             raise FieldError("kp", "gains must be >= 0")
+        for name in ("crouch_duration_s", "rise_duration_s"):
+            if not 0 < getattr(self, name) <= 60:
+                raise FieldError(name, "must be a duration in (0, 60] s")
+        if not 0.001 <= self.control_period_s <= 0.1:
+            raise FieldError("control_period_s", "must be between 0.001 and 0.1 s")
         if not abs(THIGH_LENGTH - SHANK_LENGTH) < self.crouch_height < THIGH_LENGTH + SHANK_LENGTH:
             lo, hi = abs(THIGH_LENGTH - SHANK_LENGTH), THIGH_LENGTH + SHANK_LENGTH
             raise FieldError("crouch_height", f"must lie within the leg's reach ({lo:.5f}, {hi:.5f}) m")

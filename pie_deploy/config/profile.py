@@ -24,16 +24,34 @@ DEFAULT_PROFILE_PATH = Path(__file__).resolve().parents[2] / "calibration" / "li
 
 @dataclass(frozen=True)
 class SafetyConfig:
+    """The guard's and the controller's thresholds (``calibration/lite3.yaml`` documents each with its source).
+
+    Attitude cutoffs are also the trials' fall-by-attitude threshold unless a suite overrides it, so the guard's
+    damping and the trial's verdict agree on what a fall is.
+    """
+
     max_roll_deg: float
     max_pitch_deg: float
     state_stale_periods: float
     max_target_step: float
     velocity_limit_factor: float = 1.0
+    #: rad: WAIT_STATE accepts joint readings this far outside the hard range (encoder slack of a resting robot).
+    wait_joint_tolerance: float = 0.05
+    #: rad: a reading this far outside the hard range is an encoder/state error (fault) rather than a joint.
+    joint_range_tolerance: float = 0.2
+    #: s: how long WAIT_STATE waits for a valid state before refusing in one line.
+    wait_state_timeout_s: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("max_roll_deg", "max_pitch_deg", "state_stale_periods", "max_target_step"):
-            if getattr(self, name) <= 0:
+        for name in ("max_roll_deg", "max_pitch_deg", "state_stale_periods", "max_target_step",
+                     "velocity_limit_factor", "wait_state_timeout_s"):  # fmt: skip
+            if not getattr(self, name) > 0:
                 raise FieldError(name, "must be positive")
+        for name in ("wait_joint_tolerance", "joint_range_tolerance"):
+            if not 0 <= getattr(self, name) <= 1.0:
+                raise FieldError(name, "must be between 0 and 1 rad")
+        if self.wait_joint_tolerance > self.joint_range_tolerance:
+            raise FieldError("wait_joint_tolerance", "must not exceed joint_range_tolerance")
 
 
 @dataclass(frozen=True, kw_only=True)

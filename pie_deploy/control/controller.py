@@ -38,21 +38,29 @@ import logging
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
-from enum import StrEnum
 from types import TracebackType
 from typing import Any
 
 import numpy as np
 
-from hal import geometry
 from hal.base import DepthCamera, JointBus
 from hal.clock import Clock
-from hal.types import DepthFrame, JointCommand, RobotState
+from hal.types import RobotState
 from pie_deploy.config.profile import RobotProfile
 from pie_deploy.control.inputs.operator import OperatorEvent, OperatorInput
 from pie_deploy.control.inputs.velocity import CommandSource, ConstantCommand
-from pie_deploy.control.loop import RateLoop, TimingSummary
+from pie_deploy.control.loop import RateLoop
+from pie_deploy.control.modes import (
+    Mode,
+    Observer,
+    PeriodTimings,
+    RunSummary,
+    SafetyEvent,
+    StandUpSpline,
+    StepRecord,
+    Transition,
+    crouch_pose,
+)
 from pie_deploy.control.safety import (
     DepthStatus,
     Fault,
@@ -67,125 +75,6 @@ from pie_deploy.errors import ConfigError, UserError
 
 log = logging.getLogger("pie_deploy.control.controller")
 
-#: Joint readings this far (rad) outside the hard range still count as "inside" for WAIT_STATE (encoder slack).
-WAIT_JOINT_TOLERANCE = 0.05
-
-
-class Mode(StrEnum):
-    CONNECT = "CONNECT"
-    WAIT_STATE = "WAIT_STATE"
-    STAND_UP = "STAND_UP"
-    POLICY = "POLICY"
-    DAMP = "DAMP"
-    RELEASE = "RELEASE"
-
-
-@dataclass(frozen=True)
-class Transition:
-    stamp: float
-    previous: Mode
-    mode: Mode
-    reason: str
-
-
-@dataclass(frozen=True)
-class SafetyEvent:
-    """What the guard did in one period: ``kind`` a fault name, ``clipped`` or ``depth_hold``."""
-
-    kind: str
-    detail: str
-
-
-@dataclass
-class PeriodTimings:
-    """Wall-clock seconds spent in each part of one period (``time.perf_counter``)."""
-
-    read_s: float = 0.0
-    depth_s: float = 0.0
-    observation_s: float = 0.0
-    policy_s: float = 0.0
-    guard_s: float = 0.0
-    send_s: float = 0.0
-    period_error_s: float = 0.0  # wake-up minus deadline on the loop clock
-
-    @property
-    def compute_s(self) -> float:
-        return self.read_s + self.depth_s + self.observation_s + self.policy_s + self.guard_s + self.send_s
-
-
-@dataclass
-class StepRecord:
-    """Everything about one control period (SDK order unless said otherwise). Arrays are copies: keep them."""
-
-    stamp: float  # the period's deadline on the controller clock (s)
-    index: int  # period number since connect
-    mode: Mode
-    mode_reason: str  # why the controller is in this mode
-    state: RobotState
-    command: JointCommand  # what was sent
-    safety: GuardResult
-    safety_events: list[SafetyEvent]
-    timings: PeriodTimings
-    velocity_command: np.ndarray | None = None  # vx, vy, wz given to the policy (clipped to the card's ranges)
-    observation: np.ndarray | None = None  # o_t, float32
-    action: np.ndarray | None = None  # raw network output, policy order
-    estimates: dict[str, np.ndarray] | None = None
-    latency_s: float = math.nan  # policy inference wall time
-    step: int = 0  # policy steps since the policy phase began
-    depth_frame: DepthFrame | None = None  # the camera frame, only in the period it first appeared
-    depth_input: np.ndarray | None = None  # network depth input (1, H2, H, W) float32
-    depth_changed: bool = False
-    depth_age_s: float | None = None
-    ground_truth: Any = None
-    #: Every mode change during this period, in order (``mode`` is where the period ended up).
-    transitions: list[Transition] = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class RunSummary:
-    periods: int
-    policy_steps: int
-    final_mode: Mode
-    transitions: tuple[Transition, ...]
-    timing: TimingSummary
-    fault: Fault | None
-    fault_reason: str
-
-
-Observer = Callable[[StepRecord], None]
-
-
-def crouch_pose(profile: RobotProfile) -> np.ndarray:
-    """The stand-up's crouch (SDK order, rad): leg IK for the profile's ``stand.crouch_height``."""
-    return geometry.crouch_pose(profile.stand.crouch_height)
-
-
-def _smoothstep(x: float) -> float:
-    x = min(max(x, 0.0), 1.0)
-    return x * x * (3.0 - 2.0 * x)
-
-
-class StandUpSpline:
-    """start -> crouch over ``t1`` s, then crouch -> stand over ``t2`` s (cubic ease, zero speed at the ends)."""
-
-    def __init__(self, start: np.ndarray, crouch: np.ndarray, stand: np.ndarray, t1: float, t2: float) -> None:
-        self.start, self.crouch, self.stand = start.copy(), crouch.copy(), stand.copy()
-        self.t1, self.t2 = max(t1, 1e-6), max(t2, 1e-6)
-        self._out = np.zeros_like(start)
-
-    @property
-    def duration_s(self) -> float:
-        return self.t1 + self.t2
-
-    def __call__(self, t: float) -> np.ndarray:
-        if t < self.t1:
-            a, b, x = self.start, self.crouch, _smoothstep(t / self.t1)
-        else:
-            a, b, x = self.crouch, self.stand, _smoothstep((t - self.t1) / self.t2)
-        np.multiply(b - a, x, out=self._out)
-        self._out += a
-        return self._out
-
 
 class Controller:
     """See the module docstring. ``policy`` is a :class:`~pie_deploy.policy.runner.PolicyRunner` (or anything with
@@ -195,7 +84,7 @@ class Controller:
     operator; ``skip_stand_up`` goes WAIT_STATE -> POLICY (robot spawned standing); ``operator`` supplies
     events; ``auto_release_s`` releases after that long in DAMP; ``record_ground_truth`` adds the simulator's
     ``bus.ground_truth()`` to every record; ``rt_priority``/``cpus`` ask for real-time scheduling;
-    ``wait_state_timeout_s`` bounds WAIT_STATE.
+    ``wait_state_timeout_s`` bounds WAIT_STATE (default: the profile's ``safety.wait_state_timeout_s``).
     """
 
     def __init__(
@@ -217,7 +106,7 @@ class Controller:
         period_s: float | None = None,
         rt_priority: int | None = None,
         cpus: set[int] | None = None,
-        wait_state_timeout_s: float = 2.0,
+        wait_state_timeout_s: float | None = None,
     ) -> None:
         self.bus, self.camera, self.policy, self.profile, self.clock = bus, camera, policy, profile, clock
         self.command_source: CommandSource = command_source or ConstantCommand()
@@ -226,7 +115,9 @@ class Controller:
         self.operator = operator
         self.auto_release_s = auto_release_s
         self.record_ground_truth = record_ground_truth and hasattr(bus, "ground_truth")
-        self.wait_state_timeout_s = wait_state_timeout_s
+        self.wait_state_timeout_s = (
+            profile.safety.wait_state_timeout_s if wait_state_timeout_s is None else float(wait_state_timeout_s)
+        )
         self.card = getattr(policy, "card", None)
 
         # ---- validate everything before anything can move ----
@@ -235,7 +126,7 @@ class Controller:
             if period_s is not None and abs(period_s - period) > 1e-9:
                 raise UserError(f"period {period_s} s differs from the policy card's {period} s")
         else:
-            period = period_s if period_s is not None else 0.02
+            period = period_s if period_s is not None else profile.stand.control_period_s
         self.period_s = period
         bus_dt = getattr(bus, "control_dt", None)
         if isinstance(bus_dt, float) and abs(bus_dt - period) > 1e-6:
@@ -554,7 +445,8 @@ class Controller:
             return reason
         if state.imu.is_all_zero():
             return "IMU reads all zeros (is the robot sending state to this computer? check network.toml)"
-        lo, hi = self.limits.hard_lower - WAIT_JOINT_TOLERANCE, self.limits.hard_upper + WAIT_JOINT_TOLERANCE
+        slack = self.profile.safety.wait_joint_tolerance
+        lo, hi = self.limits.hard_lower - slack, self.limits.hard_upper + slack
         out = (state.q < lo) | (state.q > hi)
         if out.any():
             i = int(np.argmax(out))

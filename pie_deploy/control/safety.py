@@ -34,8 +34,6 @@ from pie_deploy.config.profile import RobotProfile
 
 #: Torques are kept this fraction inside the limit so float rounding (and float32 on the wire) cannot cross it.
 TORQUE_MARGIN = 1e-6
-#: A measured joint position this far (rad) outside the hard range is treated as an encoder/state error.
-JOINT_RANGE_TOLERANCE = 0.2
 
 
 class Fault(StrEnum):
@@ -64,6 +62,7 @@ class GuardLimits:
     max_pitch: float  # rad
     state_max_age_s: float
     damping_kd: float
+    joint_range_tolerance: float  # rad outside the hard range that counts as an encoder/state error
 
     @classmethod
     def from_profile(cls, profile: RobotProfile, period_s: float) -> GuardLimits:
@@ -80,6 +79,7 @@ class GuardLimits:
             max_pitch=math.radians(s.max_pitch_deg),
             state_max_age_s=s.state_stale_periods * period_s,
             damping_kd=profile.damping.kd,
+            joint_range_tolerance=s.joint_range_tolerance,
         )
 
 
@@ -141,7 +141,8 @@ def check_faults(
     if fast.any():
         i = int(np.argmax(fast))
         return Fault.JOINT_SPEED, f"joint {i} at {state.dq[i]:.1f} rad/s beyond {limits.velocity[i]:.1f}", False
-    out = (state.q < limits.hard_lower - JOINT_RANGE_TOLERANCE) | (state.q > limits.hard_upper + JOINT_RANGE_TOLERANCE)
+    slack = limits.joint_range_tolerance
+    out = (state.q < limits.hard_lower - slack) | (state.q > limits.hard_upper + slack)
     if out.any():
         i = int(np.argmax(out))
         return Fault.JOINT_RANGE, f"joint {i} reads {state.q[i]:.2f} rad, outside its range", False

@@ -19,9 +19,10 @@ from hal.clock import MonotonicClock
 from hal.sim.robot import SimRobot
 from hal.types import CameraIntrinsics, DepthFrame, ImuReading, JointCommand, RobotState
 from pie_deploy.config.profile import load_profile, profile_from_dict
-from pie_deploy.control.controller import Controller, Mode, StandUpSpline, crouch_pose
+from pie_deploy.control.controller import Controller
 from pie_deploy.control.inputs.operator import OperatorEvent, ScriptedOperator
 from pie_deploy.control.inputs.velocity import CommandProfile, ConstantCommand
+from pie_deploy.control.modes import Mode, StandUpSpline, crouch_pose
 from pie_deploy.control.safety import Fault, GuardLimits, command_within_limits, pd_torque
 from pie_deploy.errors import ConfigError, UserError
 from pie_deploy.policy.runner import PolicyRunner

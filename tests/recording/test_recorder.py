@@ -350,7 +350,8 @@ def test_record_trial_in_simulation_stores_the_judged_outcome(tmp_path: Path, mo
 
 
 def test_record_trial_ctrl_c_closes_the_bag_as_aborted(tmp_path: Path, monkeypatch, capsys) -> None:
-    from pie_deploy.control.controller import Controller, Mode, PeriodTimings, StepRecord
+    from pie_deploy.control.controller import Controller
+    from pie_deploy.control.modes import Mode, PeriodTimings, StepRecord
     from pie_deploy.recording.bag import is_unclosed, load_trial
 
     def interrupted(self, duration_s=None, stop=None):

@@ -72,8 +72,24 @@ class TrialMonitor:
     :attr:`reason`, :attr:`phase_results` and :meth:`terminated_level`.
     """
 
-    def __init__(self, spec: TrialSpec, *, finish_x: float = float("inf"), level_starts: list[float] | None = None):
+    def __init__(
+        self,
+        spec: TrialSpec,
+        *,
+        finish_x: float = float("inf"),
+        level_starts: list[float] | None = None,
+        attitude_cutoff_deg: tuple[float, float] | None = None,
+    ):
         self.spec = spec
+        if attitude_cutoff_deg is None:  # the built-in profile's guard cutoff
+            from pie_deploy.config.profile import load_profile
+
+            safety = load_profile().safety
+            attitude_cutoff_deg = (safety.max_roll_deg, safety.max_pitch_deg)
+        term = spec.termination
+        #: Fall-by-attitude thresholds (deg): the spec's, else the guard's cutoff.
+        self.max_roll_deg = attitude_cutoff_deg[0] if term.max_roll_deg is None else term.max_roll_deg
+        self.max_pitch_deg = attitude_cutoff_deg[1] if term.max_pitch_deg is None else term.max_pitch_deg
         self.finish_x = finish_x
         #: World x where each level begins (column trials), ascending.
         self.level_starts = list(level_starts or [])
@@ -122,7 +138,7 @@ class TrialMonitor:
         import math
 
         term = self.spec.termination
-        if abs(math.degrees(rpy[0])) > term.max_roll_deg or abs(math.degrees(rpy[1])) > term.max_pitch_deg:
+        if abs(math.degrees(rpy[0])) > self.max_roll_deg or abs(math.degrees(rpy[1])) > self.max_pitch_deg:
             return "fall_attitude"
         if height_above_terrain < term.min_base_height_m:
             return "fall_height"
@@ -138,14 +154,16 @@ class TrialMonitor:
         height_above_terrain: float,
         body_collision: bool = False,
         safety_reason: str | None = None,
+        safety_fault: str | None = None,
     ) -> bool:
-        """Advance to simulated time ``t`` with base world x ``x``; True once the trial has ended."""
+        """Advance to simulated time ``t`` with base world x ``x``; True once the trial has ended. A guard fault
+        ``attitude`` is a fall by attitude (the same cutoff), any other damping ends it as ``safety``."""
         if self.done:
             return True
         self._t, self._x = t, x
         reason = self.fall_reason(rpy, height_above_terrain, body_collision)
         if reason is None and safety_reason:
-            reason = "safety"
+            reason = "fall_attitude" if safety_fault == "attitude" else "safety"
         if reason is not None:
             self._end_phase(False, reason)
             return True
@@ -197,7 +215,10 @@ class TrialObserver:
         import numpy as np
 
         self.spec, self.card, self.robot, self.track = spec, card, robot, track
-        self.monitor = TrialMonitor(spec, finish_x=track.finish_x, level_starts=track.level_starts)
+        cutoff = (robot.profile.safety.max_roll_deg, robot.profile.safety.max_pitch_deg)
+        self.monitor = TrialMonitor(
+            spec, finish_x=track.finish_x, level_starts=track.level_starts, attitude_cutoff_deg=cutoff
+        )
         self.started = False
         self.t0 = 0.0
         self.x0 = 0.0
@@ -275,14 +296,13 @@ class TrialObserver:
         terminal_contact = self.contacts.update(truth.contacts)
         if t - self.t0 < self.settle_end - 1e-9:
             return
-        safety = None
+        safety, fault = None, None
         if mode in ("DAMP", "RELEASE"):
             self.safety_detail = record.mode_reason
             safety = record.mode_reason or "damping"
             fault = getattr(record.safety, "fault", None)
-            if getattr(fault, "value", fault) == "attitude":
-                rpy = np.array([math.pi, math.pi, 0.0])  # the guard's attitude cutoff: a fall by attitude
-        self.monitor.update(t, float(truth.base_pos[0]), rpy, height, terminal_contact, safety)
+            fault = getattr(fault, "value", fault)
+        self.monitor.update(t, float(truth.base_pos[0]), rpy, height, terminal_contact, safety, fault)
 
     def _add_estimates(self, estimates: dict[str, Any], truth: Any) -> None:
         import numpy as np

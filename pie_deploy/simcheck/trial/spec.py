@@ -116,8 +116,10 @@ class TerrainRef:
 class Termination:
     """When a trial ends early. Angles in degrees, heights and distances in metres, windows in seconds."""
 
-    max_roll_deg: float = 60.0
-    max_pitch_deg: float = 60.0
+    #: None (the default): the guard's attitude cutoff (the profile's ``safety.max_roll_deg`` / ``max_pitch_deg``),
+    #: so a trial's fall by attitude and the guard's damping are one threshold.
+    max_roll_deg: float | None = None
+    max_pitch_deg: float | None = None
     #: Base height above the terrain directly below it.
     min_base_height_m: float = 0.12
     #: False: no terrain contact ends the trial (contacts are still counted).
@@ -131,7 +133,7 @@ class Termination:
 
     def __post_init__(self) -> None:
         for name in ("max_roll_deg", "max_pitch_deg", "stuck_window_s"):
-            if getattr(self, name) <= 0:
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
                 raise FieldError(name, "must be positive")
         for link in self.terminate_on:
             if link not in CONTACT_LINKS:

@@ -101,3 +101,20 @@ def test_termination_names_its_links():
     assert Termination().terminate_on == ("base",)
     with pytest.raises(ConfigError, match="terminate_on"):
         build(TrialGroup, {"name": "g", "phases": [], "termination": {"terminate_on": ["knee"]}}, "suite.yaml")
+
+
+def test_the_fall_threshold_is_the_guards_cutoff_and_a_guard_attitude_fault_is_a_fall():
+    from pie_deploy.config.profile import load_profile
+
+    safety = load_profile().safety
+    mon = TrialMonitor(_spec())
+    assert (mon.max_roll_deg, mon.max_pitch_deg) == (safety.max_roll_deg, safety.max_pitch_deg)
+    mon.start(0.0, 0.0)
+    just_inside = (math.radians(safety.max_roll_deg - 1), 0.0, 0.0)
+    assert not mon.update(0.02, 0.0, just_inside, 0.3)
+    assert mon.update(0.04, 0.0, just_inside, 0.3, False, "safety: roll 31 deg beyond 30", "attitude")
+    assert mon.reason == "fall_attitude"
+    other = TrialMonitor(_spec())
+    other.start(0.0, 0.0)
+    assert other.update(0.02, 0.0, (0.0, 0.0, 0.0), 0.3, False, "safety: state is 60 ms old", "stale_state")
+    assert other.reason == "safety"

@@ -68,11 +68,12 @@ def test_replaying_a_trial_id_reproduces_outcome_and_trajectory():
     assert replayed.trajectory == original.trajectory and len(original.trajectory["x"]) > 3
 
 
-def test_a_policy_that_tips_the_robot_over_ends_by_attitude_through_the_guard(tmp_path):
+def test_a_policy_that_tips_the_robot_over_ends_by_attitude_at_the_guards_cutoff(tmp_path):
     action = [0.0, 0.0, 4.0, 0.0, 0.0, -3.0] * 2  # left knees fold, right knees stretch: it rolls over
     result = run_trial(_smoke(*make_constant_policy(tmp_path, action, name="tip")))
     assert result.reason == "fall_attitude" and result.phase == "stand"
-    assert "roll" in result.detail and result.metrics["max_roll_deg"] > 30.0
+    # One threshold: the fall is called at the guard's 30 deg roll cutoff (the profile), not at a trial-only 60.
+    assert 30.0 < result.metrics["max_roll_deg"] < 40.0
 
 
 def test_true_height_map_follows_the_base_pose():
