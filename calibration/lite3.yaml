@@ -93,6 +93,12 @@ network:
   command_rate_hz: 500.0
   watchdog_periods: 3
   take_control_repeats: 2
+  # The robot leaves SDK control when no joint command arrives for this long. Vendor texts say 5 ms, 50 ms and
+  # 1 s in different places; the fake robot models this value and the tests run both ends.
+  robot_command_timeout_s: 0.05
+  # The UDP bus calls its state stale after this long without a valid datagram (the guard's own limit is
+  # safety.state_stale_periods control periods).
+  state_stale_s: 0.01
 
 # J60 motors on CAN (Deep_Motor_SDK): classic CAN at 1 Mbit/s, one ID per motor in SDK joint order.
 j60:
@@ -114,6 +120,20 @@ safety:
   wait_joint_tolerance: 0.05
   joint_range_tolerance: 0.2
   wait_state_timeout_s: 2.0
+  # Round trip (command -> the robot's answering torque or motion), measured once at the start of the stand-up
+  # by a step of round_trip_probe_step rad toward the crouch, at the control period's resolution: POLICY is
+  # refused above max_round_trip_s, and no answer within round_trip_probe_timeout_s is a fault.
+  max_round_trip_s: 0.06
+  round_trip_probe_step: 0.05
+  round_trip_probe_timeout_s: 0.5
+  # A rise of the state's one-way delay (receive time minus the robot's tick, above its minimum so far) faults.
+  max_latency_increase_s: 0.05
+  # The robot not following (it left SDK control and damps on its own): commanded PD torque above
+  # follow_min_torque_nm while the measured torque stays below follow_torque_ratio of it, on half of those
+  # joints, not_following_periods periods in a row.
+  follow_min_torque_nm: 3.0
+  follow_torque_ratio: 0.25
+  not_following_periods: 3
 
 # Simulated robot (MuJoCo): physics step and the sensor imperfections SimRobot adds.
 sim:

@@ -40,6 +40,14 @@ class JointBus(abc.ABC):
         """Make ``command`` the joints' target. Does not block on the network. In lockstep simulation this is
         also where simulated time advances by one control period (see :class:`hal.sim.robot.SimRobot`)."""
 
+    def control_lost(self) -> str | None:
+        """Why the robot has probably left the application's control (None: no sign of it, or the device has no
+        such notion). Stays set until :meth:`retake_control`."""
+        return None
+
+    def retake_control(self) -> None:  # noqa: B027 (optional hook: most devices have no notion of control)
+        """Ask for control again after :meth:`control_lost` (call only while sending damping). No-op by default."""
+
     @abc.abstractmethod
     def disconnect(self) -> None:
         """Leave the robot safe (damping, control handed back where the device has such a notion) and close.

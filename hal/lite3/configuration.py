@@ -32,6 +32,13 @@ class ImuConfig:
 
 @dataclass(frozen=True)
 class NetworkConfig:
+    """Addresses, ports and rates of the Motion SDK link (seconds, Hz).
+
+    ``robot_command_timeout_s`` is the robot's own command timeout: it leaves SDK control when no joint command
+    arrives for that long (the vendor's texts say 5 ms, 50 ms and 1 s; 50 ms is the default, both ends are
+    tested). ``state_stale_s``: :meth:`~hal.lite3.udp.Lite3UdpBus.is_stale` after this long without state.
+    """
+
     motion_host: str
     command_port: int
     state_bind_host: str
@@ -40,10 +47,22 @@ class NetworkConfig:
     command_rate_hz: float
     watchdog_periods: int
     take_control_repeats: int = 2
+    robot_command_timeout_s: float = 0.05
+    state_stale_s: float = 0.01
 
     def __post_init__(self) -> None:
         for name in ("command_port", "state_port"):
-            if not 0 <= getattr(self, name) <= 65535:
-                raise FieldError(name, "must be a UDP port in 0..65535")
-        if self.command_rate_hz <= 0:
-            raise FieldError("command_rate_hz", "must be positive")
+            if not 1 <= getattr(self, name) <= 65535:
+                raise FieldError(name, "must be a UDP port in 1..65535")
+        if not 1.0 <= self.command_rate_hz <= 10_000.0:
+            raise FieldError("command_rate_hz", "must be between 1 and 10000 Hz")
+        if not 0 < self.connect_timeout_s <= 60:
+            raise FieldError("connect_timeout_s", "must be in (0, 60] s")
+        if not 1 <= self.watchdog_periods <= 50:
+            raise FieldError("watchdog_periods", "must be 1..50 periods (0 would stream damping only)")
+        if not 1 <= self.take_control_repeats <= 10:
+            raise FieldError("take_control_repeats", "must be 1..10")
+        if not 0.001 <= self.robot_command_timeout_s <= 5.0:
+            raise FieldError("robot_command_timeout_s", "must be between 0.001 and 5 s")
+        if not 0 < self.state_stale_s <= 1.0:
+            raise FieldError("state_stale_s", "must be in (0, 1] s")

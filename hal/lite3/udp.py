@@ -19,10 +19,18 @@ Threads:
   :meth:`send` for ``watchdog_periods`` policy periods it streams damping instead (watchdog); the next
   :meth:`send` resumes normal streaming. Before the first :meth:`send` it streams damping.
 
-The robot drops SDK control when commands stop for its timeout (``robot_timeout_s``, 50 ms). The bus cannot see
-that in the state, so it asks for control again (0x0114) whenever it knows the stream paused that long: after a
-gap in the state stream (the link was down) and after a pause of its own sender (this machine stalled). A loss of
-commands alone on the way to the robot goes unnoticed; the robot then damps until the next such event.
+Trust: after taking control the receiver locks onto the (address, port) the first valid state came from and drops
+datagrams from anyone else (``stats.foreign``); states whose robot tick is not newer than the last accepted one
+(duplicates, reordered datagrams) are dropped too (``stats.old_tick``). Only :meth:`connect` (before control) and
+:meth:`retake_control` open the lock again.
+
+The robot drops SDK control when commands stop for its timeout (``robot_timeout_s``, the profile's
+``network.robot_command_timeout_s``). The bus cannot see that in the state, so whenever it knows the stream
+paused that long (a gap in the state stream: the link was down; a pause of its own sender: this machine stalled)
+it reports a probable loss of control through :meth:`control_lost` and does *not* ask for control again by
+itself: the controller damps, ends the run as a fault and calls :meth:`retake_control` from damping, so control
+is never re-taken straight into a policy. A loss of commands alone on the way to the robot shows in the state
+(the robot stops following: see the controller's tracking check).
 
 Units are converted here and nowhere else: roll/pitch/yaw from ``profile.imu.orientation_unit``, the gyro from
 ``profile.imu.gyro_unit`` and ``gyro_frame`` (world-frame readings are rotated into the body frame), minus
@@ -114,6 +122,9 @@ class LinkStats:
     watchdog_trips: int = 0
     control_requests: int = 0
     sender_stalls: int = 0
+    state_gaps: int = 0  # state stream paused longer than the robot's command timeout while in control
+    foreign: int = 0  # valid-looking states from another (address, port) than the locked robot
+    old_tick: int = 0  # states whose tick is not newer than the last accepted one (duplicate / out of order)
 
     @property
     def malformed_total(self) -> int:
@@ -134,9 +145,10 @@ class Lite3UdpBus(JointBus):
         policy_dt: the application's control period (s); the watchdog fires after ``watchdog_periods`` of them.
         watchdog_periods: see above.
         connect_timeout_s: how long :meth:`connect` waits for valid state.
-        stale_after_s: :meth:`is_stale` is true when the newest state is older than this.
-        robot_timeout_s: the robot's command timeout. When the link (state) or this bus's own command stream
-            (a stalled machine) paused longer than this, 0x0114 is sent again before streaming on.
+        stale_after_s: :meth:`is_stale` is true when the newest state is older than this (``network.state_stale_s``).
+        robot_timeout_s: the robot's command timeout (``network.robot_command_timeout_s``). When the link (state)
+            or this bus's own command stream (a stalled machine) paused longer than this, :meth:`control_lost`
+            says so until :meth:`retake_control`.
         release_wait_s: damping time before 0x0113 on :meth:`disconnect` (``profile.damping.release_wait_s``).
         clock: the process clock (stamps and the sender's schedule).
     """
@@ -153,8 +165,8 @@ class Lite3UdpBus(JointBus):
         policy_dt: float = 0.02,
         watchdog_periods: int | None = None,
         connect_timeout_s: float | None = None,
-        stale_after_s: float = 0.01,
-        robot_timeout_s: float = 0.05,
+        stale_after_s: float | None = None,
+        robot_timeout_s: float | None = None,
         release_wait_s: float | None = None,
         clock: Clock | None = None,
     ) -> None:
@@ -166,10 +178,12 @@ class Lite3UdpBus(JointBus):
         self.state_bind_host = state_bind_host if state_bind_host is not None else net.state_bind_host
         self.command_rate_hz = float(command_rate_hz if command_rate_hz is not None else net.command_rate_hz)
         periods = watchdog_periods if watchdog_periods is not None else net.watchdog_periods
+        if not (periods >= 1 and policy_dt > 0):
+            raise UserError(f"watchdog_periods {periods}: must be at least 1 (0 would stream damping only)")
         self.watchdog_s = float(periods) * policy_dt
         self.connect_timeout_s = float(connect_timeout_s if connect_timeout_s is not None else net.connect_timeout_s)
-        self.stale_after_s = float(stale_after_s)
-        self.robot_timeout_s = float(robot_timeout_s)
+        self.stale_after_s = float(stale_after_s if stale_after_s is not None else net.state_stale_s)
+        self.robot_timeout_s = float(robot_timeout_s if robot_timeout_s is not None else net.robot_command_timeout_s)
         self.release_wait_s = float(release_wait_s if release_wait_s is not None else profile.damping.release_wait_s)
         self.clock: Clock = clock or MonotonicClock()
         self.position_offset = profile.joints.position_offset_array
@@ -195,6 +209,10 @@ class Lite3UdpBus(JointBus):
         self._watchdog_tripped = False
         self._in_control = False
         self._damping_kd = profile.damping.kd
+        self._sender: tuple[str, int] | None = None  # the robot's (address, port), locked after take-control
+        self._lock_sender = False
+        self._last_tick: int | None = None
+        self._control_lost: str | None = None
 
     # ----------------------------------------------------------------------------------------------- receiving
     @property
@@ -227,20 +245,21 @@ class Lite3UdpBus(JointBus):
         assert sock is not None
         while not self._stop_rx.is_set():
             try:
-                data = sock.recv(65536)
+                data, sender = sock.recvfrom(65536)
             except TimeoutError:
                 continue
             except OSError:
                 if self._stop_rx.is_set():
                     return
                 continue
-            self.handle_datagram(data, self.clock.now())
+            self.handle_datagram(data, self.clock.now(), sender)
 
-    def handle_datagram(self, data: bytes, stamp: float) -> bool:
-        """Parse one datagram from the robot; store it as the newest state when valid.
+    def handle_datagram(self, data: bytes, stamp: float, sender: tuple[str, int] | None = None) -> bool:
+        """Parse one datagram from ``sender``; store it as the newest state when valid, from the robot and newer.
 
-        Never raises: malformed datagrams are counted in :attr:`stats` by reason and dropped. Returns whether the
-        datagram was a valid state. (The receiver thread calls this; tests may too.)
+        Never raises: malformed datagrams are counted in :attr:`stats` by reason and dropped, as are states from
+        another sender than the locked robot and states whose tick is not newer than the last accepted one.
+        Returns whether the datagram became the newest state. (The receiver thread calls this; tests may too.)
         """
         self.stats.datagrams += 1
         try:
@@ -248,17 +267,51 @@ class Lite3UdpBus(JointBus):
         except sdk.MalformedDatagram as exc:
             self.stats.malformed[exc.reason] += 1
             return False
+        if self._lock_sender and sender is not None:
+            if self._sender is None:
+                self._sender = sender  # the first valid state after take-control names the robot
+            elif sender != self._sender:
+                self.stats.foreign += 1
+                return False
+        tick = int(rec["tick"])
+        # uint32 ms wraps after 49 days: "newer" is a forward step of less than half the range.
+        if self._last_tick is not None and not 0 < (tick - self._last_tick) % 2**32 < 2**31:
+            self.stats.old_tick += 1
+            return False
         state = wire_to_state(rec, self.profile.imu, stamp, self.position_offset)
         gap = None if self._last_rx is None else stamp - self._last_rx
         with self._lock:
             self._state = state
             self._last_rx = stamp
+            self._last_tick = tick
         self.stats.valid_states += 1
         if self._in_control and gap is not None and gap > self.robot_timeout_s:
-            # The link was down long enough for the robot's command timeout: ask for control again.
+            # The link was down long enough for the robot's command timeout: it has most likely left SDK
+            # control. Say so; the controller damps and re-takes control from damping (never into a policy).
+            self.stats.state_gaps += 1
+            self._report_control_lost(f"no state for {gap * 1e3:.0f} ms (robot command timeout "
+                                      f"{self.robot_timeout_s * 1e3:.0f} ms)")  # fmt: skip
+        return True
+
+    def _report_control_lost(self, reason: str) -> None:
+        if self._control_lost is None:
+            self._control_lost = reason
+
+    def control_lost(self) -> str | None:
+        """Why the robot has probably left SDK control since control was last taken (None: no sign of it)."""
+        return self._control_lost
+
+    def retake_control(self) -> None:
+        """Send 0x0114 again (``take_control_repeats`` times) and clear :meth:`control_lost`. Call it only while
+        damping is being sent: the robot follows the very next command. Re-locks onto the robot's sender."""
+        if self._tx_sock is None:
+            return
+        with self._lock:
+            self._sender, self._last_tick = None, None
+        for _ in range(max(1, self.profile.network.take_control_repeats)):
             self._send_raw(sdk.pack_simple(sdk.CODE_TAKE_CONTROL))
             self.stats.control_requests += 1
-        return True
+        self._control_lost = None
 
     def read_state(self) -> RobotState:
         """The newest valid state (a copy) stamped with its receive time. Never blocks.
@@ -319,10 +372,10 @@ class Lite3UdpBus(JointBus):
             now = self.clock.now()
             if now - last_sent > self.robot_timeout_s:
                 # Our own stream paused longer than the robot's command timeout (this machine stalled): the robot
-                # has most likely dropped SDK control, so ask for it again before the next command.
-                self._send_raw(sdk.pack_simple(sdk.CODE_TAKE_CONTROL))
-                self.stats.control_requests += 1
+                # has most likely dropped SDK control. Report it; re-taking is the controller's call, from damping.
                 self.stats.sender_stalls += 1
+                self._report_control_lost(f"command stream paused {(now - last_sent) * 1e3:.0f} ms (robot "
+                                          f"command timeout {self.robot_timeout_s * 1e3:.0f} ms)")  # fmt: skip
             with self._lock:
                 packet, is_app, last = self._packet, self._packet_is_app, self._last_app_update
             if is_app and now - last > self.watchdog_s:
@@ -377,7 +430,7 @@ class Lite3UdpBus(JointBus):
             port = self.state_port
             self._close_receiver()
             with self._lock:  # a later connect() must see fresh state
-                self._state, self._last_rx = None, None
+                self._state, self._last_rx, self._last_tick = None, None, None
             if state is None:
                 bad = self.stats.malformed_total
                 extra = f" ({bad} malformed datagrams: {self._malformed_summary()})" if bad else ""
@@ -391,9 +444,8 @@ class Lite3UdpBus(JointBus):
             )
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._tx_sock = tx
-        for _ in range(max(1, self.profile.network.take_control_repeats)):
-            self._send_raw(sdk.pack_simple(sdk.CODE_TAKE_CONTROL))
-            self.stats.control_requests += 1
+        self._lock_sender = True
+        self.retake_control()
         self._in_control = True
         self._stop_tx.clear()
         self._tx_thread = threading.Thread(target=self._send_loop, name="lite3-udp-tx", daemon=True)
@@ -419,7 +471,13 @@ class Lite3UdpBus(JointBus):
             self._send_raw(sdk.pack_simple(sdk.CODE_RELEASE_CONTROL))
             time.sleep(0.002)
 
+    @property
+    def robot_sender(self) -> tuple[str, int] | None:
+        """The (address, port) state is accepted from (None until the first state after take-control)."""
+        return self._sender
+
     def _close_receiver(self) -> None:
+        self._lock_sender, self._sender, self._last_tick, self._control_lost = False, None, None, None
         self._stop_rx.set()
         if self._rx_thread is not None:
             self._rx_thread.join(timeout=1.0)

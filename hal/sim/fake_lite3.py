@@ -8,8 +8,8 @@ robot does. It behaves as the robot's firmware does towards the SDK:
 * before 0x0114 it ignores joint commands (they are recorded, marked not applied) and holds its own damping;
 * 0x0113 returns it to its own damping; 0x31010C05 (outside SDK mode) drives every joint to zero (clamped into
   its range) with its own gains;
-* in SDK mode, when no joint command arrives for ``command_timeout_s`` (50 ms) it drops to damping and loses SDK
-  control (:attr:`FakeLite3.control_losses`); 0x0114 again regains it.
+* in SDK mode, when no joint command arrives for ``command_timeout_s`` (the profile's robot command timeout) it
+  drops to damping and loses SDK control (:attr:`FakeLite3.control_losses`); 0x0114 again regains it.
 
 Faults on both directions (:class:`LinkFaults`): loss, fixed delay, uniform jitter, duplication and reordering,
 plus timed blackouts (:meth:`FakeLite3.blackout`). Every command datagram it received is kept in
@@ -228,7 +228,9 @@ class FakeLite3:
         host / command_port: where it listens for commands (port 0: a free port).
         state_host / state_port: where it sends state (the robot's network.toml ``ip`` / ``target_port``).
         state_rate_hz: state rate (the physics runs at ``physics.dt``; state goes out on the steps due).
-        command_timeout_s: SDK-mode command timeout.
+        command_timeout_s: SDK-mode command timeout (default: the profile's ``network.robot_command_timeout_s``).
+        state_source_port: the local port state leaves from, fixed for the fake's life as on the robot (0: a free
+            port, read back from :attr:`state_source_port`).
         to_robot / to_client: faults on commands (client -> robot) and on state (robot -> client).
         own_kd: the firmware's own damping gain (``profile.damping.kd``).
         seed: fault randomness (and the simulator's).
@@ -245,7 +247,8 @@ class FakeLite3:
         state_host: str = "127.0.0.1",
         state_port: int | None = None,
         state_rate_hz: float = 1000.0,
-        command_timeout_s: float = 0.05,
+        command_timeout_s: float | None = None,
+        state_source_port: int = 0,
         to_robot: LinkFaults | None = None,
         to_client: LinkFaults | None = None,
         own_kd: float | None = None,
@@ -267,7 +270,11 @@ class FakeLite3:
         self._command_port = int(command_port)
         self.state_addr = (state_host, int(state_port if state_port is not None else profile.network.state_port))
         self.state_period = 1.0 / float(state_rate_hz)
-        self.command_timeout_s = float(command_timeout_s)
+        self.command_timeout_s = float(
+            command_timeout_s if command_timeout_s is not None else profile.network.robot_command_timeout_s
+        )
+        self._state_source_port = int(state_source_port)
+        self._t_start = time.monotonic()
         rng = np.random.default_rng(seed)
         self.inbound = FaultyLink(to_robot or LinkFaults(), rng)
         self.outbound = FaultyLink(to_client or LinkFaults(), rng)
@@ -304,7 +311,13 @@ class FakeLite3:
             # State leaves from its own socket: ICMP "port unreachable" for state nobody listens to (Linux reports it
             # on the sending socket) must never get in the way of receiving commands.
             self._tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._tx.bind((self.host, self._state_source_port))  # one fixed source port, as the robot sends from
         return self.command_port
+
+    @property
+    def state_source_port(self) -> int:
+        """The port state datagrams leave from (bound in :meth:`bind`)."""
+        return self._tx.getsockname()[1] if self._sock is not None else self._state_source_port
 
     def start(self) -> FakeLite3:
         self.bind()
@@ -399,10 +412,17 @@ class FakeLite3:
 
     def _send_state(self, now: float) -> None:
         state = self.physics.state()
-        self._tick_ms = int(round(self._sim_time * 1000.0))
+        # The robot's tick is its own millisecond clock: real time, strictly increasing (several states sent at
+        # once while catching up get consecutive ticks), not simulated time, which lags when this process starves.
+        self._tick_ms = max(self._tick_ms + 1, int((now - self._t_start) * 1000.0))
         packet, _ = sdk.pack_state(state_to_wire(state, self.profile.imu, self._tick_ms))
         self.outbound.push(packet, now)
         self.counters.states_sent += 1
+
+    def _transmit(self, datagrams: list[bytes]) -> None:
+        for data in datagrams:
+            with contextlib.suppress(OSError):
+                self._tx.sendto(data, self.state_addr)
 
     def _run(self) -> None:
         sock = self._sock
@@ -432,18 +452,21 @@ class FakeLite3:
                     self.physics.step(self._drive_command())
                     self._sim_time += dt
                     if self._sim_time + 1e-9 >= next_state:
-                        self._send_state(now)
+                        # Out at once, not after the whole catch-up batch: a batch of 50 steps takes tens of ms
+                        # on a busy machine, and holding its states back until the end showed up at the client
+                        # as 40-60 ms state gaps (stale_state faults in nominal runs).
+                        t_send = time.monotonic()
+                        self._send_state(t_send)
                         next_state += self.state_period
+                        self._transmit(self.outbound.pop_due(t_send))
                     steps += 1
                     if steps >= 50:  # more than 50 ms behind: give up catching up, count it
                         self.counters.overruns += 1
                         t0 = now - self._sim_time
                         next_state = self._sim_time
                         break
-                out = self.outbound.pop_due(now)
-            for data in out:
-                with contextlib.suppress(OSError):
-                    self._tx.sendto(data, self.state_addr)
+                out = self.outbound.pop_due(time.monotonic())  # delayed datagrams now due
+            self._transmit(out)
             wake = t0 + self._sim_time + dt
             pause = wake - time.monotonic()
             if pause > 0:

@@ -297,12 +297,15 @@ def run_command(
     for t in summary.transitions:
         typer.echo(format_transition(t, t0))
     typer.echo(summary.timing.line())
-    if summary.fault is not None:
-        typer.echo(f"fault: {summary.fault.value}: {summary.fault_reason}")
+    if summary.round_trip_s is not None:
+        typer.echo(f"round trip {summary.round_trip_s * 1e3:.0f} ms (measured at the stand-up)")
     if video is not None:
         typer.echo(f"video: {video}")
     if record is not None:
         typer.echo(f"recording: {record}")
+    if summary.failure is not None:  # a fault in force at the end or any loss of control: the last line, exit 1
+        typer.echo(summary.failure)
+        raise typer.Exit(1)
 
 
 def register(app: typer.Typer) -> None:

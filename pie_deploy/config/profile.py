@@ -41,6 +41,19 @@ class SafetyConfig:
     joint_range_tolerance: float = 0.2
     #: s: how long WAIT_STATE waits for a valid state before refusing in one line.
     wait_state_timeout_s: float = 2.0
+    #: s: the command -> state round trip measured at the start of the stand-up; above this POLICY is refused.
+    max_round_trip_s: float = 0.06
+    #: rad: the round-trip probe's step toward the crouch; s: how long the robot may take to answer it.
+    round_trip_probe_step: float = 0.05
+    round_trip_probe_timeout_s: float = 0.5
+    #: s: growth of the state's one-way delay (receive stamp minus robot tick, above its minimum) that faults.
+    max_latency_increase_s: float = 0.05
+    #: "Robot not following": joints whose commanded PD torque exceeds ``follow_min_torque_nm`` while the
+    #: measured torque is below ``follow_torque_ratio`` of it, on half of such joints, ``not_following_periods``
+    #: periods in a row (the robot has left SDK control and damps on its own).
+    follow_min_torque_nm: float = 3.0
+    follow_torque_ratio: float = 0.25
+    not_following_periods: int = 3
 
     def __post_init__(self) -> None:
         for name in ("max_roll_deg", "max_pitch_deg", "state_stale_periods", "max_target_step",
@@ -50,6 +63,18 @@ class SafetyConfig:
         for name in ("wait_joint_tolerance", "joint_range_tolerance"):
             if not 0 <= getattr(self, name) <= 1.0:
                 raise FieldError(name, "must be between 0 and 1 rad")
+        ranges = {
+            "max_round_trip_s": (0.001, 1.0),
+            "round_trip_probe_step": (0.005, 0.2),
+            "round_trip_probe_timeout_s": (0.01, 5.0),
+            "max_latency_increase_s": (0.001, 1.0),
+            "follow_min_torque_nm": (0.1, 100.0),
+            "follow_torque_ratio": (0.01, 0.9),
+            "not_following_periods": (1, 50),
+        }
+        for name, (lo, hi) in ranges.items():
+            if not lo <= getattr(self, name) <= hi:
+                raise FieldError(name, f"must be between {lo:g} and {hi:g}")
         if self.wait_joint_tolerance > self.joint_range_tolerance:
             raise FieldError("wait_joint_tolerance", "must not exceed joint_range_tolerance")
 

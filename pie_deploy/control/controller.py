@@ -45,15 +45,17 @@ import numpy as np
 
 from hal.base import DepthCamera, JointBus
 from hal.clock import Clock
-from hal.types import RobotState
+from hal.types import JointCommand, RobotState
 from pie_deploy.config.profile import RobotProfile
 from pie_deploy.control.inputs.operator import OperatorEvent, OperatorInput
 from pie_deploy.control.inputs.velocity import CommandSource, ConstantCommand
 from pie_deploy.control.loop import RateLoop
 from pie_deploy.control.modes import (
+    LinkSupervisor,
     Mode,
     Observer,
     PeriodTimings,
+    RoundTripProbe,
     RunSummary,
     SafetyEvent,
     StandUpSpline,
@@ -184,6 +186,14 @@ class Controller:
         self._last_action = np.zeros(12, dtype=np.float32)
         self._spline: StandUpSpline | None = None
         self._stand_done = False
+        self._probe: RoundTripProbe | None = None
+        #: The command -> state round trip measured at the stand-up (s), None until measured.
+        self.round_trip_s: float | None = None
+        self._supervisor = LinkSupervisor(profile.safety, self.limits.torque)
+        self._in_force: JointCommand | None = None  # the command the robot should be executing now
+        #: Every loss of control during the run (reasons); each ends the run after the safety hold.
+        self.control_losses: list[str] = []
+        self._end_at: float | None = None
         self._last_frame_index: int | None = None
         self._depth_stale = self._depth_spec is not None  # until the first frame arrives
         self._wait_problem = "no state yet"
@@ -198,7 +208,7 @@ class Controller:
         log.info("%s -> %s: %s", self.mode.value, mode.value, reason)
         self.mode, self.mode_reason, self._t_mode = mode, reason, stamp
         if mode == Mode.STAND_UP:
-            self._spline, self._stand_done = None, False
+            self._spline, self._stand_done, self._probe = None, False, None
         elif mode == Mode.POLICY:
             self._enter_policy(stamp)
 
@@ -218,9 +228,17 @@ class Controller:
         self._set_mode(Mode.WAIT_STATE, "link up", now)
 
     def __enter__(self) -> Controller:
-        self.connect()
+        # Real-time priority and CPU pinning first: the bus's receiver and sender threads start in connect() and
+        # inherit them. (Left at normal priority on a busy machine they went unscheduled for 40-200 ms while the
+        # loop ran on time, and the guard rightly damped on stale state.)
         self.loop.__enter__()
         self._loop_entered = True
+        try:
+            self.connect()
+        except BaseException:
+            self._loop_entered = False
+            self.loop.__exit__(None, None, None)
+            raise
         return self
 
     def __exit__(
@@ -259,6 +277,8 @@ class Controller:
             timing=self.loop.stats.summary(),
             fault=self.latch.fault,
             fault_reason=self.latch.reason,
+            control_losses=tuple(self.control_losses),
+            round_trip_s=self.round_trip_s,
         )
 
     def request(self, event: OperatorEvent | str) -> None:
@@ -326,6 +346,13 @@ class Controller:
         if self.finished:  # operator quit: shutdown() sent the release command and emitted its record
             return self._final_record()
 
+        # Is the robot still ours and the link timely? (before anything new is commanded)
+        events: list[SafetyEvent] = []
+        watch_delay = self.mode in (Mode.STAND_UP, Mode.POLICY)
+        fault, why = self._supervisor.check(self.bus.control_lost(), state, self._in_force, watch_delay)
+        if fault is not None:
+            self._fault(fault, why, now, events)
+
         frame, din = None, None
         if self._stack is not None:
             assert self.camera is not None
@@ -341,7 +368,7 @@ class Controller:
         if self.finished:
             return self._final_record()
 
-        record = StepRecord(stamp, self._periods, self.mode, self.mode_reason, state, None, None, [], timings)  # type: ignore[arg-type]
+        record = StepRecord(stamp, self._periods, self.mode, self.mode_reason, state, None, None, events, timings)  # type: ignore[arg-type]
         depth_status = None
         if self.mode == Mode.POLICY:
             q_req, kp, kd = self._policy_request(state, now, din, record)
@@ -351,7 +378,8 @@ class Controller:
             if din is not None:
                 depth_status = DepthStatus(din.age_s, self._depth_spec.max_age_s, self._depth_spec.stale_fallback)
         elif self.mode == Mode.STAND_UP:
-            q_req, kp, kd = self._stand_request(state, now), self.profile.stand.kp, self.profile.stand.kd
+            q_req, kp, kd = self._stand_request(state, now, events), self.profile.stand.kp, self.profile.stand.kd
+            record.mode, record.mode_reason = self.mode, self.mode_reason
         else:
             q_req = None
 
@@ -382,6 +410,11 @@ class Controller:
         t, timings.guard_s = _lap(t)
 
         self.bus.send(result.command)
+        self._in_force = result.command
+        if self._end_at is not None:
+            # Control was lost: damping is what the sender streams now, so asking for control again cannot put
+            # anything but damping on the robot. Every period of the hold, in case the request itself was lost.
+            self.bus.retake_control()
         t, timings.send_s = _lap(t)
 
         record.command, record.safety = result.command, result
@@ -410,6 +443,17 @@ class Controller:
             observer(record)
 
     # ---- mode logic ---------------------------------------------------------------------------------------
+
+    def _fault(self, fault: Fault, reason: str, now: float, events: list[SafetyEvent]) -> None:
+        """Latch ``fault`` and damp. A loss of control also ends the run after ``damping.safety_hold_s``."""
+        self.latch.trip(fault, reason)
+        events.append(SafetyEvent(fault.value, reason))
+        if fault == Fault.CONTROL_LOST:
+            self.control_losses.append(reason.removeprefix("lost control: "))
+            if self._end_at is None:
+                self._end_at = now + self.profile.damping.safety_hold_s
+        if self.mode in (Mode.WAIT_STATE, Mode.STAND_UP, Mode.POLICY):
+            self._set_mode(Mode.DAMP, f"safety: {reason}", now)
 
     def _on_event(self, event: OperatorEvent, now: float) -> None:
         log.info("operator: %s (mode %s)", event.value, self.mode.value)
@@ -470,10 +514,35 @@ class Controller:
         elif self.mode == Mode.STAND_UP:
             if self._stand_done and self.auto and self.card is not None and (din is None or not din.stale):
                 self._set_mode(Mode.POLICY, "stand-up complete", now)
+        elif self.mode == Mode.DAMP and self._end_at is not None and now >= self._end_at:
+            self.shutdown(f"lost control: {self.control_losses[0]}")
         elif self.mode == Mode.DAMP and self.auto_release_s is not None and now - self._t_mode >= self.auto_release_s:
             self.shutdown(f"{self.auto_release_s:g} s in damping")
 
-    def _stand_request(self, state: RobotState, now: float) -> np.ndarray:
+    def _stand_request(self, state: RobotState, now: float, events: list[SafetyEvent]) -> np.ndarray | None:
+        """The stand-up's target: first the round-trip probe (not in a dry run, where nothing could answer it),
+        then the spline. None when the probe faulted (the controller is damping then)."""
+        safety = self.profile.safety
+        if self._probe is None and self._spline is None and not self.dry_run:
+            self._probe = RoundTripProbe(state, self._crouch, self.limits.q_lower, self.limits.q_upper,
+                                         safety.round_trip_probe_step, self.profile.stand.kp,
+                                         safety.round_trip_probe_timeout_s)  # fmt: skip
+        probe = self._probe
+        if probe is not None and self._spline is None:
+            if probe.update(state):
+                self.round_trip_s = probe.round_trip_s
+                log.info("round trip %.1f ms", probe.round_trip_s * 1e3)
+                if probe.round_trip_s > safety.max_round_trip_s:
+                    self._fault(Fault.LATENCY, f"round trip {probe.round_trip_s * 1e3:.0f} ms above "
+                                f"{safety.max_round_trip_s * 1e3:.0f} ms", now, events)  # fmt: skip
+                    return None
+            elif probe.timed_out(now):
+                self._fault(Fault.CONTROL_LOST, f"lost control: the robot did not answer the stand-up's first "
+                            f"step within {probe.timeout_s:g} s", now, events)  # fmt: skip
+                return None
+            else:
+                probe.sent(now)
+                return probe.target
         if self._spline is None:
             start = np.clip(state.q, self.limits.q_lower, self.limits.q_upper)
             s = self.profile.stand

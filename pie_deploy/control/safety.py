@@ -45,6 +45,8 @@ class Fault(StrEnum):
     JOINT_RANGE = "joint_range"
     STALE_DEPTH = "stale_depth"
     OPERATOR_ESTOP = "operator_estop"
+    CONTROL_LOST = "control_lost"  # the robot left SDK control (link gap, robot not following)
+    LATENCY = "latency"  # round trip above the bound, or the state's delay grew
 
 
 @dataclass(frozen=True)
@@ -295,6 +297,42 @@ def guard(
         )
     cmd = JointCommand(stamp=now, q=target, kp=kp_out, kd=kd_out)
     return GuardResult(cmd, None, reason, False, n_limit, n_step, n_torque, depth_fallback)
+
+
+def not_following(
+    cmd: JointCommand, state: RobotState, torque: np.ndarray, min_torque: float, ratio: float
+) -> tuple[bool, str]:
+    """Whether ``state`` shows the robot ignoring ``cmd`` (the command in force while the state was measured).
+
+    The drive's torque for ``cmd`` at the measured state, ``kp (q_t - q) - kd dq`` capped at ``torque``, is what
+    the joint should report. Joints where that exceeds ``min_torque`` Nm but the measured ``|tau|`` is below
+    ``ratio`` of it are limp; the robot is not following when at least two joints are expected to work and half
+    of them are limp (one noisy torque reading is not enough). Non-finite readings count as not limp (the
+    non-finite state fault covers them). Returns ``(not_following, reason)``.
+    """
+    with np.errstate(all="ignore"):
+        expected = np.minimum(np.abs(pd_torque(cmd, state.q, state.dq)), torque)
+        working = expected > min_torque
+        limp = working & (np.abs(state.tau) < ratio * expected)
+    n_working, n_limp = int(np.count_nonzero(working)), int(np.count_nonzero(limp))
+    if n_working >= 2 and 2 * n_limp >= n_working:
+        return True, f"robot not following: {n_limp} of {n_working} loaded joints report under {ratio:.0%} of " \
+                     "the commanded torque"  # fmt: skip
+    return False, "ok"
+
+
+def probe_answered(
+    state: RobotState, start_q: np.ndarray, target: np.ndarray, tau_before: np.ndarray, expected_tau: np.ndarray
+) -> bool:
+    """Whether ``state`` answers a step from ``start_q`` to ``target``: on at least half the joints, the joint
+    moved half the step toward the target, or its measured torque changed by half of ``expected_tau``
+    (``kp`` times the step; a joint held by the ground answers with torque, a free one with motion)."""
+    with np.errstate(all="ignore"):
+        step = target - start_q
+        moved = (state.q - start_q) * np.sign(step) >= 0.5 * np.abs(step)
+        pushed = np.abs(state.tau - tau_before) >= 0.5 * np.abs(expected_tau)
+        answered = (moved | pushed) & (np.abs(step) > 0)
+    return 2 * int(np.count_nonzero(answered)) >= int(np.count_nonzero(np.abs(step) > 0)) > 0
 
 
 def pd_torque(cmd: JointCommand, q: np.ndarray, dq: np.ndarray) -> np.ndarray:

@@ -145,8 +145,8 @@ def test_lite3_dry_run_against_the_fake_robot(tmp_path):
     try:
         result = invoke(
             "--robot", "lite3", "--host", "127.0.0.1", "--policy", BLIND, "--dry-run", "--auto",
-            "--duration", "2", "--profile", str(override), "--quiet",
-        )  # fmt: skip
+            "--duration", "2", "--profile", str(override), "--quiet", "--rt-priority", "1",
+        )  # fmt: skip  (--rt-priority: see tests/support/fake_robot.py, UDP_RT_PRIORITY)
     finally:
         fake.stop()
     assert result.exit_code == 0, result.output

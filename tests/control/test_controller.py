@@ -26,7 +26,13 @@ from pie_deploy.control.modes import Mode, StandUpSpline, crouch_pose
 from pie_deploy.control.safety import Fault, GuardLimits, command_within_limits, pd_torque
 from pie_deploy.errors import ConfigError, UserError
 from pie_deploy.policy.runner import PolicyRunner
-from tests.support.fake_robot import UDP_STALE_PERIODS, fast_profile, udp_pair, udp_profile_data
+from tests.support.fake_robot import (
+    UDP_RT_PRIORITY,
+    UDP_STALE_PERIODS,
+    fast_profile,
+    udp_pair,
+    udp_profile_data,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 PROFILE = load_profile()
@@ -436,7 +442,8 @@ def test_fake_lite3_over_udp_stand_policy_stop_release(blind):
     stand_s = profile.stand.crouch_duration_s + profile.stand.rise_duration_s
     script = _OperatorAfterStandUp(clock, stand_s)
     ctrl = Controller(
-        bus, None, blind, profile, clock, ConstantCommand(0.2), auto=False, operator=script, wait_state_timeout_s=2.0
+        bus, None, blind, profile, clock, ConstantCommand(0.2), auto=False, operator=script, wait_state_timeout_s=2.0,
+        rt_priority=UDP_RT_PRIORITY,
     )
     script.ctrl = ctrl
     records = []
@@ -473,7 +480,9 @@ def test_fake_lite3_state_blackout_over_udp_damps(blind):
     profile = profile_from_dict(data)
     clock = MonotonicClock()
     bus, fake = udp_pair(data, clock, spawn="standing")
-    ctrl = Controller(bus, None, blind, profile, clock, ConstantCommand(0.0), skip_stand_up=True)
+    ctrl = Controller(
+        bus, None, blind, profile, clock, ConstantCommand(0.0), skip_stand_up=True, rt_priority=UDP_RT_PRIORITY
+    )
     records = []
     ctrl.observers.append(records.append)
     blackout = {}

@@ -322,20 +322,27 @@ def test_state_blackout_reported_stale_within_20_ms_and_recovers():
         assert time.monotonic() - start >= 0.09
 
 
-def test_link_down_longer_than_robot_timeout_control_is_taken_again():
+def test_link_down_longer_than_robot_timeout_is_reported_and_control_retaken_only_on_request():
     with loopback_pair(PROFILE, bus_kwargs=FAST) as (bus, fake):
         bus.connect()
         hold = JointCommand.hold(PROFILE.stand.pose_array, 30.0, 1.0)
         bus.send(hold)
         assert _wait(lambda: fake.mode == "sdk" and len(fake.joint_commands(True)) > 5)
+        requests = bus.stats.control_requests
         fake.blackout("both", 0.12)
         assert _wait(lambda: fake.mode == "timeout", timeout_s=0.2)
-        t_end = time.monotonic() + 0.4
+        assert _wait(lambda: bus.control_lost() is not None, timeout_s=1.0)
+        assert "no state for" in bus.control_lost()
+        t_end = time.monotonic() + 0.2
         while time.monotonic() < t_end:
             bus.send(hold)
             time.sleep(0.02)
-        assert fake.mode == "sdk" and fake.counters.control_losses == 1
-        assert bus.stats.control_requests >= 3
+        # The bus never re-takes control by itself (that would put the policy's command straight back on)
+        assert fake.mode == "timeout" and bus.stats.control_requests == requests
+        bus.send(JointCommand.damping(2.5))
+        bus.retake_control()
+        assert bus.control_lost() is None
+        assert _wait(lambda: fake.mode == "sdk", timeout_s=0.5) and fake.counters.control_losses == 1
 
 
 def test_reordered_and_duplicated_state_keeps_the_receiver_valid():
@@ -357,7 +364,7 @@ class _JumpClock(MonotonicClock):
         return time.monotonic() + self.offset
 
 
-def test_own_stall_longer_than_robot_timeout_takes_control_again():
+def test_own_stall_longer_than_robot_timeout_is_reported_as_a_loss_of_control():
     clock = _JumpClock()
     with loopback_pair(PROFILE, bus_kwargs={**FAST, "clock": clock}) as (bus, fake):
         bus.connect()
@@ -366,12 +373,11 @@ def test_own_stall_longer_than_robot_timeout_takes_control_again():
         def takes() -> int:
             return sum(r.code == sdk.CODE_TAKE_CONTROL for r in list(fake.received))
 
-        assert takes() == 2 and bus.stats.sender_stalls == 0
-        clock.offset += 0.1  # the receiver sees the same jump as a state gap, and may ask once too
-        assert _wait(lambda: bus.stats.sender_stalls >= 1 and takes() >= 3)
-        time.sleep(0.1)
-        # once per stall (a real one on a busy machine may add one), not on each of the ~50 datagrams since
-        assert takes() <= 2 + 2 * bus.stats.sender_stalls and len(fake.joint_commands()) > takes() + 40
+        assert takes() == 2 and bus.stats.sender_stalls == 0 and bus.control_lost() is None
+        clock.offset += 0.1  # the receiver sees the same jump as a state gap
+        assert _wait(lambda: bus.stats.sender_stalls >= 1 and bus.control_lost() is not None)
+        time.sleep(0.05)
+        assert takes() == 2  # reported, not re-taken behind the controller's back
 
 
 def test_run_verb_with_nothing_answering_exits_2_with_one_line_and_sends_nothing(tmp_path):

@@ -4,6 +4,8 @@ loopback, and short-stand-up profiles for UDP tests."""
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from hal.types import JointCommand
 from pie_deploy.config.profile import profile_from_dict
@@ -30,6 +32,7 @@ def _fake_robot_process(conn, profile_data: dict, state_port: int, spawn: str) -
     from hal.sim.fake_lite3 import FakeLite3
     from pie_deploy.config.profile import profile_from_dict
 
+    realtime_if_permitted()
     fake = FakeLite3(profile_from_dict(profile_data), "mujoco", state_port=state_port, spawn=spawn)
     conn.send(fake.bind())
     with fake:
@@ -79,6 +82,43 @@ class FakeRobotProcess:
         rows, self.sdk_control = self._reply(30.0)
         self.received = [(t, JointCommand(t, q, dq, tau, kp, kd)) for t, q, dq, tau, kp, kd in rows]
         self.proc.join(10)
+
+
+#: SCHED_FIFO priority for both ends of a UDP test where the OS permits it. This machine's two cores run at
+#: ~95 % CPU pressure: at normal priority the client's receiver went unscheduled for 40-220 ms at a time while the
+#: fake robot's ticks show it sent on time (measured: max state gap 221 ms at normal priority, 5.8 ms at FIFO 1),
+#: exactly what --rt-priority is for on the robot. Both ends sleep most of the time (a few % of a core each).
+UDP_RT_PRIORITY = 1
+
+
+def realtime_if_permitted(priority: int = UDP_RT_PRIORITY) -> bool:
+    """Put this process (threads started from now on inherit it) at SCHED_FIFO ``priority``; False if refused."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
+@contextmanager
+def realtime_threads(priority: int = UDP_RT_PRIORITY) -> Iterator[bool]:
+    """SCHED_FIFO for the calling thread, and so for the threads it starts inside the block (Linux scheduling is
+    per thread), restored on exit so the rest of the test process stays at normal priority."""
+    import os
+
+    try:
+        before = os.sched_getscheduler(0), os.sched_getparam(0)
+    except (AttributeError, OSError):
+        yield False
+        return
+    ok = realtime_if_permitted(priority)
+    try:
+        yield ok
+    finally:
+        if ok:
+            os.sched_setscheduler(0, before[0], before[1])
 
 
 #: Over loopback the fake robot shares this machine's two busy cores with the controller and other test runs; its
