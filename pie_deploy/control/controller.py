@@ -529,7 +529,7 @@ class Controller:
                                          safety.round_trip_probe_timeout_s)  # fmt: skip
         probe = self._probe
         if probe is not None and self._spline is None:
-            if probe.update(state):
+            if probe.update(state, now):
                 self.round_trip_s = probe.round_trip_s
                 log.info("round trip %.1f ms", probe.round_trip_s * 1e3)
                 if probe.round_trip_s > safety.max_round_trip_s:

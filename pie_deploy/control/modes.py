@@ -155,9 +155,9 @@ class RoundTripProbe:
     """The stand-up's first move, which also measures the command -> state round trip.
 
     A step of ``step`` rad from the measured pose toward the crouch (every joint, inside the soft limits) at the
-    stand gains; the round trip is the time from the period the step was sent to the receive stamp of the first
-    state that answers it (:func:`~pie_deploy.control.safety.probe_answered`: torque or motion), so it is
-    measured at the control period's resolution. A one-way delay alone cannot be told from a clock offset; this
+    stand gains; the round trip is the time from the period the step was sent to the period that first reads a
+    state answering it (:func:`~pie_deploy.control.safety.probe_answered`: torque or motion), so it is measured
+    at the control period's resolution, from above. A one-way delay alone cannot be told from a clock offset; this
     can. :attr:`round_trip_s` is None until answered.
     """
 
@@ -185,14 +185,14 @@ class RoundTripProbe:
         if self.t_sent is None:
             self.t_sent = now
 
-    def update(self, state: RobotState) -> bool:
-        """Look at a new state; True once the step has been answered (then :attr:`round_trip_s` is set)."""
+    def update(self, state: RobotState, now: float) -> bool:
+        """Look at the state read at ``now``; True once the step has been answered (:attr:`round_trip_s` set)."""
         if (
             self.round_trip_s is None
             and self.t_sent is not None
             and probe_answered(state, self.start_q, self.target, self.tau_before, self.expected_tau)
         ):
-            self.round_trip_s = max(0.0, state.stamp - self.t_sent)
+            self.round_trip_s = max(0.0, now - self.t_sent)
         return self.round_trip_s is not None
 
     def timed_out(self, now: float) -> bool:

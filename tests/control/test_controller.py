@@ -506,3 +506,30 @@ def test_fake_lite3_state_blackout_over_udp_damps(blind):
     assert damp.stamp - last_fresh < UDP_STALE_PERIODS * 0.02 + 0.02 + 0.01  # the rule + one period + jitter
     after = [cmd for t, cmd in fake.received if t > blackout["mono"] + 0.2]
     assert after and all(cmd.is_damping() for cmd in after)
+
+
+# ---- the stand-up's round trip ----------------------------------------------------------------------------------
+
+
+def test_stand_up_measures_the_round_trip_and_enters_policy_below_the_bound(blind):
+    ctrl, _ = make(blind, spawn="lying", profile=fast_profile())
+    summary = ctrl.run(duration_s=2.0)
+    assert Mode.POLICY in modes(ctrl) and summary.failure is None
+    # lockstep: the step goes out with one send, the answering state is the next period's
+    assert summary.round_trip_s == pytest.approx(0.02, abs=1e-9)
+
+
+def test_a_round_trip_above_the_bound_is_refused_before_policy(blind):
+    from pie_deploy.config.profile import profile_from_dict
+    from tests.support.fake_robot import fast_profile_data
+
+    data = fast_profile_data()
+    data["sim"]["state_latency_s"] = 0.025  # 25 ms old state: the answer is read two periods after the step
+    data["safety"]["max_round_trip_s"] = 0.03
+    ctrl, bus = make(blind, spawn="lying", profile=profile_from_dict(data))
+    summary = ctrl.run(duration_s=2.0)
+    assert Mode.POLICY not in modes(ctrl), [(t.mode.value, t.reason) for t in ctrl.transitions]
+    assert summary.fault is Fault.LATENCY and "round trip" in summary.fault_reason
+    assert summary.round_trip_s >= 0.04  # at the period's resolution, from above
+    assert summary.failure.startswith("fault: latency: round trip")
+    assert_all_safe(bus)

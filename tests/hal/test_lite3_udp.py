@@ -406,3 +406,54 @@ def test_run_verb_with_nothing_answering_exits_2_with_one_line_and_sends_nothing
         assert robot.drain(0.1) == []  # not one datagram reached the robot's command port
     finally:
         robot.close()
+
+
+# ----------------------------------------------------------------------------------------- trust: sender and tick
+def _state_with(tick: int, q: float) -> bytes:
+    ws = sdk.WireState(tick_ms=tick, rpy_deg=np.zeros(3), gyro=np.zeros(3), acc=np.array([0.0, 0.0, 9.81]),
+                       q=np.full(12, q), dq=np.zeros(12))  # fmt: skip
+    return sdk.pack_state(ws)[0]
+
+
+def test_duplicate_and_out_of_order_ticks_are_dropped_and_the_tick_wraps():
+    bus = Lite3UdpBus(PROFILE, host="127.0.0.1", state_port=0)
+    accepted = [bus.handle_datagram(_state_with(t, 0.1), 0.0) for t in (5, 5, 4, 6, 2**32 - 1)]
+    assert accepted == [True, False, False, True, False]  # 2**32-1 is "before" 6 (a step back of 7)
+    assert bus.stats.old_tick == 3 and bus.read_state().tick == 6
+    bus2 = Lite3UdpBus(PROFILE, host="127.0.0.1", state_port=0)
+    assert [bus2.handle_datagram(_state_with(t, 0.1), 0.0) for t in (2**32 - 2, 2**32 - 1, 0, 1)] == [True] * 4
+
+
+def test_spoofed_state_from_another_port_is_never_used():
+    with loopback_pair(PROFILE, bus_kwargs=FAST) as (bus, fake):
+        bus.connect()
+        assert _wait(lambda: bus.robot_sender is not None)
+        assert bus.robot_sender == ("127.0.0.1", fake.state_source_port)
+        spoofer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        spoofer.bind(("127.0.0.1", 0))
+        try:
+            seen = []
+            for i in range(2000):  # plausible states, ticks far ahead of the robot's, a pose the robot is not in
+                spoofer.sendto(_state_with(10**9 + i, 0.3), ("127.0.0.1", bus.state_port))
+                if i % 20 == 0:
+                    seen.append(bus.read_state().q[0])
+                    time.sleep(0.001)
+        finally:
+            spoofer.close()
+        assert _wait(lambda: bus.stats.foreign >= 1500)
+        assert not np.any(np.isclose(seen, 0.3)) and not np.isclose(bus.read_state().q[0], 0.3)
+        assert bus.stats.valid_states > 100  # the robot's own state kept flowing
+
+
+def test_the_fake_robot_models_the_command_timeout_at_both_quoted_ends():
+    hold = JointCommand.hold(PROFILE.stand.pose_array, 30.0, 1.0)
+    for timeout_s, gap_s, lost in ((0.005, 0.03, True), (1.0, 0.3, False)):
+        with loopback_pair(PROFILE, bus_kwargs={**FAST, "robot_timeout_s": timeout_s},
+                           command_timeout_s=timeout_s) as (bus, fake):  # fmt: skip
+            assert fake.command_timeout_s == timeout_s
+            bus.connect()
+            bus.send(hold)
+            assert _wait(lambda: fake.mode in ("sdk", "timeout") and len(fake.joint_commands(True)) > 5)
+            fake.blackout("to_robot", gap_s)
+            time.sleep(gap_s + 0.05)
+            assert (fake.counters.control_losses >= 1) is lost, (timeout_s, fake.counters.mode_changes)

@@ -26,23 +26,41 @@ def fast_profile():
     return profile_from_dict(fast_profile_data())
 
 
-def _fake_robot_process(conn, profile_data: dict, state_port: int, spawn: str) -> None:
+def _fake_robot_process(conn, profile_data: dict, state_port: int, spawn: str, fake_kwargs: dict) -> None:
     """Child process: the fake Lite3 (own interpreter, as the real robot is another computer) until told to stop;
-    sends back every joint command it received, as decoded on its side."""
-    from hal.sim.fake_lite3 import FakeLite3
+    sends back every joint command it received, as decoded on its side. Messages: ``("blackout", seconds[,
+    direction])``, ``("faults", direction, LinkFaults kwargs)`` (replace a direction's faults now), ``("huge",)``
+    (from now on every joint speed it reports is 1e30 rad/s); each is answered with the child's monotonic time."""
+    from dataclasses import replace
+
+    from hal.sim.fake_lite3 import FakeLite3, LinkFaults
     from pie_deploy.config.profile import profile_from_dict
 
     realtime_if_permitted()
-    fake = FakeLite3(profile_from_dict(profile_data), "mujoco", state_port=state_port, spawn=spawn)
-    conn.send(fake.bind())
+    fake = FakeLite3(profile_from_dict(profile_data), "mujoco", state_port=state_port, spawn=spawn, **fake_kwargs)
+    conn.send((fake.bind(), fake.state_source_port))
     with fake:
         while True:
             msg = conn.recv()
             if msg[0] == "blackout":
-                fake.blackout("to_client", msg[1])
-                conn.send(time.monotonic())
+                fake.blackout(msg[2] if len(msg) > 2 else "to_client", msg[1])
+            elif msg[0] == "faults":
+                link = fake.inbound if msg[1] == "to_robot" else fake.outbound
+                with fake.lock:
+                    link.faults = replace(LinkFaults(), **msg[2])
+            elif msg[0] == "huge":
+                sensed = fake.physics.state
+
+                def huge(sensed=sensed):
+                    state = sensed()
+                    state.dq[:] = 1e30
+                    return state
+
+                with fake.lock:
+                    fake.physics.state = huge  # type: ignore[method-assign]
             else:
                 break
+            conn.send(time.monotonic())
         sdk = fake.sdk_control
     rows = [
         (r.time, r.command.q, r.command.dq, r.command.tau_ff, r.command.kp, r.command.kd)
@@ -55,15 +73,16 @@ def _fake_robot_process(conn, profile_data: dict, state_port: int, spawn: str) -
 class FakeRobotProcess:
     """Parent side of :func:`_fake_robot_process` (monotonic times are comparable across processes)."""
 
-    def __init__(self, profile_data: dict, state_port: int, spawn: str = "lying") -> None:
+    def __init__(self, profile_data: dict, state_port: int, spawn: str = "lying", **fake_kwargs) -> None:
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_fake_robot_process, args=(child, profile_data, state_port, spawn), daemon=True)
+        args = (child, profile_data, state_port, spawn, fake_kwargs)
+        self.proc = ctx.Process(target=_fake_robot_process, args=args, daemon=True)
         self.proc.start()
         child.close()  # so a dead child shows as EOF here instead of a wait forever
-        self.command_port = self._reply(60.0)
+        self.command_port, self.state_source_port = self._reply(60.0)
         self.received: list[tuple[float, JointCommand]] = []
         self.sdk_control = None
 
@@ -73,8 +92,19 @@ class FakeRobotProcess:
             raise RuntimeError(f"fake robot process did not answer within {timeout_s} s")
         return self.conn.recv()
 
-    def blackout(self, seconds: float) -> float:
-        self.conn.send(("blackout", seconds))
+    def blackout(self, seconds: float, direction: str = "to_client") -> float:
+        """Drop every datagram on ``direction`` (to_client, to_robot, both) for ``seconds``; the start time."""
+        self.conn.send(("blackout", seconds, direction))
+        return self._reply(10.0)
+
+    def set_faults(self, direction: str, **faults) -> float:
+        """Replace the faults on ``direction`` (to_client or to_robot) with these :class:`LinkFaults` fields."""
+        self.conn.send(("faults", direction, faults))
+        return self._reply(10.0)
+
+    def huge_values(self) -> float:
+        """From now on the robot reports absurd (finite) joint speeds."""
+        self.conn.send(("huge",))
         return self._reply(10.0)
 
     def stop(self) -> None:
@@ -133,7 +163,7 @@ def udp_profile_data() -> dict:
     return data
 
 
-def udp_pair(profile_data: dict, clock, spawn: str = "lying"):
+def udp_pair(profile_data: dict, clock, spawn: str = "lying", **fake_kwargs):
     """A Lite3UdpBus here and a fake Lite3 in another process, wired to each other on loopback (ephemeral ports)."""
     from hal.lite3.udp import Lite3UdpBus
     from pie_deploy.config.profile import profile_from_dict
@@ -148,6 +178,6 @@ def udp_pair(profile_data: dict, clock, spawn: str = "lying"):
         clock=clock,
     )
     bus.open_receiver()
-    fake = FakeRobotProcess(profile_data, bus.state_port, spawn)
+    fake = FakeRobotProcess(profile_data, bus.state_port, spawn, **fake_kwargs)
     bus.command_port = fake.command_port
     return bus, fake
