@@ -129,10 +129,10 @@ safety:
   # A rise of the state's one-way delay (receive time minus the robot's tick, above its minimum so far) faults.
   max_latency_increase_s: 0.05
   # The robot not following (it left SDK control and damps on its own): commanded PD torque above
-  # follow_min_torque_nm while the measured torque stays below follow_torque_ratio of it, on half of those
-  # joints, not_following_periods periods in a row.
+  # follow_min_torque_nm while the measured torque is more than follow_torque_deviation of it away from it,
+  # on half of those joints, not_following_periods periods in a row.
   follow_min_torque_nm: 3.0
-  follow_torque_ratio: 0.25
+  follow_torque_deviation: 0.5
   not_following_periods: 3
 
 # Simulated robot (MuJoCo): physics step and the sensor imperfections SimRobot adds.

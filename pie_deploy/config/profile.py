@@ -49,10 +49,10 @@ class SafetyConfig:
     #: s: growth of the state's one-way delay (receive stamp minus robot tick, above its minimum) that faults.
     max_latency_increase_s: float = 0.05
     #: "Robot not following": joints whose commanded PD torque exceeds ``follow_min_torque_nm`` while the
-    #: measured torque is below ``follow_torque_ratio`` of it, on half of such joints, ``not_following_periods``
-    #: periods in a row (the robot has left SDK control and damps on its own).
+    #: measured torque is further than ``follow_torque_deviation`` of it from it, on half of such joints,
+    #: ``not_following_periods`` periods in a row (the robot has left SDK control and damps on its own).
     follow_min_torque_nm: float = 3.0
-    follow_torque_ratio: float = 0.25
+    follow_torque_deviation: float = 0.5
     not_following_periods: int = 3
 
     def __post_init__(self) -> None:
@@ -69,7 +69,7 @@ class SafetyConfig:
             "round_trip_probe_timeout_s": (0.01, 5.0),
             "max_latency_increase_s": (0.001, 1.0),
             "follow_min_torque_nm": (0.1, 100.0),
-            "follow_torque_ratio": (0.01, 0.9),
+            "follow_torque_deviation": (0.1, 0.95),
             "not_following_periods": (1, 50),
         }
         for name, (lo, hi) in ranges.items():

@@ -50,19 +50,7 @@ from pie_deploy.config.profile import RobotProfile
 from pie_deploy.control.inputs.operator import OperatorEvent, OperatorInput
 from pie_deploy.control.inputs.velocity import CommandSource, ConstantCommand
 from pie_deploy.control.loop import RateLoop
-from pie_deploy.control.modes import (
-    LinkSupervisor,
-    Mode,
-    Observer,
-    PeriodTimings,
-    RoundTripProbe,
-    RunSummary,
-    SafetyEvent,
-    StandUpSpline,
-    StepRecord,
-    Transition,
-    crouch_pose,
-)
+from pie_deploy.control.modes import Mode, Observer, PeriodTimings, RunSummary, SafetyEvent, StepRecord, Transition
 from pie_deploy.control.safety import (
     DepthStatus,
     Fault,
@@ -73,6 +61,8 @@ from pie_deploy.control.safety import (
     damping_command,
     guard,
 )
+from pie_deploy.control.standup import StandUp
+from pie_deploy.control.supervision import LinkSupervisor
 from pie_deploy.errors import ConfigError, UserError
 
 log = logging.getLogger("pie_deploy.control.controller")
@@ -168,7 +158,6 @@ class Controller:
             from pie_deploy.control.depth import DepthStack
 
             self._stack = DepthStack(self._depth_spec)
-        self._crouch = crouch_pose(profile)
 
         self.loop = RateLoop(clock, period, rt_priority=rt_priority, cpus=cpus)
         self.latch = SafetyLatch()
@@ -184,9 +173,7 @@ class Controller:
         self._t_policy = math.nan
         self._prev_target: np.ndarray | None = None
         self._last_action = np.zeros(12, dtype=np.float32)
-        self._spline: StandUpSpline | None = None
-        self._stand_done = False
-        self._probe: RoundTripProbe | None = None
+        self._stand: StandUp | None = None
         #: The command -> state round trip measured at the stand-up (s), None until measured.
         self.round_trip_s: float | None = None
         self._supervisor = LinkSupervisor(profile.safety, self.limits.torque)
@@ -208,7 +195,7 @@ class Controller:
         log.info("%s -> %s: %s", self.mode.value, mode.value, reason)
         self.mode, self.mode_reason, self._t_mode = mode, reason, stamp
         if mode == Mode.STAND_UP:
-            self._spline, self._stand_done, self._probe = None, False, None
+            self._stand = StandUp(self.profile, self.limits, self._stand_sdk, probe=not self.dry_run)
         elif mode == Mode.POLICY:
             self._enter_policy(stamp)
 
@@ -349,7 +336,11 @@ class Controller:
         # Is the robot still ours and the link timely? (before anything new is commanded)
         events: list[SafetyEvent] = []
         watch_delay = self.mode in (Mode.STAND_UP, Mode.POLICY)
-        fault, why = self._supervisor.check(self.bus.control_lost(), state, self._in_force, watch_delay)
+        # While the round-trip probe waits for its answer the state cannot yet reflect the step: its timeout is
+        # the check then.
+        probing = self.mode == Mode.STAND_UP and self._stand is not None and self._stand.probing
+        in_force = None if probing else self._in_force
+        fault, why = self._supervisor.check(self.bus.control_lost(), state, in_force, watch_delay)
         if fault is not None:
             self._fault(fault, why, now, events)
 
@@ -470,14 +461,14 @@ class Controller:
             if self.mode == Mode.DAMP:
                 self._set_mode(Mode.WAIT_STATE, "operator reset", now)
         elif event == OperatorEvent.START_POLICY:
-            if self.mode == Mode.STAND_UP and self._stand_done and self.card is not None and not self._depth_stale:
+            if self.mode == Mode.STAND_UP and self._stand_done() and self.card is not None and not self._depth_stale:
                 self._set_mode(Mode.POLICY, "operator start", now)
             else:
                 why = (
                     "no policy"
                     if self.card is None
                     else "no fresh depth"
-                    if self._depth_stale and self.mode == Mode.STAND_UP and self._stand_done
+                    if self._depth_stale and self.mode == Mode.STAND_UP and self._stand_done()
                     else f"not standing ({self.mode.value})"
                 )
                 log.info("start ignored: %s", why)
@@ -512,46 +503,25 @@ class Controller:
                 self.shutdown(f"no valid state: {problem}")
                 raise UserError(f"no valid robot state within {self.wait_state_timeout_s:g} s: {problem}")
         elif self.mode == Mode.STAND_UP:
-            if self._stand_done and self.auto and self.card is not None and (din is None or not din.stale):
+            if self._stand_done() and self.auto and self.card is not None and (din is None or not din.stale):
                 self._set_mode(Mode.POLICY, "stand-up complete", now)
         elif self.mode == Mode.DAMP and self._end_at is not None and now >= self._end_at:
             self.shutdown(f"lost control: {self.control_losses[0]}")
         elif self.mode == Mode.DAMP and self.auto_release_s is not None and now - self._t_mode >= self.auto_release_s:
             self.shutdown(f"{self.auto_release_s:g} s in damping")
 
+    def _stand_done(self) -> bool:
+        return self._stand is not None and self._stand.done
+
     def _stand_request(self, state: RobotState, now: float, events: list[SafetyEvent]) -> np.ndarray | None:
-        """The stand-up's target: first the round-trip probe (not in a dry run, where nothing could answer it),
-        then the spline. None when the probe faulted (the controller is damping then)."""
-        safety = self.profile.safety
-        if self._probe is None and self._spline is None and not self.dry_run:
-            self._probe = RoundTripProbe(state, self._crouch, self.limits.q_lower, self.limits.q_upper,
-                                         safety.round_trip_probe_step, self.profile.stand.kp,
-                                         safety.round_trip_probe_timeout_s)  # fmt: skip
-        probe = self._probe
-        if probe is not None and self._spline is None:
-            if probe.update(state, now):
-                self.round_trip_s = probe.round_trip_s
-                log.info("round trip %.1f ms", probe.round_trip_s * 1e3)
-                if probe.round_trip_s > safety.max_round_trip_s:
-                    self._fault(Fault.LATENCY, f"round trip {probe.round_trip_s * 1e3:.0f} ms above "
-                                f"{safety.max_round_trip_s * 1e3:.0f} ms", now, events)  # fmt: skip
-                    return None
-            elif probe.timed_out(now):
-                self._fault(Fault.CONTROL_LOST, f"lost control: the robot did not answer the stand-up's first "
-                            f"step within {probe.timeout_s:g} s", now, events)  # fmt: skip
-                return None
-            else:
-                probe.sent(now)
-                return probe.target
-        if self._spline is None:
-            start = np.clip(state.q, self.limits.q_lower, self.limits.q_upper)
-            s = self.profile.stand
-            self._spline = StandUpSpline(start, self._crouch, self._stand_sdk, s.crouch_duration_s, s.rise_duration_s)
-            self._t_mode = now
-        elapsed = now - self._t_mode
-        if elapsed >= self._spline.duration_s:
-            self._stand_done = True
-        return self._spline(elapsed)
+        """The stand-up's target (probe, then spline); None when the probe faulted (the controller damps then)."""
+        assert self._stand is not None
+        target, fault, reason = self._stand.request(state, now)
+        if self._stand.round_trip_s is not None:
+            self.round_trip_s = self._stand.round_trip_s
+        if fault is not None:
+            self._fault(fault, reason, now, events)
+        return target
 
     def _enter_policy(self, now: float) -> None:
         self._history.reset()

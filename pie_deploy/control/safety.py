@@ -300,24 +300,25 @@ def guard(
 
 
 def not_following(
-    cmd: JointCommand, state: RobotState, torque: np.ndarray, min_torque: float, ratio: float
+    cmd: JointCommand, state: RobotState, torque: np.ndarray, min_torque: float, deviation: float
 ) -> tuple[bool, str]:
     """Whether ``state`` shows the robot ignoring ``cmd`` (the command in force while the state was measured).
 
-    The drive's torque for ``cmd`` at the measured state, ``kp (q_t - q) - kd dq`` capped at ``torque``, is what
-    the joint should report. Joints where that exceeds ``min_torque`` Nm but the measured ``|tau|`` is below
-    ``ratio`` of it are limp; the robot is not following when at least two joints are expected to work and half
-    of them are limp (one noisy torque reading is not enough). Non-finite readings count as not limp (the
-    non-finite state fault covers them). Returns ``(not_following, reason)``.
+    The drive's torque for ``cmd`` at the measured state, ``kp (q_t - q) - kd dq`` clipped to ``torque``, is what
+    the joint should report. Joints where its magnitude exceeds ``min_torque`` Nm are loaded; a loaded joint whose
+    measured ``tau`` is further than ``deviation`` times that magnitude from it is not following (a limp robot
+    reports only its own damping, ``-kd dq``). The robot is not following when at least two joints are loaded
+    and half of them do not follow (one noisy torque reading is not enough). Non-finite readings count as
+    following (the non-finite state fault covers them). Returns ``(not_following, reason)``.
     """
     with np.errstate(all="ignore"):
-        expected = np.minimum(np.abs(pd_torque(cmd, state.q, state.dq)), torque)
-        working = expected > min_torque
-        limp = working & (np.abs(state.tau) < ratio * expected)
-    n_working, n_limp = int(np.count_nonzero(working)), int(np.count_nonzero(limp))
-    if n_working >= 2 and 2 * n_limp >= n_working:
-        return True, f"robot not following: {n_limp} of {n_working} loaded joints report under {ratio:.0%} of " \
-                     "the commanded torque"  # fmt: skip
+        expected = np.clip(pd_torque(cmd, state.q, state.dq), -torque, torque)
+        loaded = np.abs(expected) > min_torque
+        off = loaded & (np.abs(state.tau - expected) > deviation * np.abs(expected))
+    n_loaded, n_off = int(np.count_nonzero(loaded)), int(np.count_nonzero(off))
+    if n_loaded >= 2 and 2 * n_off >= n_loaded:
+        return True, f"robot not following: {n_off} of {n_loaded} loaded joints report a torque more than " \
+                     f"{deviation:.0%} off the commanded"  # fmt: skip
     return False, "ok"
 
 

@@ -22,8 +22,9 @@ from pie_deploy.config.profile import load_profile, profile_from_dict
 from pie_deploy.control.controller import Controller
 from pie_deploy.control.inputs.operator import OperatorEvent, ScriptedOperator
 from pie_deploy.control.inputs.velocity import CommandProfile, ConstantCommand
-from pie_deploy.control.modes import Mode, StandUpSpline, crouch_pose
+from pie_deploy.control.modes import Mode
 from pie_deploy.control.safety import Fault, GuardLimits, command_within_limits, pd_torque
+from pie_deploy.control.standup import StandUpSpline, crouch_pose
 from pie_deploy.errors import ConfigError, UserError
 from pie_deploy.policy.runner import PolicyRunner
 from tests.support.fake_robot import (

@@ -9,8 +9,9 @@ from hypothesis import strategies as st
 
 from hal.types import NUM_JOINTS, ImuReading, JointCommand, RobotState
 from pie_deploy.config.profile import load_profile
-from pie_deploy.control.modes import LinkSupervisor, RoundTripProbe
 from pie_deploy.control.safety import Fault, not_following, pd_torque, probe_answered
+from pie_deploy.control.standup import RoundTripProbe, crouch_pose
+from pie_deploy.control.supervision import LinkSupervisor
 
 PROFILE = load_profile()
 SAFETY = PROFILE.safety
@@ -36,7 +37,7 @@ def test_a_drive_that_follows_is_never_flagged(err, dq, kp, noise):
     cmd = JointCommand.hold(STAND, kp, 1.0)
     state = _state(STAND - err, dq)
     state.tau = np.clip(pd_torque(cmd, state.q, state.dq), -TORQUE, TORQUE) * noise  # motor strength +-20 %
-    assert not not_following(cmd, state, TORQUE, SAFETY.follow_min_torque_nm, SAFETY.follow_torque_ratio)[0]
+    assert not not_following(cmd, state, TORQUE, SAFETY.follow_min_torque_nm, SAFETY.follow_torque_deviation)[0]
 
 
 @settings(max_examples=200, deadline=None)
@@ -46,7 +47,7 @@ def test_a_limp_robot_under_load_is_flagged(err, kp):
     cmd = JointCommand.hold(STAND, kp, 1.0)
     dq = np.full(NUM_JOINTS, 0.1)
     state = _state(STAND - err, dq, tau=-PROFILE.damping.kd * dq)  # its own damping, not our command
-    limp, why = not_following(cmd, state, TORQUE, SAFETY.follow_min_torque_nm, SAFETY.follow_torque_ratio)
+    limp, why = not_following(cmd, state, TORQUE, SAFETY.follow_min_torque_nm, SAFETY.follow_torque_deviation)
     assert limp and "not following" in why
 
 
@@ -55,7 +56,7 @@ def test_one_noisy_torque_reading_is_not_a_loss_of_control():
     state = _state(STAND - 0.3)
     state.tau = pd_torque(cmd, state.q, state.dq)
     state.tau[2] = 0.0  # one joint reads zero
-    assert not not_following(cmd, state, TORQUE, SAFETY.follow_min_torque_nm, SAFETY.follow_torque_ratio)[0]
+    assert not not_following(cmd, state, TORQUE, SAFETY.follow_min_torque_nm, SAFETY.follow_torque_deviation)[0]
 
 
 def test_supervisor_needs_consecutive_limp_periods_and_reports_the_bus():
@@ -84,7 +85,7 @@ def test_a_100_ms_rise_in_state_delay_faults_at_the_first_late_state():
 
 
 def test_round_trip_probe_steps_toward_the_crouch_and_times_the_answer():
-    from pie_deploy.control.modes import crouch_pose
+
 
     lying = np.clip(crouch_pose(PROFILE) + 0.3, PROFILE.joints.soft_lower, PROFILE.joints.soft_upper)
     start = _state(lying, stamp=10.0)

@@ -62,12 +62,13 @@ def _fake_robot_process(conn, profile_data: dict, state_port: int, spawn: str, f
                 break
             conn.send(time.monotonic())
         sdk = fake.sdk_control
+        modes = list(fake.counters.mode_changes)
     rows = [
         (r.time, r.command.q, r.command.dq, r.command.tau_ff, r.command.kp, r.command.kd)
         for r in fake.received
         if r.command
     ]
-    conn.send((rows, sdk))
+    conn.send((rows, sdk, modes))
 
 
 class FakeRobotProcess:
@@ -85,6 +86,8 @@ class FakeRobotProcess:
         self.command_port, self.state_source_port = self._reply(60.0)
         self.received: list[tuple[float, JointCommand]] = []
         self.sdk_control = None
+        #: (monotonic time, mode) of every mode change of the fake ("sdk", "timeout", "passive", ...), after stop().
+        self.mode_changes: list[tuple[float, str]] = []
 
     def _reply(self, timeout_s: float):
         if not self.conn.poll(timeout_s):
@@ -109,7 +112,7 @@ class FakeRobotProcess:
 
     def stop(self) -> None:
         self.conn.send(("stop",))
-        rows, self.sdk_control = self._reply(30.0)
+        rows, self.sdk_control, self.mode_changes = self._reply(30.0)
         self.received = [(t, JointCommand(t, q, dq, tau, kp, kd)) for t, q, dq, tau, kp, kd in rows]
         self.proc.join(10)
 
@@ -177,7 +180,8 @@ def udp_pair(profile_data: dict, clock, spawn: str = "lying", **fake_kwargs):
         connect_timeout_s=5.0,
         clock=clock,
     )
-    bus.open_receiver()
+    with realtime_threads():  # the receiver thread starts here, before the controller's loop applies its priority
+        bus.open_receiver()
     fake = FakeRobotProcess(profile_data, bus.state_port, spawn, **fake_kwargs)
     bus.command_port = fake.command_port
     return bus, fake

@@ -1,0 +1,217 @@
+"""The UDP fault-injection matrix: the real controller and Lite3UdpBus here, the fake Lite3 (MuJoCo) in a process
+of its own, loopback sockets between them, one injected fault per case. Cases run one after another (pytest runs
+serially; never with -n on these two-core machines).
+
+Every case states what must happen: nominal links never fault; a hostile or broken link is either ignored
+(spoofed sender, malformed flood) or ends the run as a failure with its reason, with only damping on the robot
+from the moment the fault is seen.
+"""
+
+from __future__ import annotations
+
+import itertools
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hal.clock import MonotonicClock
+from hal.lite3 import sdk
+from pie_deploy.config.profile import profile_from_dict
+from pie_deploy.control.controller import Controller
+from pie_deploy.control.inputs.velocity import ConstantCommand
+from pie_deploy.control.modes import Mode
+from pie_deploy.control.safety import Fault
+from pie_deploy.policy.runner import PolicyRunner
+from tests.support.fake_robot import UDP_RT_PRIORITY, fast_profile_data, udp_pair
+from tests.support.paths import BLIND_POLICY
+
+PERIOD_S = 0.02
+
+
+def _profile_data() -> dict:
+    data = fast_profile_data()  # the real guard rules (2-period stale limit), a short stand-up and hold
+    data["damping"]["safety_hold_s"] = 0.3
+    return data
+
+
+@dataclass
+class Outcome:
+    summary: Any
+    records: list
+    bus: Any
+    fake: Any
+    marks: dict = field(default_factory=dict)  # what the case's action noted (times are monotonic)
+
+    def first(self, mode: Mode):
+        return next((r for r in self.records if r.mode == mode), None)
+
+    def policy_started(self) -> bool:
+        return self.first(Mode.POLICY) is not None
+
+
+def _run(fake_kwargs: dict | None = None, action=None, duration_s: float = 3.0) -> Outcome:
+    """Stand up, run the blind reference policy; ``action(record, fake, bus, marks)`` runs every period."""
+    data = _profile_data()
+    profile = profile_from_dict(data)
+    policy = PolicyRunner.load(BLIND_POLICY, profile=profile)
+    clock = MonotonicClock()
+    bus, fake = udp_pair(data, clock, **(fake_kwargs or {}))
+    ctrl = Controller(bus, None, policy, profile, clock, ConstantCommand(0.0), rt_priority=UDP_RT_PRIORITY)
+    out = Outcome(None, [], bus, fake)
+    ctrl.observers.append(out.records.append)
+    if action is not None:
+        ctrl.observers.append(lambda rec: action(rec, fake, bus, out.marks))
+    try:
+        out.summary = ctrl.run(duration_s=duration_s)
+    finally:
+        fake.stop()
+    return out
+
+
+def _at_policy_step(n: int, key: str, do):
+    """An action that calls ``do(fake, bus)`` once, at policy step ``n``, and notes the time under ``key``."""
+
+    def action(rec, fake, bus, marks):
+        if key not in marks and rec.mode == Mode.POLICY and rec.step == n:
+            marks[key] = do(fake, bus) or time.monotonic()
+            marks[key + "_stamp"] = rec.stamp
+
+    return action
+
+
+def _damping_only_after(out: Outcome, t_mono: float) -> bool:
+    after = [cmd for t, cmd in out.fake.received if t > t_mono]
+    return bool(after) and all(cmd.is_damping() for cmd in after)
+
+
+# ---- the cases ---------------------------------------------------------------------------------------------
+
+
+def case_nominal():
+    out = _run()
+    assert out.summary.failure is None, [(t.mode.value, t.reason) for t in out.summary.transitions]
+    assert out.policy_started() and out.summary.round_trip_s <= 0.06
+    assert out.bus.stats.foreign == 0
+
+
+def case_loss_and_jitter():
+    from hal.sim.fake_lite3 import LinkFaults
+
+    faults = LinkFaults(loss=0.2, jitter_s=0.005)
+    out = _run({"to_robot": faults, "to_client": faults})
+    assert out.summary.failure is None, [(t.mode.value, t.reason) for t in out.summary.transitions]
+    # reordered states exist on the wire and are dropped: every state the controller used is newer than the last
+    ticks = [r.state.tick for r in out.records]
+    assert out.bus.stats.old_tick > 0 and all(b >= a for a, b in itertools.pairwise(ticks))
+
+
+def case_constant_latency():
+    from hal.sim.fake_lite3 import LinkFaults
+
+    out = _run({"to_client": LinkFaults(delay_s=0.1)}, duration_s=2.5)
+    assert not out.policy_started()  # refused before POLICY
+    assert out.summary.fault is Fault.LATENCY and "round trip" in out.summary.fault_reason
+    assert out.summary.failure.startswith("fault: latency: round trip")
+
+
+def case_latency_increase():
+    out = _run(action=_at_policy_step(25, "t", lambda fake, bus: fake.set_faults("to_client", delay_s=0.1)))
+    damp = out.first(Mode.DAMP)
+    assert "t" in out.marks and damp is not None
+    assert damp.safety.fault in (Fault.STALE_STATE, Fault.LATENCY) or damp.safety_events
+    assert damp.stamp - out.marks["t_stamp"] <= 3 * PERIOD_S + 1e-6  # within 3 periods
+    assert out.summary.failure is not None
+
+
+def case_state_blackout():
+    out = _run(action=_at_policy_step(25, "t", lambda fake, bus: fake.blackout(0.5, "to_client")))
+    damp = out.first(Mode.DAMP)
+    assert damp is not None and damp.safety.fault is Fault.STALE_STATE
+    assert damp.stamp - out.marks["t_stamp"] <= 3 * PERIOD_S + 1e-6
+    assert _damping_only_after(out, out.marks["t"] + 0.1)
+    assert out.summary.failure is not None
+
+
+def case_command_blackout():
+    out = _run(action=_at_policy_step(25, "t", lambda fake, bus: fake.blackout(0.3, "to_robot")))
+    lost = [t for t, mode in out.fake.mode_changes if mode == "timeout"]
+    damp = out.first(Mode.DAMP)
+    assert lost and damp is not None, out.fake.mode_changes
+    assert damp.safety.fault is Fault.CONTROL_LOST
+    t_damp = out.marks["t"] + (damp.stamp - out.marks["t_stamp"])  # controller clock is monotonic too
+    assert t_damp - lost[0] <= 0.2, (t_damp - lost[0])  # reported within 0.2 s of control being lost
+    assert out.summary.control_losses and out.summary.failure.startswith("fault: control_lost")
+    assert out.summary.final_mode == Mode.RELEASE
+
+
+def case_spoofed_sender():
+    spoof_q = 0.3
+
+    def spoof(fake, bus):
+        def send():
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            ws = sdk.WireState(tick_ms=0, rpy_deg=np.zeros(3), gyro=np.zeros(3), acc=np.array([0.0, 0.0, 9.81]),
+                               q=np.full(12, spoof_q), dq=np.zeros(12))  # fmt: skip
+            for i in range(3000):
+                ws.tick_ms = 10**9 + i
+                sock.sendto(sdk.pack_state(ws)[0], ("127.0.0.1", bus.state_port))
+                if i % 10 == 0:
+                    time.sleep(0.001)
+            sock.close()
+
+        threading.Thread(target=send, daemon=True).start()
+
+    out = _run(action=_at_policy_step(10, "t", spoof))
+    assert out.summary.failure is None, [(t.mode.value, t.reason) for t in out.summary.transitions]
+    assert out.bus.stats.foreign > 1000
+    assert not any(np.allclose(r.state.q, spoof_q) for r in out.records)
+
+
+def case_malformed_flood():
+    def flood(fake, bus):
+        def send():
+            rng = np.random.default_rng(0)
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            for i in range(20_000):
+                sock.sendto(rng.bytes(int(rng.integers(0, 400))), ("127.0.0.1", bus.state_port))
+                if i % 50 == 0:
+                    time.sleep(0.0005)
+            sock.close()
+
+        threading.Thread(target=send, daemon=True).start()
+
+    out = _run(action=_at_policy_step(10, "t", flood))
+    assert out.bus.stats.malformed_total > 10_000
+    assert out.summary.failure is None, [(t.mode.value, t.reason) for t in out.summary.transitions]
+
+
+def case_huge_values():
+    out = _run(action=_at_policy_step(25, "t", lambda fake, bus: fake.huge_values()))
+    damp = out.first(Mode.DAMP)
+    assert damp is not None and damp.safety.fault is Fault.JOINT_SPEED
+    assert _damping_only_after(out, out.marks["t"] + 0.1)
+    assert out.summary.failure.startswith("fault: joint_speed")
+
+
+#: One row per case; later work adds rows. Each runs the fake robot in a fresh process.
+MATRIX = {
+    "nominal": case_nominal,
+    "loss_and_jitter": case_loss_and_jitter,
+    "constant_latency": case_constant_latency,
+    "latency_increase": case_latency_increase,
+    "state_blackout": case_state_blackout,
+    "command_blackout": case_command_blackout,
+    "spoofed_sender": case_spoofed_sender,
+    "malformed_flood": case_malformed_flood,
+    "huge_values": case_huge_values,
+}
+
+
+@pytest.mark.parametrize("name", list(MATRIX))
+def test_udp_fault_matrix(name):
+    MATRIX[name]()
