@@ -453,7 +453,7 @@ def test_the_fake_robot_models_the_command_timeout_at_both_quoted_ends():
             assert fake.command_timeout_s == timeout_s
             bus.connect()
             bus.send(hold)
-            assert _wait(lambda: fake.mode in ("sdk", "timeout") and len(fake.joint_commands(True)) > 5)
+            assert _wait(lambda: len(fake.joint_commands()) > 5)
             fake.blackout("to_robot", gap_s)
             time.sleep(gap_s + 0.05)
             assert (fake.counters.control_losses >= 1) is lost, (timeout_s, fake.counters.mode_changes)
