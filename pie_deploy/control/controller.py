@@ -39,7 +39,6 @@ import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from types import TracebackType
-from typing import Any
 
 import numpy as np
 
@@ -47,6 +46,7 @@ from hal.base import DepthCamera, JointBus
 from hal.clock import Clock
 from hal.types import JointCommand, RobotState
 from pie_deploy.config.profile import RobotProfile
+from pie_deploy.control.depth import DepthInput
 from pie_deploy.control.inputs.operator import OperatorEvent, OperatorInput
 from pie_deploy.control.inputs.velocity import CommandSource, ConstantCommand
 from pie_deploy.control.loop import RateLoop
@@ -64,13 +64,15 @@ from pie_deploy.control.safety import (
 from pie_deploy.control.standup import StandUp
 from pie_deploy.control.supervision import LinkSupervisor
 from pie_deploy.errors import ConfigError, UserError
+from pie_deploy.policy.protocol import Policy
 
 log = logging.getLogger("pie_deploy.control.controller")
 
 
 class Controller:
-    """See the module docstring. ``policy`` is a :class:`~pie_deploy.policy.runner.PolicyRunner` (or anything with
-    ``card``, ``reset()`` and ``step(proprio, depth, depth_changed)``) or None (stand only).
+    """See the module docstring. ``policy`` is a :class:`~pie_deploy.policy.protocol.Policy` (the onnxruntime
+    :class:`~pie_deploy.policy.runner.PolicyRunner`, or anything with its ``card``, ``uses_depth``, ``reset()`` and
+    ``step(proprio, depth, depth_changed)``) or None (stand only).
 
     Options: ``dry_run`` computes everything and sends only damping; ``auto`` goes STAND_UP -> POLICY without an
     operator; ``skip_stand_up`` goes WAIT_STATE -> POLICY (robot spawned standing); ``operator`` supplies
@@ -83,7 +85,7 @@ class Controller:
         self,
         bus: JointBus,
         camera: DepthCamera | None,
-        policy: Any,
+        policy: Policy | None,
         profile: RobotProfile,
         clock: Clock,
         command_source: CommandSource | None = None,
@@ -310,6 +312,23 @@ class Controller:
                     self.camera.disconnect()
 
     # ---- one period ---------------------------------------------------------------------------------------
+    #
+    #   hal JointBus.read_state() ---------> RobotState (SDK order, SI units, stamp on the controller clock)
+    #      |                                     |
+    #      |   operator events, link check       |   hal DepthCamera.latest() -> DepthFrame (z16, 10 Hz)
+    #      v                                     v            |
+    #   mode logic (WAIT_STATE/STAND_UP/POLICY/DAMP)   DepthStack.update() -> DepthInput (1, H2, H, W), changed, age
+    #      |                                                   |
+    #      |  POLICY: ObservationBuilder.build(state, cmd, last_action) -> o_t -> ProprioHistory (1, H1, 45)
+    #      |          Policy.step(history, depth, changed) -> action (12,) policy order + estimates
+    #      |          q_target = stand + clip(action) * scale, to SDK order by name
+    #      |  STAND_UP: StandUp spline target at the stand gains
+    #      v
+    #   safety.guard(limits, state, q_target, kp, kd, previous target, depth age) -> JointCommand or damping
+    #      |
+    #   hal JointBus.send(command) ---------> the robot (the sender thread streams it at the link's rate)
+    #      |
+    #   StepRecord -> observers (recorder, live view: background threads, never block this loop)
 
     def step(self) -> StepRecord:
         """Run one control period (blocks until its deadline on the controller clock) and return its record."""
@@ -473,7 +492,7 @@ class Controller:
                 )
                 log.info("start ignored: %s", why)
 
-    def _state_ready(self, state: RobotState, now: float, din: Any) -> str | None:
+    def _state_ready(self, state: RobotState, now: float, din: DepthInput | None) -> str | None:
         """Why the state is not good enough to leave WAIT_STATE (None when it is)."""
         fault, reason, _ = check_faults(self.limits, state, now)
         if fault is not None and fault != Fault.JOINT_RANGE:
@@ -490,7 +509,7 @@ class Controller:
             return "no fresh depth frame yet"
         return None
 
-    def _mode_logic(self, state: RobotState, now: float, din: Any) -> None:
+    def _mode_logic(self, state: RobotState, now: float, din: DepthInput | None) -> None:
         if self.mode == Mode.WAIT_STATE:
             problem = self._state_ready(state, now, din)
             if problem is None:
@@ -531,7 +550,7 @@ class Controller:
         self._policy_step = 0
 
     def _policy_request(
-        self, state: RobotState, now: float, din: Any, record: StepRecord
+        self, state: RobotState, now: float, din: DepthInput | None, record: StepRecord
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cmd = np.clip(self.command_source.command(now - self._t_policy), self._ranges_lo, self._ranges_hi)
         obs = self._builder.build(state, cmd, self._last_action)

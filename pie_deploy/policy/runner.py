@@ -19,7 +19,6 @@ is carved at load time into a depth part (``depth -> features``) and the rest; t
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,16 +32,11 @@ from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import ConfigError, UserError
 from pie_deploy.policy.card import METADATA_KEY, PolicyCard, card_from_json, load_card_yaml
 from pie_deploy.policy.card_check import check_card_against_graph, check_joint_names
+from pie_deploy.policy.protocol import PolicyOutput
+
+__all__ = ["PolicyOutput", "PolicyRunner", "embedded_card_json", "read_onnx", "session_options"]
 
 
-@dataclass
-class PolicyOutput:
-    """One step's result. ``action``: (12,) float32 in policy order (``card.joint_names``), raw network output.
-    ``estimates``: estimate name -> 1-D float32 array. ``latency_s``: wall time of the ``step`` call."""
-
-    action: np.ndarray
-    estimates: dict[str, np.ndarray]
-    latency_s: float
 
 
 def read_onnx(path: str | Path) -> onnx.ModelProto:
