@@ -84,8 +84,9 @@ def build_model(
         joint.range = [profile.joints.lower[i], profile.joints.upper[i]]
         actuator.forcerange = [-profile.joints.torque_limit[i], profile.joints.torque_limit[i]]
     friction = profile.sim.foot_friction if foot_friction is None else foot_friction
-    for name in FOOT_GEOMS:
-        spec.geom(name).friction = [friction, 0.005, 0.0001]
+    for name in FOOT_GEOMS:  # the sliding coefficient only: torsional and rolling stay as lite3.xml gives them
+        geom = spec.geom(name)
+        geom.friction = [friction, geom.friction[1], geom.friction[2]]
 
     mount = camera_mount or profile.camera.mount
     spec.body(BASE_BODY).add_camera(

@@ -141,6 +141,9 @@ def run_command(
     cmd: str | None = typer.Option(None, "--cmd", help="Constant velocity command vx,vy,wz (m/s, m/s, rad/s)."),
     cmd_profile: Path | None = typer.Option(None, "--cmd-profile", help="Command profile file (YAML or CSV)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Compute everything, send only damping."),
+    allow_sim_only: bool = typer.Option(
+        False, "--allow-sim-only", help="lite3: run a policy whose card says it never ran on hardware."
+    ),
     duration: float | None = typer.Option(None, "--duration", help="Seconds to run (default: until Q / Ctrl-C)."),
     video: Path | None = typer.Option(None, "--video", help="Render the simulated run to this .mp4/.avi file."),
     profile_files: list[Path] = typer.Option([], "--profile", help="Robot profile override file(s)."),
@@ -189,6 +192,11 @@ def run_command(
     if robot == "lite3" and not pcard.trained and not dry_run:
         raise UserError(
             f"{policy}: the card says this policy is untrained (trained: false); on a real robot only with --dry-run"
+        )
+    if robot == "lite3" and pcard.sim_only and not (dry_run or allow_sim_only):
+        raise UserError(
+            f"{policy}: the card's provenance says it was trained in simulation and never validated on hardware; "
+            "on a real robot only with --dry-run or --allow-sim-only"
         )
     keys = TerminalKeys()
     interactive = keys.is_tty

@@ -29,6 +29,8 @@ from pie_deploy.config.schema import build, deep_merge, read_yaml, to_dict
 CARD_VERSION = 2
 SUPPORTED_CARD_VERSIONS = (1, 2)
 #: The provenance keys a version-2 card's ``provenance`` block must carry (values free-form).
+#: The words of a provenance ``validation`` entry that mark a policy as never run on a robot.
+SIM_ONLY_MARK = "never validated on hardware"
 PROVENANCE_KEYS = ("trainer", "steps", "wall_time_s", "seed", "git_commit", "terrain", "randomisation", "validation")
 METADATA_KEY = "pie_deploy.card"
 NUM_ACTIONS = 12
@@ -355,6 +357,11 @@ class PolicyCard:
             raise FieldError("command_ranges", "expected 3 ranges (vx, vy, wz)")
         if any(lo > hi for lo, hi in self.command_ranges):
             raise FieldError("command_ranges", "each range must be (low, high)")
+
+    @property
+    def sim_only(self) -> bool:
+        """True when the provenance says the policy never ran on hardware (as the trainer's own policies say)."""
+        return self.provenance is not None and SIM_ONLY_MARK in str(self.provenance.get("validation", ""))
 
     # ---- derived sizes -------------------------------------------------------------------------------------
 

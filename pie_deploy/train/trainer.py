@@ -104,7 +104,7 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
 
 def _log(out: Path, line: str) -> None:
     with open(out / LOG, "a") as f:
-        f.write(line + "\n")
+        f.write(time.strftime("%H:%M:%S ") + line + "\n")
 
 
 def plot_curves(history: History, path: Path) -> None:
@@ -145,7 +145,9 @@ def train(
     environment (for export)."""
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
-    torch.set_num_threads(max(1, cfg.env.threads))
+    # The networks are small: one torch thread; the physics thread pool (cfg.env.threads) gets the other cores.
+    # (Two torch threads beside the rollout threads on a loaded 2-core machine slowed iterations tenfold.)
+    torch.set_num_threads(1)
     env = LeggedEnv(card, profile, cfg.env, seed=cfg.seed)
     alg = build_ppo(env, cfg)
     history, iteration, env_steps, wall0 = History(), 0, 0, 0.0

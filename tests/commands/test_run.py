@@ -102,6 +102,20 @@ def test_bad_input_is_refused_before_anything_moves(args, message):
     assert "\n" not in str(result.exception)
 
 
+def test_a_sim_only_policy_is_refused_on_the_real_robot(tmp_path):
+    from pie_deploy.policy.card import PROVENANCE_KEYS
+
+    provenance = {k: "x" for k in PROVENANCE_KEYS}
+    provenance["validation"] = "trained in simulation only; never validated on hardware"
+    card = tmp_path / "card.yaml"
+    card.write_text(yaml.safe_dump({"trained": True, "card_version": 2, "provenance": provenance}))
+    result = invoke("--robot", "lite3", "--host", "127.0.0.1", "--policy", BLIND, "--card", str(card))
+    assert isinstance(result.exception, UserError), result.output
+    assert "never validated on hardware; on a real robot only with --dry-run or --allow-sim-only" in str(
+        result.exception
+    )
+
+
 def test_console_script_prints_one_line_and_exits_2():
     proc = subprocess.run(
         [sys.executable, "-m", "pie_deploy", "run", "--policy", BLIND, "--cmd", "fast"],
