@@ -28,7 +28,8 @@ import numpy as np
 
 import hal.sim.model as sim_model
 from hal.sim.model import FOOT_GEOMS
-from pie_deploy.simcheck.trials import Phase, Termination, TerrainRef, TrialSpec, run_trial
+from pie_deploy.simcheck.trial import Phase, Termination, TerrainRef, TrialSpec
+from pie_deploy.simcheck.trial.run import run_trial
 
 SPEED = 0.5
 WALK_S = 20.0
