@@ -41,7 +41,9 @@ from hal.sim.model import (
     HANG_EQUALITY,
     ROBOT_GROUP,
     ROOT_JOINT,
+    ModelSource,
     build_model,
+    foot_bottom_offset,
     joint_ids,
 )
 from hal.sim.terrain import Terrain
@@ -160,7 +162,10 @@ SpawnLike = Spawn | Literal["standing", "lying", "hanging"]
 class SimRobot(JointBus):
     """The simulated Lite3 (see the module docstring for clocks, state and faults).
 
-    ``terrain`` None means flat ground at z = 0. ``seed`` drives every random number (sensor noise).
+    ``terrain`` None means flat ground at z = 0. ``seed`` drives every random number (sensor noise). ``model``
+    simulates another MJCF of the Lite3 (adapted by :func:`hal.sim.model.adapt_spec`) instead of ``lite3.xml``.
+    The drive's strength and delay are the profile's (``sim.motor_strength``, ``sim.system_delay_s``) with the
+    randomisation's on top (strength multiplied, delay added).
     """
 
     def __init__(
@@ -174,12 +179,14 @@ class SimRobot(JointBus):
         sensor_faults: SensorFaults | None = None,
         dynamics: DynamicsRandomisation | None = None,
         spawn: SpawnLike = "standing",
+        model: ModelSource | None = None,
     ) -> None:
         self.profile = profile
         self.terrain = terrain
         self.realtime = realtime
         self.clock = SimClock()
-        self.model = build_model(profile, terrain)
+        self.source = model
+        self.model = build_model(profile, terrain, source=model)
         self.data = mujoco.MjData(self.model)
         m = self.model
         self.physics_dt = float(m.opt.timestep)
@@ -187,14 +194,14 @@ class SimRobot(JointBus):
         self.control_dt = self.control_steps * self.physics_dt
         self._qadr, self._vadr, self._act = joint_ids(m, profile.joints.names)
         if not np.array_equal(self._act, np.arange(NUM_JOINTS)):
-            raise ValueError("lite3.xml actuators are not in SDK order")
+            raise ValueError("the model's actuators are not in SDK order")
         self._root_qadr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, ROOT_JOINT)]
         self._root_vadr = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, ROOT_JOINT)]
         self._base_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, BASE_BODY)
         self._hang_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, HANG_EQUALITY)
         self._acc_adr = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_acc")]
         self._foot_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in FOOT_GEOMS])
-        self._foot_radius = float(m.geom_size[self._foot_ids[0], 0])
+        self._foot_radius = foot_bottom_offset(m, int(self._foot_ids[0]))
         robot_geom = m.geom_group == ROBOT_GROUP
         self._is_body_geom = robot_geom.copy()
         self._is_body_geom[self._foot_ids] = False
@@ -242,7 +249,8 @@ class SimRobot(JointBus):
             mujoco.mj_forward(m, d)
             self._steps = 0
             self.clock.set(0.0)
-            self._delay_steps = min(self.control_steps, round(self.dynamics.system_delay_s / self.physics_dt))
+            delay_s = self.profile.sim.system_delay_s + self.dynamics.system_delay_s
+            self._delay_steps = min(self.control_steps, round(delay_s / self.physics_dt))
             self._latency_steps = max(0, round(self.profile.sim.state_latency_s / self.physics_dt))
             self._snapshots: collections.deque[tuple[int, RobotState]] = collections.deque(
                 maxlen=self._latency_steps // self.control_steps + 3
@@ -267,7 +275,8 @@ class SimRobot(JointBus):
         m.body_inertia[b] = self._nominal_inertia * (m.body_mass[b] / self._nominal_mass)
         m.body_ipos[b] = self._nominal_ipos + np.asarray(dyn.com_shift, dtype=np.float64)
         m.geom_friction[:, 0] = self._nominal_friction if dyn.friction is None else dyn.friction
-        m.actuator_forcerange[:] = self._nominal_forcerange * dyn.motor_strength
+        self._strength = self.profile.sim.motor_strength * dyn.motor_strength
+        m.actuator_forcerange[:] = self._nominal_forcerange * self._strength
         mujoco.mj_setConst(m, self.data)
 
     def _spawn_pose(self) -> np.ndarray:
@@ -404,7 +413,7 @@ class SimRobot(JointBus):
         the randomisation, written into the actuators (SDK order = actuator order, checked at start-up)."""
         self._command = cmd
         m, inv = self.model, self._inv_perm
-        s_phys, strength = self._signs_phys, self.dynamics.motor_strength
+        s_phys, strength = self._signs_phys, self._strength
         kp = cmd.kp[inv] * (self.dynamics.kp_factor * strength)
         kd = cmd.kd[inv] * (self.dynamics.kd_factor * strength)
         m.actuator_gainprm[:NUM_JOINTS, 0] = kp
