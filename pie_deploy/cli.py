@@ -32,6 +32,7 @@ COMMAND_MODULES: list[str] = [
     "sim_check",
     "run",
     "calibrate",
+    "sysid",
     "fake_robot",
     "record",
     "train",

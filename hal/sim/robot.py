@@ -124,10 +124,16 @@ class Spawn:
     y: float = 0.0
     yaw: float = 0.0
     height: float = 0.6  #: hanging only: torso height above the ground below it
+    #: Joint angles (rad, SDK order) instead of the kind's pose (a recorded run's first state, for a replay).
+    joint_pos: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in ("standing", "lying", "hanging"):
             raise ValueError(f"unknown spawn kind {self.kind!r} (standing, lying, hanging)")
+        if self.joint_pos is not None and (
+            len(self.joint_pos) != NUM_JOINTS or not all(math.isfinite(v) for v in self.joint_pos)
+        ):
+            raise ValueError("joint_pos needs 12 finite values (SDK order, rad)")
 
 
 @dataclass
@@ -281,8 +287,11 @@ class SimRobot(JointBus):
 
     def _spawn_pose(self) -> np.ndarray:
         s = self.spawn
-        pose = geometry.LYING_POSE.copy() if s.kind == "lying" else self.profile.stand.pose_array.copy()
-        pose *= self.dynamics.init_joint_pos_factor
+        if s.joint_pos is not None:
+            pose = np.asarray(s.joint_pos, dtype=np.float64)
+        else:
+            pose = geometry.LYING_POSE.copy() if s.kind == "lying" else self.profile.stand.pose_array.copy()
+        pose = pose * self.dynamics.init_joint_pos_factor
         return np.clip(pose, self.profile.joints.lower_array, self.profile.joints.upper_array)
 
     def _place(self, q: np.ndarray) -> None:

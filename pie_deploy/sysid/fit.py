@@ -1,0 +1,208 @@
+"""Fit the drive parameters to recorded runs: Levenberg-Marquardt on the joint-angle residual of full replays.
+
+Unknowns: log of the nine group parameters and the motor strength (positive, relative steps: a 10 % error is the
+same step at any magnitude), and the delay in physics steps (continuous, see :mod:`pie_deploy.sysid.replay`).
+The Jacobian is a forward difference per parameter (one replay each, at the whole-step delay below the current
+one; the delay column comes from the two replays that make the prediction), so one iteration costs 12 replays of
+each recording. Coarse to fine in time: the fit runs on the first second of each run, then on the first two, then
+on the whole window, each stage starting from the last; a short replay diverges less from the recording when the
+parameters are still far off (fewer local minima) and costs less.
+
+Uncertainty: the Gauss-Newton covariance ``s^2 (J^T J)^-1`` at the solution, ``s^2`` the residual variance, mapped
+from log-space to each parameter (one standard deviation). A parameter the recordings do not excite shows a large
+uncertainty instead of a confident wrong value.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pie_deploy.config.profile import RobotProfile
+from pie_deploy.sysid.data import DriveRecording
+from pie_deploy.sysid.replay import DriveParams, predict, replay
+
+#: Starting values where the profile gives zero (log-space needs a positive start): damping N m s/rad, friction N m.
+START_FLOOR = {"damping": 0.05, "frictionloss": 0.05, "armature": 1e-3}
+#: Smallest value a positive parameter may take (below it the parameter is as good as zero).
+TINY = 1e-6
+#: Forward-difference step in log-space (5 %).
+LOG_STEP = 0.05
+#: Starting delay where the profile gives none (s): the middle of what a UDP link and drives add.
+START_DELAY_S = 0.005
+#: Replay windows of the coarse-to-fine stages (s from the first command); the last stage uses the whole window.
+STAGES_S = (1.0, 2.0)
+#: A stage ends when an iteration lowers the cost by less than this fraction.
+MIN_GAIN = 1e-3
+
+
+@dataclass
+class FitResult:
+    """Identified parameters with one-standard-deviation uncertainties (same layout), the starting values and how
+    well each reproduces the recordings (joint-angle RMS, rad)."""
+
+    params: DriveParams
+    std: DriveParams
+    start: DriveParams
+    rms_start_rad: float
+    rms_rad: float
+    iterations: int
+    replays: int
+    periods: int
+    bags: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def _pack(p: DriveParams, dt: float) -> tuple[np.ndarray, float]:
+    values = [*p.armature, *p.damping, *p.frictionloss, p.motor_strength]
+    return np.log(np.maximum(values, TINY)), p.delay_s / dt
+
+
+def _unpack(u: np.ndarray, delay_steps: float, dt: float) -> DriveParams:
+    v = np.exp(u)
+    return DriveParams(
+        (float(v[0]), float(v[1]), float(v[2])), (float(v[3]), float(v[4]), float(v[5])),
+        (float(v[6]), float(v[7]), float(v[8])), float(v[9]), float(delay_steps * dt),
+    )  # fmt: skip
+
+
+def _start(profile_params: DriveParams, period_s: float) -> DriveParams:
+    def floor(values: tuple[float, float, float], name: str) -> tuple[float, float, float]:
+        return tuple(max(v, START_FLOOR[name]) for v in values)  # type: ignore[return-value]
+
+    delay = profile_params.delay_s if profile_params.delay_s > 0 else min(START_DELAY_S, period_s / 2)
+    return DriveParams(
+        floor(profile_params.armature, "armature"), floor(profile_params.damping, "damping"),
+        floor(profile_params.frictionloss, "frictionloss"), profile_params.motor_strength, delay,
+    )  # fmt: skip
+
+
+def identify(
+    recordings: list[DriveRecording],
+    profile: RobotProfile,
+    *,
+    start: DriveParams | None = None,
+    max_iterations: int = 12,
+    progress: Callable[[int, float, DriveParams], None] | None = None,
+) -> FitResult:
+    """Fit :class:`DriveParams` to ``recordings`` (replayed on ``profile``'s robot); starts from ``start`` (default:
+    the profile's values, zeros lifted to :data:`START_FLOOR`). ``max_iterations`` per stage;
+    ``progress(iteration, rms_rad, params)`` after each iteration."""
+    wall0 = time.perf_counter()
+    dt = profile.sim.physics_dt
+    period = min(r.period_s for r in recordings)
+    first = _start(start or DriveParams.from_profile(profile), period)
+    longest = max(r.periods for r in recordings)
+    windows = [round(s / period) for s in STAGES_S if round(s / period) < longest] + [longest]
+    fit = _Fit(profile, first, max_delay=round(period / dt) - 1 - 1e-6)
+    rms_start = float("nan")
+    iterations = 0
+    for stage, periods in enumerate(windows):
+        fit.use([r.head(periods) for r in recordings])
+        if stage == len(windows) - 1:
+            rms_start = fit.rms_at(first)
+        iterations += fit.run(max_iterations, progress, iterations)
+    params = fit.params
+    return FitResult(
+        params=params, std=fit.uncertainty(), start=first, rms_start_rad=rms_start, rms_rad=fit.rms,
+        iterations=iterations, replays=fit.replays, periods=sum(rec.periods for rec in recordings),
+        bags=[str(rec.path) for rec in recordings], wall_s=time.perf_counter() - wall0,
+    )  # fmt: skip
+
+
+class _Fit:
+    """Levenberg-Marquardt state: log-parameters ``u``, delay ``d`` (physics steps), the recordings in use."""
+
+    def __init__(self, profile: RobotProfile, start: DriveParams, max_delay: float) -> None:
+        self.profile, self.dt, self.max_delay = profile, profile.sim.physics_dt, max_delay
+        self.u, d = _pack(start, self.dt)
+        self.d = min(d, max_delay)
+        self.replays = 0
+        self.lam = 1e-2
+        self.recordings: list[DriveRecording] = []
+
+    @property
+    def params(self) -> DriveParams:
+        return _unpack(self.u, self.d, self.dt)
+
+    @property
+    def rms(self) -> float:
+        return math.sqrt(self.cost / self.r.size)
+
+    def use(self, recordings: list[DriveRecording]) -> None:
+        self.recordings = recordings
+        self.measured = np.concatenate([r.q[1:].ravel() for r in recordings])
+        self.r, self.slope = self._residual(self.u, self.d)
+        self.cost = float(self.r @ self.r)
+        self.jac = np.zeros((self.r.size, self.u.size + 1))
+
+    def rms_at(self, params: DriveParams) -> float:
+        r, _ = self._residual(*_pack(params, self.dt))
+        return math.sqrt(float(r @ r) / r.size)
+
+    def _residual(self, u: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
+        params = _unpack(u, d, self.dt)
+        preds, slopes = zip(*(predict(r, self.profile, params) for r in self.recordings))
+        self.replays += 2 * len(self.recordings)
+        return np.concatenate([p.ravel() for p in preds]) - self.measured, np.concatenate([s.ravel() for s in slopes])
+
+    def _column(self, u: np.ndarray) -> np.ndarray:
+        params = _unpack(u, self.d, self.dt)
+        self.replays += len(self.recordings)
+        low = int(math.floor(self.d + 1e-9))
+        return np.concatenate([replay(r, self.profile, params, low).ravel() for r in self.recordings])
+
+    def run(self, max_iterations: int, progress: Callable[[int, float, DriveParams], None] | None, done: int) -> int:
+        """Iterate until the cost stops falling (or ``max_iterations``); the number of iterations made."""
+        for it in range(1, max_iterations + 1):
+            base = self._column(self.u)
+            for i in range(self.u.size):
+                du = self.u.copy()
+                du[i] += LOG_STEP
+                self.jac[:, i] = (self._column(du) - base) / LOG_STEP
+            self.jac[:, -1] = self.slope
+            gain = self._step()
+            if progress is not None:
+                progress(done + it, self.rms, self.params)
+            if gain < MIN_GAIN or self.rms < 1e-9:
+                return it
+        return max_iterations
+
+    def _step(self) -> float:
+        """One damped Gauss-Newton step (damping raised until the cost falls); the fraction of cost removed."""
+        a, g = self.jac.T @ self.jac, self.jac.T @ self.r
+        while self.lam < 1e8:
+            step = -np.linalg.solve(a + self.lam * np.diag(np.diag(a) + 1e-12), g)
+            step[:-1] = np.clip(step[:-1], -1.0, 1.0)  # at most a factor e per iteration
+            step[-1] = np.clip(step[-1], -3.0, 3.0)  # at most 3 physics steps of delay per iteration
+            u = np.maximum(self.u + step[:-1], math.log(TINY))
+            d = float(np.clip(self.d + step[-1], 0.0, self.max_delay))
+            r, slope = self._residual(u, d)
+            cost = float(r @ r)
+            if cost < self.cost:
+                gain = (self.cost - cost) / max(self.cost, 1e-300)
+                self.u, self.d, self.r, self.slope, self.cost = u, d, r, slope, cost
+                self.lam = max(self.lam / 3.0, 1e-7)
+                return gain
+            self.lam *= 4.0
+        return 0.0
+
+    def uncertainty(self) -> DriveParams:
+        return _uncertainty(self.jac, self.r, self.u, self.dt)
+
+
+def _uncertainty(jac: np.ndarray, r: np.ndarray, u: np.ndarray, dt: float) -> DriveParams:
+    """One standard deviation per parameter from the last Jacobian: s^2 (J^T J)^-1, log-space mapped back."""
+    n, p = jac.shape
+    s2 = float(r @ r) / max(n - p, 1)
+    cov = s2 * np.linalg.pinv(jac.T @ jac)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    v = np.exp(u) * sd[:-1]  # d exp(u) = exp(u) du
+    return DriveParams(
+        (float(v[0]), float(v[1]), float(v[2])), (float(v[3]), float(v[4]), float(v[5])),
+        (float(v[6]), float(v[7]), float(v[8])), float(v[9]), float(sd[-1] * dt),
+    )  # fmt: skip

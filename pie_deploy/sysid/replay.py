@@ -1,0 +1,99 @@
+"""Replay a recording's commands through SimRobot under given drive parameters; the predicted joint states.
+
+The replay starts from the recorded first state (joint angles; the robot at rest, lying or standing as those angles
+say) on flat ground and sends command k exactly as recorded, one control period each, in lockstep. With the
+parameters that made the recording, a simulated recording is reproduced exactly.
+
+The delay is continuous for the fit: SimRobot delays by whole physics steps, so a delay of d steps (fractional)
+predicts ``(1 - f) * replay(floor(d)) + f * replay(floor(d) + 1)``, which is exact at whole steps and smooth
+enough between them for a Gauss-Newton step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal import geometry
+from hal.sim.robot import SimRobot, Spawn
+from hal.types import JointCommand
+from pie_deploy.config.profile import RobotProfile
+from pie_deploy.sysid.data import DriveRecording
+
+#: Joint groups (index within a leg) whose parameters are fitted together.
+GROUPS = ("HipX", "HipY", "Knee")
+LEGS = 4
+
+
+@dataclass(frozen=True)
+class DriveParams:
+    """Drive parameters per joint group (HipX, HipY, Knee): armature kg m^2, damping N m s/rad, friction loss N m;
+    motor strength (scale of the commanded torque) and system delay (s)."""
+
+    armature: tuple[float, float, float]
+    damping: tuple[float, float, float]
+    frictionloss: tuple[float, float, float]
+    motor_strength: float
+    delay_s: float
+
+    @classmethod
+    def from_profile(cls, profile: RobotProfile, model_armature: float = 0.01) -> DriveParams:
+        """The profile's values (per group, from the front-left leg), ``model_armature`` where it sets none."""
+        sim = profile.sim
+
+        def group(values: list[float] | None, default: float) -> tuple[float, float, float]:
+            v = [default] * 3 if values is None else values[:3]
+            return (float(v[0]), float(v[1]), float(v[2]))
+
+        return cls(
+            group(sim.joint_armature, model_armature), group(sim.joint_damping, 0.0),
+            group(sim.joint_frictionloss, 0.0), sim.motor_strength, sim.system_delay_s,
+        )  # fmt: skip
+
+    def profile(self, base: RobotProfile, delay_steps: int | None = None) -> RobotProfile:
+        """``base`` with these parameters in ``sim`` (per joint, SDK order), noise and latency off (a replay
+        predicts the true state); ``delay_steps`` overrides the delay in whole physics steps."""
+        dt = base.sim.physics_dt
+        delay = self.delay_s if delay_steps is None else delay_steps * dt
+        sim = dataclasses.replace(
+            base.sim,
+            joint_armature=list(self.armature) * LEGS,
+            joint_damping=list(self.damping) * LEGS,
+            joint_frictionloss=list(self.frictionloss) * LEGS,
+            motor_strength=float(self.motor_strength),
+            system_delay_s=float(delay),
+            gyro_noise_std=0.0,
+            joint_position_noise_std=0.0,
+            joint_velocity_noise_std=0.0,
+            state_latency_s=0.0,
+        )
+        return dataclasses.replace(base, sim=sim)
+
+
+def _spawn(rec: DriveRecording, profile: RobotProfile) -> Spawn:
+    q0 = rec.q[0]
+    lying = np.linalg.norm(q0 - geometry.LYING_POSE) < np.linalg.norm(q0 - profile.stand.pose_array)
+    return Spawn("lying" if lying else "standing", joint_pos=tuple(float(v) for v in q0))
+
+
+def replay(rec: DriveRecording, profile: RobotProfile, params: DriveParams, delay_steps: int) -> np.ndarray:
+    """Predicted joint angles (n, 12) after each of the recording's commands, delay ``delay_steps`` physics steps."""
+    robot = SimRobot(params.profile(profile, delay_steps), control_dt=rec.period_s, spawn=_spawn(rec, profile))
+    out = np.empty((rec.periods, rec.q.shape[1]))
+    for k in range(rec.periods):
+        robot.send(JointCommand(0.0, rec.cmd_q[k], rec.cmd_dq[k], rec.cmd_tau[k], rec.cmd_kp[k], rec.cmd_kd[k]))
+        out[k] = robot.read_state().q
+    return out
+
+
+def predict(rec: DriveRecording, profile: RobotProfile, params: DriveParams) -> tuple[np.ndarray, np.ndarray]:
+    """(prediction at the fractional delay, d prediction / d delay-step): two replays, at floor(d) and floor(d)+1."""
+    steps = params.delay_s / profile.sim.physics_dt
+    low = int(math.floor(steps + 1e-9))
+    frac = steps - low
+    p0 = replay(rec, profile, params, low)
+    p1 = replay(rec, profile, params, low + 1)
+    return (1.0 - frac) * p0 + frac * p1, p1 - p0

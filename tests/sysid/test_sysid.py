@@ -1,0 +1,93 @@
+"""``pie-deploy sysid`` on runs recorded from the simulated Lite3 with known, non-default drive parameters: the
+parameters come back within 10 %, the override it writes loads as a profile and makes SimRobot reproduce the run,
+and bad input is one line (exit 2)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from pie_deploy.cli import app
+from pie_deploy.config.profile import load_profile
+from pie_deploy.errors import UserError
+from pie_deploy.sysid.data import load_recording
+from pie_deploy.sysid.replay import DriveParams, replay
+from tests.support.paths import BLIND_POLICY
+
+#: The plant the runs are recorded on (per group HipX, HipY, Knee), far from the profile's defaults.
+TRUE = DriveParams(
+    armature=(0.02, 0.02, 0.03), damping=(0.3, 0.3, 0.2), frictionloss=(0.1, 0.1, 0.1), motor_strength=0.9,
+    delay_s=0.008,
+)  # fmt: skip
+
+
+def _override(tmp_path: Path, noise_rad: float) -> Path:
+    sim = {
+        "joint_armature": list(TRUE.armature) * 4,
+        "joint_damping": list(TRUE.damping) * 4,
+        "joint_frictionloss": list(TRUE.frictionloss) * 4,
+        "motor_strength": TRUE.motor_strength,
+        "system_delay_s": TRUE.delay_s,
+        "joint_position_noise_std": noise_rad,
+        "joint_velocity_noise_std": 10 * noise_rad,
+    }
+    path = tmp_path / "plant.yaml"
+    path.write_text(yaml.safe_dump({"sim": sim}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    """A 4 s run (stand-up from lying, then the blind reference policy) recorded on the plant, with 0.5 mrad of
+    encoder noise."""
+    tmp = tmp_path_factory.mktemp("sysid")
+    args = ["run", "--robot", "sim", "--policy", str(BLIND_POLICY), "--duration", "4",
+            "--record", str(tmp / "run"), "--profile", str(_override(tmp, 0.0005))]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return tmp / "run"
+
+
+def test_sysid_recovers_the_drive_within_10_percent(recorded: Path, tmp_path: Path):
+    out = tmp_path / "drive.yaml"
+    result = CliRunner().invoke(app, ["sysid", str(recorded), "-o", str(out), "--max-s", "4", "--json"])
+    assert result.exit_code == 0, result.output
+    doc = yaml.safe_load(result.stdout)  # JSON is YAML
+    got = {(r["parameter"], r["group"]): (r["value"], r["std"]) for r in doc["rows"]}
+    groups = ("HipX", "HipY", "Knee")
+    for name in ("armature", "damping", "frictionloss"):
+        for group, true in zip(groups, getattr(TRUE, name)):
+            value, std = got[(name, group)]
+            assert value == pytest.approx(true, rel=0.10), (name, group, value, std)
+            assert 0 < std < 0.2 * true  # an uncertainty, and a small one
+    assert got[("motor_strength", "all")][0] == pytest.approx(TRUE.motor_strength, rel=0.02)
+    assert got[("delay_s", "all")][0] == pytest.approx(TRUE.delay_s, rel=0.10)
+    assert doc["rms_rad"] < 0.001 < doc["rms_start_rad"]  # down to about the encoder noise
+
+    # the override is a profile layer: SimRobot built from it replays the run about as well as the plant itself
+    profile = load_profile(out)
+    rec = load_recording(recorded, list(profile.joints.names), max_s=4)
+    identified = DriveParams.from_profile(profile)
+    steps = round(identified.delay_s / profile.sim.physics_dt)
+    rms = float(np.sqrt(np.mean((replay(rec, profile, identified, steps) - rec.q[1:]) ** 2)))
+    assert rms < 0.001
+    assert "motor_strength" in out.read_text() and out.read_text().startswith("# Drive parameters identified")
+
+
+def test_bad_input_is_one_line_before_any_work(tmp_path: Path):
+    """Each refusal is a UserError (``pie-deploy`` prints its one line and exits 2)."""
+    runner = CliRunner()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for args, message in (
+        ([str(tmp_path / "nothing")], "nothing: no such bag"),
+        ([str(tmp_path), "--max-s", "nan"], "--max-s nan"),
+        ([str(empty)], "empty: no bag found"),
+    ):
+        result = runner.invoke(app, ["sysid", *args])
+        assert isinstance(result.exception, UserError) and message in str(result.exception), result.output
+        assert "\n" not in str(result.exception)
