@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import importlib
 import sys
+from pathlib import Path
 
 import typer
 
 from pie_deploy import __version__
 from pie_deploy.errors import CheckFailed, UserError
+from pie_deploy.grammar import CONTEXT_SETTINGS, setup_logging
 
 app = typer.Typer(
     name="pie-deploy",
@@ -21,6 +23,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings=CONTEXT_SETTINGS,
+    epilog="Example: pie-deploy run --robot sim --duration 10",
 )
 
 #: Verb modules, in the order ``--help`` lists them.
@@ -48,8 +52,11 @@ def _version(value: bool) -> None:
 @app.callback()
 def main(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+    verbose: int = typer.Option(0, "--verbose", "-v", count=True, help="More log output (-v info, -vv debug)."),
+    log_file: Path | None = typer.Option(None, "--log-file", help="Also write the log (debug and up) to this file."),
 ) -> None:
     """Run and validate PIE parkour policies on the DEEP Robotics Lite3, real or simulated."""
+    setup_logging(verbose, log_file)
 
 
 for _name in COMMAND_MODULES:
@@ -57,18 +64,34 @@ for _name in COMMAND_MODULES:
 
 
 def run() -> None:
-    """Console-script entry point: maps user errors and failed checks onto one line and an exit code.
+    """Console-script entry point: every refusal is one line on stderr and an exit code, no traceback.
 
-    Usage errors (unknown verb, bad option) are click's own: usage text and exit code 2.
+    A bad option or value (click's usage errors: unknown option, a value outside an option's choices, a missing
+    required option) is ``error: ...`` with a pointer to ``-h``, exit 2; a :class:`UserError` (bad file, bad
+    number, nothing answering) exit 2; a failed check exit 1.
     """
+    from typer._click.exceptions import NoArgsIsHelpError, UsageError
+
     try:
-        app()
+        status = app(standalone_mode=False)
+    except NoArgsIsHelpError as exc:  # a bare ``pie-deploy`` or group: the help, as click shows it
+        exc.show()
+        sys.exit(exc.exit_code)
+    except UsageError as exc:
+        where = f" (see '{exc.ctx.command_path} -h')" if exc.ctx is not None else ""
+        message = " ".join(exc.format_message().split())
+        typer.echo(f"error: {message}{where}", err=True)
+        sys.exit(exc.exit_code)
     except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(exc.exit_code)
     except CheckFailed as exc:
         typer.echo(f"check failed: {exc}", err=True)
         sys.exit(exc.exit_code)
+    except typer.Abort:  # Ctrl-C outside a verb's own handling
+        typer.echo("aborted", err=True)
+        sys.exit(130)
+    sys.exit(status if isinstance(status, int) else 0)
 
 
 if __name__ == "__main__":

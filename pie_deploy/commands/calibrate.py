@@ -28,21 +28,53 @@ from pie_deploy.calibrate.operator import ConsoleOperator, Operator
 from pie_deploy.calibrate.writer import camera_updates, imu_updates, joint_updates, write_calibration
 from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import CheckFailed, UserError
+from pie_deploy.grammar import (
+    CONTEXT_SETTINGS,
+    Robot,
+    host_option,
+    json_option,
+    jsonable,
+    print_json,
+    profile_option,
+    robot_option,
+)
 from pie_deploy.policy.card import DepthSpec
 
 calibrate_app = typer.Typer(
     help="Measure the robot instead of trusting the config: camera mount, IMU, joints.",
     no_args_is_help=True,
+    context_settings=CONTEXT_SETTINGS,
+    epilog="Example: pie-deploy calibrate imu --sim-gyro-deg-s --yes",
 )
 
 DEFAULT_OUT = Path("calibration/my_lite3.yaml")
 
-_ROBOT = typer.Option("sim", "--robot", help="sim (MuJoCo, errors injectable) or lite3 (Motion SDK over UDP).")
-_HOST = typer.Option(None, "--host", help="Lite3 motion host (default: the profile's network.motion_host).")
-_PROFILE = typer.Option(None, "--profile", help="Override file(s) layered on calibration/lite3.yaml, in order.")
+_ROBOT = robot_option("sim (MuJoCo, errors injectable) or lite3 (Motion SDK over UDP).")
+_HOST = host_option()
+_PROFILE = profile_option()
 _OUT = typer.Option(DEFAULT_OUT, "--out", help="Calibration file to write (merged into if it exists).")
 _YES = typer.Option(False, "--yes", help="Answer every prompt with yes and do not wait (scripted runs).")
 _NO_WRITE = typer.Option(False, "--no-write", help="Measure and report only.")
+_JSON = json_option("Print the measurement, findings and verdict as one JSON object on stdout.")
+
+
+class _Output:
+    """A routine's output: human lines (on stdout, or stderr with ``--json``) and, with ``--json``, one JSON object
+    at the end (``routine``, ``robot``, the measurement, ``written``, ``passed``, ``failure``)."""
+
+    def __init__(self, as_json: bool, routine: str, robot: str) -> None:
+        self.as_json = as_json
+        self.doc: dict = {"routine": routine, "robot": robot, "written": None}
+
+    def say(self, line: str) -> None:
+        typer.echo(line, err=self.as_json)
+
+    def finish(self, failure: str | None) -> None:
+        """Print the JSON object; a failed check then exits 1."""
+        if self.as_json:
+            print_json({**self.doc, "passed": failure is None, "failure": failure})
+        if failure:
+            raise CheckFailed(failure)
 
 
 def _profile(files: list[Path] | None) -> RobotProfile:
@@ -57,9 +89,8 @@ def raw_profile(profile: RobotProfile) -> RobotProfile:
     return dataclasses.replace(profile, imu=imu, joints=joints)
 
 
-def _check_robot(robot: str) -> None:
-    if robot not in ("sim", "lite3"):
-        raise UserError(f"--robot must be 'sim' or 'lite3', not {robot!r}")
+def _check_robot(robot: str) -> str:
+    return Robot(robot).value
 
 
 def _lite3_bus(profile: RobotProfile, host: str | None) -> JointBus:
@@ -92,23 +123,29 @@ def _card_depth(policy: Path | None, card: Path | None) -> tuple[DepthSpec | Non
     return c.depth, source
 
 
-def _write(out: Path, updates: dict, note: str, layers: list[Path] | None, no_write: bool) -> None:
+def _write(
+    output: _Output, out: Path, updates: dict, note: str, layers: list[Path] | None, no_write: bool
+) -> None:
     if no_write:
-        typer.echo("not written (--no-write)")
+        output.say("not written (--no-write)")
         return
     write_calibration(out, updates, note, tuple(layers or ()))
-    typer.echo(f"written: {out} (use it with --profile {out})")
+    output.doc["written"] = str(out)
+    output.say(f"written: {out} (use it with --profile {out})")
 
 
 # --------------------------------------------------------------------------------------------------------- camera
-@calibrate_app.command("camera")
+@calibrate_app.command(
+    "camera", epilog="Example: pie-deploy calibrate camera --policy policies/pie_reference.onnx --yes --json"
+)
 def camera_command(
-    robot: str = _ROBOT,
+    robot: Robot = _ROBOT,
     host: str | None = _HOST,
     profile_files: list[Path] | None = _PROFILE,
     out: Path = _OUT,
     yes: bool = _YES,
     no_write: bool = _NO_WRITE,
+    as_json: bool = _JSON,
     policy: Path | None = typer.Option(None, "--policy", help="ONNX policy whose card gives the trained camera range."),
     card: Path | None = typer.Option(None, "--card", help="YAML card (overrides the policy's embedded card)."),
     frames: int = typer.Option(5, "--frames", min=1, help="Depth frames to fit (the median is kept)."),
@@ -124,7 +161,8 @@ def camera_command(
     """Stand the robot on flat, open ground: fit the floor in the depth image, derive the camera's height, pitch and
     roll on the base from the floor and the leg kinematics, compare with the profile and the policy's trained
     range, and write camera.mount."""
-    _check_robot(robot)
+    robot = _check_robot(robot)
+    output = _Output(as_json, "camera", robot)
     prof = _profile(profile_files)
     depth_spec, card_source = _card_depth(policy, card)
     if box_distance is not None and not 0.2 <= box_distance <= 3.0:
@@ -154,11 +192,11 @@ def camera_command(
             except ValueError as exc:
                 raise UserError(f"depth scale check: {exc}") from None
     m = est.mount
-    typer.echo(
+    output.say(
         f"floor: {est.plane.inlier_fraction:.0%} of the depth points, rms {est.plane.rms * 1000:.1f} mm; "
         f"base {est.base_height:.3f} m above it (kinematics), camera {est.camera_height_above_ground:.3f} m"
     )
-    typer.echo(
+    output.say(
         f"camera mount: z {m.position[2]:.4f} m, pitch {m.pitch_deg:.2f} deg, roll {m.roll_deg:.2f} deg "
         f"(x, y, yaw kept from the profile: {m.position[0]:.3f}, {m.position[1]:.3f} m, {m.yaw_deg:.1f} deg; "
         f"spread over {len(est.per_frame)} frames {est.spread_deg:.2f} deg)"
@@ -172,26 +210,30 @@ def camera_command(
         depth_spec.camera_position_range if depth_spec else None,
     )
     for f in findings:
-        typer.echo(("  " if f.ok else "! ") + f.line().replace("policy trained", f"policy trained ({card_source})"))
+        output.say(("  " if f.ok else "! ") + f.line().replace("policy trained", f"policy trained ({card_source})"))
     if scale is not None:
-        typer.echo(
+        output.say(
             f"depth scale: box face at {scale.measured_distance:.3f} m, told {scale.known_distance:.3f} m "
             f"(ratio {scale.ratio:.3f}{'' if abs(scale.ratio - 1) <= 0.02 else ': WRONG DEPTH SCALE'})"
         )
+    output.doc.update(
+        mount=m, floor=est.plane, base_height_m=est.base_height, camera_height_m=est.camera_height_above_ground,
+        spread_deg=est.spread_deg, frames=len(est.per_frame), depth_scale=scale,
+        findings=[{**jsonable(f), "ok": f.ok} for f in findings],
+    )  # fmt: skip
     if scale is not None and abs(scale.ratio - 1) > 0.02:
-        raise CheckFailed(
+        output.finish(
             f"depth scale off by {100 * (scale.ratio - 1):+.1f}% (box face): the floor fit is scaled too, so the "
             "mount was not written; fix camera.depth_scale first"
         )
-    _write(out, camera_updates(m), f"camera (robot {robot})", profile_files, no_write)
+    _write(output, out, camera_updates(m), f"camera (robot {robot})", profile_files, no_write)
     trained = [f for f in findings if f.source == "policy trained" and not f.ok]
-    if trained:
-        raise CheckFailed(
-            "camera mount is outside the range the policy was trained on: "
-            + "; ".join(
-                f"{f.name} {f.measured:.3g} {f.unit} vs {f.reference:.3g} +- {f.tolerance:.3g}" for f in trained
-            )
-        )
+    output.finish(
+        "camera mount is outside the range the policy was trained on: "
+        + "; ".join(f"{f.name} {f.measured:.3g} {f.unit} vs {f.reference:.3g} +- {f.tolerance:.3g}" for f in trained)
+        if trained
+        else None
+    )
 
 
 def _camera_devices(robot, host, prof, pitch_err, roll_err, height_err, depth_scale, size, box_distance):
@@ -253,14 +295,15 @@ class _ScaledCamera(DepthCamera):
 
 
 # ------------------------------------------------------------------------------------------------------------ imu
-@calibrate_app.command("imu")
+@calibrate_app.command("imu", epilog="Example: pie-deploy calibrate imu --sim-gyro-deg-s --yes --no-write")
 def imu_command(
-    robot: str = _ROBOT,
+    robot: Robot = _ROBOT,
     host: str | None = _HOST,
     profile_files: list[Path] | None = _PROFILE,
     out: Path = _OUT,
     yes: bool = _YES,
     no_write: bool = _NO_WRITE,
+    as_json: bool = _JSON,
     rest_s: float = typer.Option(2.0, "--rest-s", min=0.2, help="Seconds at rest (bias, gravity)."),
     rotation_s: float = typer.Option(10.0, "--rotation-s", min=2.0, help="Seconds of guided rotation."),
     sim_gyro_deg_s: bool = typer.Option(False, "--sim-gyro-deg-s", help="sim: the gyro reports deg/s."),
@@ -268,7 +311,8 @@ def imu_command(
 ) -> None:
     """At rest, gravity against the reported roll/pitch and the gyro bias; then a guided rotation whose integrated
     gyro, against the reported orientation, settles the gyro's unit and frame. Writes imu.gyro_unit/frame/bias."""
-    _check_robot(robot)
+    robot = _check_robot(robot)
+    output = _Output(as_json, "imu", robot)
     prof = _profile(profile_files)
     raw = raw_profile(prof)
     operator: Operator
@@ -288,15 +332,15 @@ def imu_command(
         except ValueError as exc:
             raise UserError(f"imu calibration: {exc}") from None
     rest, rot = cal.rest, cal.rotation
-    typer.echo(
+    output.say(
         f"rest: gravity says roll {math.degrees(rest.roll_from_gravity):+.2f} pitch "
         f"{math.degrees(rest.pitch_from_gravity):+.2f} deg, the IMU reports {math.degrees(rest.roll_reported):+.2f} "
         f"{math.degrees(rest.pitch_reported):+.2f} deg (difference {rest.attitude_error_deg:.2f} deg); "
         f"|acc| {rest.acc_norm:.2f} m/s^2; gyro bias {np.array2string(rest.gyro_bias_raw, precision=4)} (raw)"
     )
     for f in rot.fits:
-        typer.echo(f"  {f.frame:5s} frame: gyro = {f.scale:.3f} x rad/s, residual {f.residual:.3f}")
-    typer.echo(
+        output.say(f"  {f.frame:5s} frame: gyro = {f.scale:.3f} x rad/s, residual {f.residual:.3f}")
+    output.say(
         f"rotation: {rot.rotation_deg:.0f} deg turned, body/world separation {rot.separation:.2f} -> "
         f"unit {rot.unit or 'unknown'}, frame {rot.frame or 'unknown'}"
     )
@@ -305,17 +349,19 @@ def imu_command(
         problems.append(f"reported roll/pitch differ from gravity by {rest.attitude_error_deg:.1f} deg")
     if abs(rest.acc_norm - 9.81) > 0.5:
         problems.append(f"accelerometer magnitude {rest.acc_norm:.2f} m/s^2 at rest (expected 9.81)")
+    output.doc.update(rest=rest, rotation=rot, gyro_unit=rot.unit, gyro_frame=rot.frame, gyro_bias=cal.gyro_bias)
     if not cal.identified or cal.gyro_bias is None:
-        raise CheckFailed(f"gyro not identified: {rot.problem}")
+        output.finish(f"gyro not identified: {rot.problem}")
     changed = [
         f"{k} {old} -> {new}"
         for k, old, new in (("gyro_unit", prof.imu.gyro_unit, rot.unit), ("gyro_frame", prof.imu.gyro_frame, rot.frame))
         if old != new
     ]
-    typer.echo("profile: " + (", ".join(changed) if changed else "unit and frame confirmed"))
-    _write(out, imu_updates(rot.unit, rot.frame, cal.gyro_bias), f"imu (robot {robot})", profile_files, no_write)
-    if problems:
-        raise CheckFailed("; ".join(problems))
+    output.say("profile: " + (", ".join(changed) if changed else "unit and frame confirmed"))
+    _write(
+        output, out, imu_updates(rot.unit, rot.frame, cal.gyro_bias), f"imu (robot {robot})", profile_files, no_write
+    )
+    output.finish("; ".join(problems) or None)
 
 
 # --------------------------------------------------------------------------------------------------------- joints
@@ -343,14 +389,15 @@ def _joint_index(name: str, prof: RobotProfile, option: str) -> int:
         raise UserError(f"{option}: unknown joint {name!r} (known: {', '.join(prof.joints.names)})") from None
 
 
-@calibrate_app.command("joints")
+@calibrate_app.command("joints", epilog="Example: pie-deploy calibrate joints --sim-offset FL_Knee=0.1 --yes")
 def joints_command(
-    robot: str = _ROBOT,
+    robot: Robot = _ROBOT,
     host: str | None = _HOST,
     profile_files: list[Path] | None = _PROFILE,
     out: Path = _OUT,
     yes: bool = _YES,
     no_write: bool = _NO_WRITE,
+    as_json: bool = _JSON,
     pose: str = typer.Option("stand", "--pose", help="Known pose: lying, stand, or 12 comma-separated rad (SDK)."),
     tolerance: float = typer.Option(0.03, "--tolerance", help="How well the pose is known (rad)."),
     move: bool = typer.Option(True, "--move/--no-move", help="Run the one-joint-at-a-time motion stage."),
@@ -363,7 +410,8 @@ def joints_command(
     """Robot hanging or lying in a known pose: readings against the pose (offsets, sign errors, swaps, limits);
     then, after confirmation, a small low-gain motion on one joint at a time must move that joint, by name, in
     the expected direction. Writes joints.position_offset."""
-    _check_robot(robot)
+    robot = _check_robot(robot)
+    output = _Output(as_json, "joints", robot)
     prof = _profile(profile_files)
     expected, pose_name = parse_pose(pose, prof)
     try:
@@ -380,23 +428,31 @@ def joints_command(
     with bus:
         cal = calibrate_joints(bus, _clock(bus), prof.joints, expected, operator, config, tolerance, move=move)
     names = prof.joints.names
-    typer.echo(f"pose '{pose_name}': reading - expected (rad), SDK order:")
+    output.say(f"pose '{pose_name}': reading - expected (rad), SDK order:")
     diff = cal.pose.reading - cal.pose.expected
     for leg in range(4):
-        typer.echo("  " + "  ".join(f"{names[3 * leg + k]:9s} {diff[3 * leg + k]:+.4f}" for k in range(3)))
+        output.say("  " + "  ".join(f"{names[3 * leg + k]:9s} {diff[3 * leg + k]:+.4f}" for k in range(3)))
     for f in cal.findings:
-        typer.echo(("  " if f.kind == "offset" else "! ") + f.message)
+        output.say(("  " if f.kind == "offset" else "! ") + f.message)
     if cal.motion is not None:
         moved = [names[m.joint] for m in cal.motion.motions]
-        typer.echo(
+        output.say(
             f"motion stage: {len(moved)} joints moved one at a time"
             + (f", skipped {', '.join(cal.motion.skipped)}" if cal.motion.skipped else "")
         )
     elif move:
-        typer.echo("motion stage: not confirmed, skipped")
+        output.say("motion stage: not confirmed, skipped")
+    output.doc.update(
+        pose=pose_name,
+        offsets=dict(zip(names, cal.pose.offset.tolist())),
+        findings=cal.findings,
+        swapped_pairs=cal.swapped_pairs,
+    )
     if cal.problems:
-        raise CheckFailed("joints: " + summarise_problems(cal) + " (nothing written)")
-    _write(out, joint_updates(cal.pose.offset), f"joints (robot {robot}, pose {pose_name})", profile_files, no_write)
+        output.finish("joints: " + summarise_problems(cal) + " (nothing written)")
+    note = f"joints (robot {robot}, pose {pose_name})"
+    _write(output, out, joint_updates(cal.pose.offset), note, profile_files, no_write)
+    output.finish(None)
 
 
 def summarise_problems(cal) -> str:

@@ -8,6 +8,10 @@ from pathlib import Path
 import typer
 
 from pie_deploy.errors import UserError
+from pie_deploy.grammar import PolicyKind, aliased
+
+#: Old spellings of ``export``, accepted for one release.
+EXPORT_ALIASES = {"-o": "--out", "--output": "--out"}
 
 
 def export_command(
@@ -16,9 +20,9 @@ def export_command(
         help="torch state_dict or TorchScript module (.pt, torch.jit.save); leave out for an untrained, seeded "
         "initialisation.",
     ),
-    output: Path = typer.Option(..., "--output", "-o", help="Where to write the .onnx file."),
+    out: Path = typer.Option(..., "--out", help="Where to write the .onnx file."),
     card: Path | None = typer.Option(None, "--card", help="YAML card layered on the reference card of its kind."),
-    kind: str = typer.Option("pie", "--kind", help="pie, mlp or mlp_history (when the card does not say)."),
+    kind: PolicyKind = typer.Option(PolicyKind.pie, "--kind", help="Network kind (when the card does not say)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the initialisation (all weights when no checkpoint)."),
     key_map: Path | None = typer.Option(
         None, "--key-map", help="YAML of checkpoint key prefix renames (old: new), for other training code."
@@ -30,7 +34,7 @@ def export_command(
         from pie_deploy.policy.export import PARITY_TOLERANCE, run_export
     except ImportError as exc:
         raise UserError(f"export needs torch ({exc.name} is missing): pip install 'pie-deploy[torch]'") from None
-    report = run_export(output, checkpoint, card, kind=kind, seed=seed, key_map=key_map, steps=steps)
+    report = run_export(out, checkpoint, card, kind=PolicyKind(kind).value, seed=seed, key_map=key_map, steps=steps)
     state = "trained" if report.card.trained else "UNTRAINED (contract and latency reference only)"
     typer.echo(f"wrote {report.output} ({report.size_bytes / 1e6:.2f} MB), card {report.card.name!r}, {state}")
     typer.echo(
@@ -40,4 +44,8 @@ def export_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("export")(export_command)
+    app.command(
+        "export",
+        cls=aliased(EXPORT_ALIASES),
+        epilog="Example: pie-deploy export --seed 0 --out policies/pie_reference.onnx",
+    )(export_command)

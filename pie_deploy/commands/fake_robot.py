@@ -3,7 +3,7 @@
 Point ``pie-deploy run --robot lite3 --host 127.0.0.1`` (or any Motion SDK client) at it. It listens for commands
 on ``--host:--command-port``, sends 0x0906 state to ``--state-host:--state-port`` at ``--rate-hz``, ignores joint
 commands until 0x0114, drops to damping when commands stop for ``--timeout-ms``, and injects the link faults given
-(on both directions unless ``--faults`` says one). Runs until Ctrl-C or ``--duration-s``.
+(on both directions unless ``--faults`` says one). Runs until Ctrl-C or ``--duration``.
 """
 
 from __future__ import annotations
@@ -16,6 +16,10 @@ import typer
 from hal.sim.fake_lite3 import FakeLite3, LinkFaults
 from pie_deploy.config.profile import load_profile
 from pie_deploy.errors import UserError
+from pie_deploy.grammar import FakeSpawn, FaultDirection, Physics, aliased, profile_option
+
+#: Old spellings of ``fake-robot``, accepted for one release.
+FAKE_ROBOT_ALIASES = {"--duration-s": "--duration"}
 
 
 def _probability(name: str, value: float) -> float:
@@ -39,26 +43,21 @@ def fake_robot_command(
     state_port: int | None = typer.Option(None, "--state-port", help="State port (default from the profile, 43897)."),
     rate_hz: float = typer.Option(1000.0, "--rate-hz", help="State rate."),
     timeout_ms: float = typer.Option(50.0, "--timeout-ms", help="Command timeout in SDK mode."),
-    physics: str = typer.Option("mujoco", "--physics", help="mujoco (the simulated Lite3) or joints (PD joints)."),
-    spawn: str = typer.Option("lying", "--spawn", help="lying, standing or hanging (mujoco)."),
+    physics: Physics = typer.Option(Physics.mujoco, "--physics", help="The simulated Lite3 or PD joints alone."),
+    spawn: FakeSpawn = typer.Option(FakeSpawn.lying, "--spawn", help="Start pose (mujoco)."),
     loss: float = typer.Option(0.0, "--loss", help="Probability a datagram is lost."),
     delay_ms: float = typer.Option(0.0, "--delay-ms", help="Fixed delay added to every datagram."),
     jitter_ms: float = typer.Option(0.0, "--jitter-ms", help="Uniform random extra delay, 0..this."),
     duplicate: float = typer.Option(0.0, "--duplicate", help="Probability a datagram is delivered twice."),
     reorder: float = typer.Option(0.0, "--reorder", help="Probability a datagram is held back 2 ms (reordered)."),
-    faults: str = typer.Option("both", "--faults", help="Direction of the faults: both, to-robot or to-client."),
+    faults: FaultDirection = typer.Option(FaultDirection.both, "--faults", help="Direction of the faults."),
     seed: int = typer.Option(0, "--seed", help="Seed for faults and simulation."),
-    duration_s: float = typer.Option(0.0, "--duration-s", help="Stop after this long (0: until Ctrl-C)."),
-    profile: list[Path] = typer.Option([], "--profile", help="Robot profile override file(s)."),
+    duration: float = typer.Option(0.0, "--duration", help="Seconds to run (0: until Ctrl-C)."),
+    profile: list[Path] = profile_option(),
 ) -> None:
     """Run a fake Lite3 (MuJoCo) that speaks the Motion SDK protocol on UDP."""
     prof = load_profile(*profile)
-    if physics not in ("mujoco", "joints"):
-        raise UserError(f"--physics {physics}: choose mujoco or joints")
-    if spawn not in ("lying", "standing", "hanging"):
-        raise UserError(f"--spawn {spawn}: choose lying, standing or hanging")
-    if faults not in ("both", "to-robot", "to-client"):
-        raise UserError(f"--faults {faults}: choose both, to-robot or to-client")
+    physics, spawn, faults = Physics(physics).value, FakeSpawn(spawn).value, FaultDirection(faults).value
     if rate_hz <= 0 or timeout_ms <= 0:
         raise UserError("--rate-hz and --timeout-ms must be positive")
     link = LinkFaults(
@@ -92,7 +91,7 @@ def fake_robot_command(
         f"{state_host}:{fake.state_addr[1]} at {rate_hz:g} Hz; Ctrl-C to stop",
         err=False,
     )
-    end = time.monotonic() + duration_s if duration_s > 0 else float("inf")
+    end = time.monotonic() + duration if duration > 0 else float("inf")
     try:
         while time.monotonic() < end:
             time.sleep(min(0.1, max(0.0, end - time.monotonic())))
@@ -109,4 +108,8 @@ def fake_robot_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("fake-robot")(fake_robot_command)
+    app.command(
+        "fake-robot",
+        cls=aliased(FAKE_ROBOT_ALIASES),
+        epilog="Example: pie-deploy fake-robot --loss 0.2 --jitter-ms 5 --duration 60",
+    )(fake_robot_command)

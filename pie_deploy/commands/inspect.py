@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import typer
 
+from pie_deploy.errors import UserError
+from pie_deploy.grammar import card_option, json_option, one_of, policy_option, print_json
 from pie_deploy.policy.runner import PolicyRunner
 
 
@@ -44,17 +45,21 @@ def describe(runner: PolicyRunner, runs: int) -> dict[str, Any]:
 
 
 def inspect_command(
-    policy: Path = typer.Argument(..., help="ONNX policy file."),
-    card: Path | None = typer.Option(None, "--card", help="YAML card beside the file (overrides the embedded one)."),
+    policy_arg: Path | None = typer.Argument(None, hidden=True, metavar="[POLICY]"),
+    policy: Path | None = policy_option("ONNX policy file (card embedded)."),
+    card: Path | None = card_option(),
     runs: int = typer.Option(300, "--runs", help="Steps timed for the latency figures."),
     threads: int = typer.Option(1, "--threads", help="onnxruntime intra-op threads."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of text."),
+    as_json: bool = json_option("Print one JSON object instead of text."),
 ) -> None:
     """Show a policy's card, inputs and outputs, parameter count and latency (p50, p99)."""
+    policy = one_of(policy, policy_arg, "--policy", "the positional POLICY")
+    if policy is None:
+        raise UserError("inspect needs --policy PATH (the ONNX policy to describe)")
     runner = PolicyRunner.load(policy, card_yaml=card, threads=threads)
     info = describe(runner, max(runs, 1))
     if as_json:
-        typer.echo(json.dumps(info, indent=2))
+        print_json(info)
         return
     c = runner.card
     typer.echo(f"policy: {policy}  (card from {runner.source})")
@@ -76,4 +81,6 @@ def inspect_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("inspect")(inspect_command)
+    app.command("inspect", epilog="Example: pie-deploy inspect --policy policies/pie_reference.onnx --json")(
+        inspect_command
+    )

@@ -8,6 +8,7 @@ import typer
 
 from pie_deploy.config.profile import load_profile
 from pie_deploy.errors import CheckFailed
+from pie_deploy.grammar import json_option, jsonable, print_json
 from pie_deploy.parity.compare import check_parity
 from pie_deploy.parity.log import ParityLog
 from pie_deploy.policy.card import load_card_yaml
@@ -23,6 +24,7 @@ def parity_command(
     tol: float = typer.Option(1e-4, "--tol", help="Largest allowed error per observation element."),
     depth_tol: float = typer.Option(1e-3, "--depth-tol", help="Largest allowed error per depth input pixel."),
     action_tol: float = typer.Option(1e-4, "--action-tol", help="Largest allowed error per action element."),
+    as_json: bool = json_option("Print the comparison as one JSON object on stdout (the table goes to stderr)."),
 ) -> None:
     """Compare a training log's observations (and depth, and with --policy its actions) with the deployment's.
 
@@ -50,7 +52,11 @@ def parity_command(
         depth_tolerance=depth_tol,
         action_tolerance=action_tol,
     )
-    typer.echo(report.format())
+    typer.echo(report.format(), err=as_json)
+    if as_json:
+        first = report.first_disagreement()
+        where = None if first is None else {"name": first[0], "step": first[1]}
+        print_json({**jsonable(report), "ok": report.ok, "first_disagreement": where})
     if not report.ok:
         first = report.first_disagreement()
         name = first[0] if first else next(a.label for a in report.actions if not a.ok)
@@ -59,4 +65,6 @@ def parity_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("parity")(parity_command)
+    app.command("parity", epilog="Example: pie-deploy parity sim_log.npz --policy policies/my_pie.onnx --json")(
+        parity_command
+    )

@@ -21,8 +21,25 @@ from typing import Any
 import typer
 
 from pie_deploy.errors import UserError
+from pie_deploy.grammar import (
+    CONTEXT_SETTINGS,
+    VX_ALIAS,
+    Robot,
+    Storage,
+    aliased,
+    card_option,
+    host_option,
+    policy_option,
+    resolve_policy,
+    robot_option,
+)
 
-record_app = typer.Typer(help="Record trials as ROS 2 bags (MCAP) for Foxglove, PlotJuggler and `pie-deploy report`.")
+record_app = typer.Typer(
+    help="Record trials as ROS 2 bags (MCAP) for Foxglove, PlotJuggler and `pie-deploy report`.",
+    no_args_is_help=True,
+    context_settings=CONTEXT_SETTINGS,
+    epilog="Example: pie-deploy record trial --terrain gap --level 3 --out bags/",
+)
 
 #: Scenario names: a terrain kind, optionally ``<kind>-column`` for the ten levels in a row (Table III protocol).
 _SCENARIO = re.compile(r"^(?P<kind>[a-z]+)(?:[-_](?P<column>column))?$")
@@ -44,16 +61,16 @@ def parse_scenario(name: str, level: int) -> Any:
     m = _SCENARIO.match(name.strip().lower())
     if m is None or m["kind"] not in TERRAIN_KINDS:
         known = ", ".join(TERRAIN_KINDS)
-        raise UserError(f"--scenario {name!r}: unknown (known: {known}; add -column for the ten levels in a row)")
+        raise UserError(f"--terrain {name!r}: unknown (known: {known}; add -column for the ten levels in a row)")
     try:
         return TerrainRef(kind=m["kind"], level=level, column=m["column"] is not None)
     except FieldError as exc:
-        raise UserError(f"--scenario {name!r} --level {level}: {exc.problem}") from None
+        raise UserError(f"--terrain {name!r} --level {level}: {exc.problem}") from None
 
 
 def _sim_trial(
-    policy: Path, card: Path | None, scenario: str, level: int, seed: int, vx: float, time_limit: float,
-    out: Path, storage: str, randomise: bool,
+    policy: Path, card: Path | None, scenario: str, level: int, seed: int, command: tuple[float, float, float],
+    time_limit: float, out: Path, storage: str, randomise: bool,
 ) -> None:  # fmt: skip
     from hal.sim.randomisation import Randomisation, draw
     from pie_deploy.config.profile import load_profile
@@ -66,11 +83,10 @@ def _sim_trial(
 
     ref = parse_scenario(scenario, level)
     if not (math.isfinite(time_limit) and time_limit > 0):
-        raise UserError(f"--time-limit {time_limit}: must be a positive number of seconds")
+        raise UserError(f"--duration {time_limit}: must be a positive number of seconds")
     goal = "distance" if ref.kind == "flat" else "finish"
-    phase = Phase(
-        "track", (float(vx), 0.0, 0.0), float(time_limit), goal=goal, distance_m=max(1.0, vx * time_limit / 2)
-    )
+    vx = command[0]
+    phase = Phase("track", command, float(time_limit), goal=goal, distance_m=max(1.0, vx * time_limit / 2))
     name = f"{ref.label}-s{seed}"
     spec = TrialSpec(
         suite="record",
@@ -117,7 +133,7 @@ def _report_bag(bag: Path) -> None:
 
 def _lite3_trial(
     policy: Path, card: Path | None, scenario: str, level: int, out: Path, duration: float | None, host: str | None,
-    dry_run: bool,
+    dry_run: bool, cmd: str | None,
 ) -> None:  # fmt: skip
     """The real robot: ``pie-deploy run --robot lite3 --record`` (the operator starts and stops the policy; the run
     stores what ran), then the operator's verdict goes into the bag's ``metadata.yaml`` (custom data
@@ -133,9 +149,9 @@ def _lite3_trial(
     interrupted = False
     try:
         run_command(
-            robot="lite3", policy=policy, card=card, host=host, cmd=None, cmd_profile=None, dry_run=dry_run,
-            duration=duration, video=None, profile_files=[], auto=False, spawn="lying", terrain=None, level=1,
-            realtime=None, record=bag, rt_priority=None, cpu=[], quiet=False,
+            robot="lite3", policy=policy, card=card, host=host, cmd=cmd, cmd_profile=None, dry_run=dry_run,
+            duration=duration, video=None, profile_files=[], auto=False, spawn="lying", terrain=None, level=None,
+            realtime=None, record=bag, rt_priority=None, cpu=[], quiet=False, as_json=False,
         )  # fmt: skip
     except KeyboardInterrupt:
         interrupted = True
@@ -162,40 +178,65 @@ def _timestamp() -> str:
     return time.strftime("%Y%m%d-%H%M%S")
 
 
-@record_app.command("trial")
+#: Old spellings of ``record trial``, accepted for one release.
+TRIAL_ALIASES = {"--scenario": "--terrain", "--time-limit": "--duration", "--vx": VX_ALIAS}
+#: A simulated trial's time limit when ``--duration`` is left out (s).
+SIM_TIME_LIMIT_S = 15.0
+#: A simulated trial's command when ``--cmd`` is left out (m/s, m/s, rad/s).
+SIM_COMMAND = "0.8,0,0"
+
+
+@record_app.command(
+    "trial",
+    cls=aliased(TRIAL_ALIASES),
+    epilog="Example: pie-deploy record trial --terrain gap --level 3 --out bags/",
+)
 def trial_command(
-    robot: str = typer.Option("sim", "--robot", help="sim (MuJoCo, lockstep, judged) or lite3 (operator judges)."),
-    policy: Path = typer.Option(..., "--policy", help="ONNX policy file (card embedded)."),
-    card: Path | None = typer.Option(None, "--card", help="YAML card overriding the embedded one."),
-    scenario: str = typer.Option(..., "--scenario", help="Terrain: flat, step, gap, stairs, hurdle, ramp (+ -column)."),
-    level: int = typer.Option(1, "--level", help="Difficulty level 1-10."),
+    robot: Robot = robot_option("sim (MuJoCo, lockstep, judged) or lite3 (operator judges)."),
+    policy: Path | None = policy_option(
+        "ONNX policy file (card embedded). Default with --robot sim: the reference policy; --robot lite3 needs it."
+    ),
+    card: Path | None = card_option(),
+    terrain: str = typer.Option(
+        ..., "--terrain", help="Terrain kind: flat, step, gap, stairs, hurdle, ramp (+ -column: ten levels in a row)."
+    ),
+    level: int | None = typer.Option(None, "--level", help="Difficulty level 1-10 of the --terrain kind (default 1)."),
     out: Path = typer.Option(..., "--out", help="Directory for the bag (one sub-directory per trial)."),
     seed: int = typer.Option(0, "--seed", help="sim: seed for noise and randomisation."),
-    vx: float = typer.Option(0.8, "--vx", help="sim: forward velocity command (m/s)."),
-    time_limit: float = typer.Option(15.0, "--time-limit", help="sim: seconds to reach the finish line."),
+    cmd: str | None = typer.Option(
+        None, "--cmd", help=f"Constant velocity command VX,VY,WZ (m/s, m/s, rad/s); sim default {SIM_COMMAND}."
+    ),
+    duration: float | None = typer.Option(
+        None,
+        "--duration",
+        help=f"sim: seconds to reach the finish line (default {SIM_TIME_LIMIT_S:g}); lite3: seconds to run "
+        "(default: until Q).",
+    ),
     randomise: bool = typer.Option(False, "--randomise/--nominal", help="sim: Table II dynamics randomisation."),
-    storage: str = typer.Option("mcap", "--storage", help="Bag storage: mcap (default) or sqlite3."),
-    duration: float | None = typer.Option(None, "--duration", help="lite3: seconds to run (default: until Q)."),
-    host: str | None = typer.Option(None, "--host", help="lite3: motion host (default: the profile's)."),
+    storage: Storage = typer.Option(Storage.mcap, "--storage", help="Bag storage (sqlite3: sim only)."),
+    host: str | None = host_option(),
     dry_run: bool = typer.Option(False, "--dry-run", help="lite3: compute everything, send only damping."),
 ) -> None:
     """Run one trial and record it: joint states, IMU, depth, policy steps, estimates, commands, modes, safety
     events, loop timing, simulator ground truth and the trial's metadata and outcome."""
-    if robot not in ("sim", "lite3"):
-        raise UserError(f"--robot {robot!r}: choose sim or lite3")
-    if storage not in ("mcap", "sqlite3"):
-        raise UserError(f"--storage {storage!r}: choose mcap or sqlite3")
+    from pie_deploy.control.inputs.velocity import parse_cmd
+
+    robot = Robot(robot).value
+    storage = Storage(storage).value
+    policy = resolve_policy(policy, robot)
     if not policy.is_file():
         raise UserError(f"--policy {policy}: no such file")
+    command = tuple(float(v) for v in parse_cmd(cmd if cmd is not None else SIM_COMMAND))
     if robot == "sim":
-        _sim_trial(policy, card, scenario, level, seed, vx, time_limit, out, storage, randomise)
+        time_limit = SIM_TIME_LIMIT_S if duration is None else duration
+        _sim_trial(policy, card, terrain, level or 1, seed, command, time_limit, out, storage, randomise)
     else:
         if storage != "mcap":
             raise UserError("--storage sqlite3 is for --robot sim (the robot records through `run`, MCAP)")
-        _lite3_trial(policy, card, scenario, level, out, duration, host, dry_run)
+        _lite3_trial(policy, card, terrain, level or 1, out, duration, host, dry_run, cmd)
 
 
-@record_app.command("recover")
+@record_app.command("recover", epilog="Example: pie-deploy record recover bags/flat-s0 --out bags/flat-s0-fixed")
 def recover_command(
     bag: Path = typer.Argument(..., help="A recording that never closed (process killed, power lost)."),
     out: Path | None = typer.Option(None, "--out", help="Where to write the recovered bag (default BAG-recovered)."),

@@ -2,22 +2,54 @@
 
 from __future__ import annotations
 
+import sys
+from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import typer
 
 from pie_deploy.errors import UserError
+from pie_deploy.grammar import aliased, json_option, print_json
 from pie_deploy.recording.bag import find_bags, load_trial
-from pie_deploy.recording.report import format_tables, tables, write_html
+from pie_deploy.recording.report import ReportTables, format_tables, tables, write_html
+
+#: Old spellings of ``report``, accepted for one release.
+REPORT_ALIASES = {"--html": "--report"}
+
+
+def tables_document(t: ReportTables, trials: list[Any]) -> dict[str, Any]:
+    """``report --json``: the tables (success per terrain and level, mean terminated level) and one row per bag."""
+    return {
+        "bags": t.trials,
+        "success": {
+            terrain: {str(lv): {**asdict(c), "rate": c.rate} for lv, c in levels.items()}
+            for terrain, levels in t.success.items()
+        },
+        "terminated_level": t.terminated,
+        "unknown_outcome": t.unknown,
+        "trials": [
+            {
+                "path": str(tr.path),
+                "terrain": tr.terrain,
+                "level": tr.level,
+                "outcome": tr.outcome,
+                "reason": str(tr.info.get("reason") or ""),
+                "recovered": tr.recovered,
+            }
+            for tr in trials
+        ],
+    }
 
 
 def report_command(
     paths: list[Path] = typer.Argument(..., help="Bags, or folders holding bags (searched recursively)."),
-    html_out: Path | None = typer.Option(
-        Path("report.html"), "--html", help="Where to write the self-contained HTML report."
+    report: Path | None = typer.Option(
+        Path("report.html"), "--report", help="Where to write the self-contained HTML report."
     ),
     no_html: bool = typer.Option(False, "--no-html", help="Print the tables only."),
     detailed: int = typer.Option(20, "--detailed", help="Trials that get their own plots in the HTML report."),
+    as_json: bool = json_option(),
 ) -> None:
     """Print success per terrain and level (paper Fig. 4) and the mean terminated level (Table III); write HTML
     with plots: success against level, velocity tracking, base height over the terrain, estimator errors, loop
@@ -26,18 +58,27 @@ def report_command(
     if not bags:
         raise UserError(f"no bags found under {', '.join(map(str, paths))}")
     trials = [load_trial(b) for b in bags]
+    out = sys.stderr if as_json else sys.stdout
     recovered = [str(t.path) for t in trials if t.recovered]
     typer.echo(
-        f"{len(trials)} bag(s)" + (f", {len(recovered)} recovered from unclosed recordings" if recovered else "")
+        f"{len(trials)} bag(s)" + (f", {len(recovered)} recovered from unclosed recordings" if recovered else ""),
+        file=out,
     )
-    typer.echo(format_tables(tables(trials)))
-    if not no_html and html_out is not None:
+    result = tables(trials)
+    typer.echo(format_tables(result), file=out)
+    written = None
+    if not no_html and report is not None:
         try:
-            out = write_html(trials, html_out, max_detailed=detailed)
+            written = write_html(trials, report, max_detailed=detailed)
         except OSError as exc:
-            raise UserError(f"{html_out}: cannot write the report: {exc.strerror or exc}") from None
-        typer.echo(f"report: {out}")
+            raise UserError(f"{report}: cannot write the report: {exc.strerror or exc}") from None
+        typer.echo(f"report: {written}", file=out)
+    if as_json:
+        document = {**tables_document(result, trials), "report": None if written is None else str(written)}
+        print_json(document)
 
 
 def register(app: typer.Typer) -> None:
-    app.command("report")(report_command)
+    app.command(
+        "report", cls=aliased(REPORT_ALIASES), epilog="Example: pie-deploy report bags/ --report report.html --json"
+    )(report_command)

@@ -6,6 +6,7 @@ opened; nothing moves on bad input. The same :class:`~pie_deploy.control.control
 
 from __future__ import annotations
 
+import logging
 import math
 import sys
 import time
@@ -15,9 +16,24 @@ from typing import Any
 import typer
 
 from pie_deploy.errors import UserError
+from pie_deploy.grammar import (
+    LEVEL_HELP,
+    TERRAIN_HELP,
+    Robot,
+    Spawn,
+    card_option,
+    check_level,
+    host_option,
+    json_option,
+    policy_option,
+    print_json,
+    profile_option,
+    resolve_policy,
+    robot_option,
+)
 
-DEFAULT_POLICY = Path(__file__).resolve().parent.parent.parent / "policies" / "pie_reference.onnx"
-ROBOTS = ("sim", "lite3")
+EXAMPLE = "Example: pie-deploy run --robot sim --duration 10 --terrain step --level 3 --cmd 0.5,0,0"
+log = logging.getLogger("pie_deploy.commands.run")
 
 
 def format_transition(t: Any, t0: float) -> str:
@@ -91,6 +107,57 @@ class StatusDisplay:
             self.live = None
 
 
+def _track(terrain: str, level: int | None) -> Any:
+    """``--terrain``: a kind at ``--level`` (default 1), or a track file (which sets its own levels)."""
+    from pie_deploy.config.tracks import load_track
+
+    if terrain.endswith((".yaml", ".yml")):
+        if level is not None:
+            raise UserError(f"--level is for a terrain kind; the track file {terrain} sets its own levels")
+        if not Path(terrain).is_file():
+            raise UserError(f"--terrain {terrain}: track file not found")
+        return load_track(terrain)
+    from hal.sim.terrain import build_track
+
+    level = 1 if level is None else level
+    if not 1 <= level <= 10:
+        raise UserError(f"--level {level}: choose 1-10")
+    try:
+        return build_track(terrain, level)
+    except (KeyError, ValueError) as exc:
+        raise UserError(f"--terrain {terrain!r}: {exc}") from None
+
+
+def summary_document(
+    summary: Any, robot: str, policy: Path, pcard: Any, dry_run: bool, status: int
+) -> dict[str, Any]:
+    """``run --json``: what a script needs from a run (times in s from the first transition, timing in ms)."""
+    from dataclasses import asdict
+
+    t0 = summary.transitions[0].stamp if summary.transitions else 0.0
+    last = summary.transitions[-1] if summary.transitions else None
+    timing = {k: (v * 1e3 if k.endswith("_s") else v) for k, v in asdict(summary.timing).items()}
+    return {
+        "robot": robot,
+        "policy": str(policy),
+        "policy_name": pcard.name,
+        "dry_run": dry_run,
+        "periods": summary.periods,
+        "policy_steps": summary.policy_steps,
+        "final_mode": summary.final_mode.value,
+        "transitions": [
+            {"t_s": t.stamp - t0, "from": t.previous.value, "to": t.mode.value, "reason": t.reason}
+            for t in summary.transitions
+        ],
+        "timing": {k.removesuffix("_s") + ("_ms" if k.endswith("_s") else ""): v for k, v in timing.items()},
+        "round_trip_ms": None if summary.round_trip_s is None else summary.round_trip_s * 1e3,
+        "fault": None if summary.fault is None else summary.fault.value,
+        "control_losses": list(summary.control_losses),
+        "end_reason": summary.failure or (last.reason if last else ""),
+        "exit_status": status,
+    }
+
+
 def _command_source(cmd: str | None, cmd_profile: Path | None, teleop: Any) -> Any:
     from pie_deploy.control.inputs.velocity import CommandProfile, ConstantCommand
 
@@ -114,6 +181,8 @@ def _run_info(
     from pie_deploy.simcheck.trial.spec import file_sha256
 
     kind = terrain or "flat"
+    if kind.endswith((".yaml", ".yml")):  # a track file: its name
+        kind = Path(kind).stem
     label = kind if terrain is None else f"{kind}-L{level}"
     return TrialInfo.describe(
         robot=robot, suite="run", name=label, terrain=kind, level=level if terrain else 0, policy=policy,
@@ -134,25 +203,27 @@ def _run_outcome(summary: Any) -> tuple[str, str]:
 
 
 def run_command(
-    robot: str = typer.Option("sim", "--robot", help="sim (MuJoCo, lockstep) or lite3 (Motion SDK over UDP)."),
-    policy: Path = typer.Option(DEFAULT_POLICY, "--policy", help="ONNX policy file (card embedded)."),
-    card: Path | None = typer.Option(None, "--card", help="YAML card overriding the embedded one."),
-    host: str | None = typer.Option(None, "--host", help="Lite3 motion host (default: the profile's)."),
-    cmd: str | None = typer.Option(None, "--cmd", help="Constant velocity command vx,vy,wz (m/s, m/s, rad/s)."),
+    robot: Robot = robot_option(),
+    policy: Path | None = policy_option(
+        "ONNX policy file (card embedded). Default with --robot sim: the reference policy; --robot lite3 needs it."
+    ),
+    card: Path | None = card_option(),
+    host: str | None = host_option(),
+    cmd: str | None = typer.Option(None, "--cmd", help="Constant velocity command VX,VY,WZ (m/s, m/s, rad/s)."),
     cmd_profile: Path | None = typer.Option(None, "--cmd-profile", help="Command profile file (YAML or CSV)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Compute everything, send only damping."),
     allow_sim_only: bool = typer.Option(
         False, "--allow-sim-only", help="lite3: run a policy whose card says it never ran on hardware."
     ),
     duration: float | None = typer.Option(None, "--duration", help="Seconds to run (default: until Q / Ctrl-C)."),
-    video: Path | None = typer.Option(None, "--video", help="Render the simulated run to this .mp4/.avi file."),
-    profile_files: list[Path] = typer.Option([], "--profile", help="Robot profile override file(s)."),
+    video: Path | None = typer.Option(None, "--video", help="sim: render the run to this .mp4/.avi file."),
+    profile_files: list[Path] = profile_option(),
     auto: bool | None = typer.Option(
         None, "--auto/--manual", help="Start the policy after stand-up by itself (default: sim auto, lite3 manual)."
     ),
-    spawn: str = typer.Option("lying", "--spawn", help="sim: lying (stand up first) or standing (skip stand-up)."),
-    terrain: str | None = typer.Option(None, "--terrain", help="sim: obstacle kind (step, gap, stairs, ...)."),
-    level: int = typer.Option(1, "--level", help="sim: obstacle difficulty level 1-10 (with --terrain)."),
+    spawn: Spawn = typer.Option(Spawn.lying, "--spawn", help="sim: lying (stand up first) or standing (skip it)."),
+    terrain: str | None = typer.Option(None, "--terrain", help=TERRAIN_HELP),
+    level: int | None = typer.Option(None, "--level", help=LEVEL_HELP),
     realtime: bool | None = typer.Option(
         None, "--realtime/--fast", help="sim: pace to the wall clock (default with a keyboard) or run flat out."
     ),
@@ -160,6 +231,9 @@ def run_command(
     rt_priority: int | None = typer.Option(None, "--rt-priority", help="SCHED_FIFO priority, where permitted."),
     cpu: list[int] = typer.Option([], "--cpu", help="Pin the control loop to this CPU (repeatable)."),
     quiet: bool = typer.Option(False, "--quiet", help="No status line."),
+    as_json: bool = json_option(
+        "At the end print one JSON object on stdout: summary, loop timing, end reason, exit status."
+    ),
 ) -> None:
     """Stand the robot up and run the policy: CONNECT, WAIT_STATE, STAND_UP, POLICY, DAMP, RELEASE.
 
@@ -174,12 +248,12 @@ def run_command(
     from pie_deploy.policy.runner import PolicyRunner
 
     # ---- validate everything first ----
-    if robot not in ROBOTS:
-        raise UserError(f"--robot {robot!r}: choose sim or lite3")
+    robot = Robot(robot).value
+    spawn = Spawn(spawn).value
+    policy = resolve_policy(policy, robot)
+    check_level(terrain, level)
     if duration is not None and not (math.isfinite(duration) and duration > 0):
         raise UserError(f"--duration {duration}: must be a positive number of seconds")
-    if spawn not in ("lying", "standing"):
-        raise UserError(f"--spawn {spawn!r}: choose lying or standing")
     if robot == "lite3":
         for name, value in (("--video", video), ("--terrain", terrain)):
             if value is not None:
@@ -212,19 +286,11 @@ def run_command(
     camera = None
     record_gt = False
     if robot == "sim":
-        from hal.sim.robot import SimRobot, Spawn
+        from hal.sim.robot import SimRobot
+        from hal.sim.robot import Spawn as SimSpawn
 
-        track = None
-        if terrain is not None:
-            from hal.sim.terrain import build_track
-
-            if not 1 <= level <= 10:
-                raise UserError(f"--level {level}: choose 1-10")
-            try:
-                track = build_track(terrain, level)
-            except (KeyError, ValueError) as exc:
-                raise UserError(f"--terrain {terrain!r}: {exc}") from None
-        bus = SimRobot(profile, track, control_dt=period, spawn=Spawn(spawn, x=0.0))
+        track = None if terrain is None else _track(terrain, level)
+        bus = SimRobot(profile, track, control_dt=period, spawn=SimSpawn(spawn, x=0.0))
         clock = PacedClock(bus.clock) if (realtime if realtime is not None else interactive) else bus.clock
         if pcard.depth is not None:
             from hal.sim.camera import SimDepthCamera
@@ -266,7 +332,8 @@ def run_command(
 
             given = f"constant {cmd}" if cmd is not None else (cmd_profile and f"profile {cmd_profile}")
             command_source = given or ("keyboard" if teleop is not None else "zero")
-            info = _run_info(robot, policy, card, pcard, profile, profile_files, terrain, level, command_source)
+            run_level = 1 if level is None else level
+            info = _run_info(robot, policy, card, pcard, profile, profile_files, terrain, run_level, command_source)
             recording = TrialRecording(
                 record,
                 info,
@@ -299,22 +366,26 @@ def run_command(
             close()
         if recording is not None:  # left by Ctrl-C or an error: closed as aborted, with why
             recording.__exit__(*sys.exc_info())
+    out = sys.stderr if as_json else sys.stdout  # with --json, stdout carries the JSON object alone
     for note in controller.loop.notes:
         typer.echo(f"scheduling: {note}", err=True)
     t0 = summary.transitions[0].stamp if summary.transitions else 0.0
     for t in summary.transitions:
-        typer.echo(format_transition(t, t0))
-    typer.echo(summary.timing.line())
+        typer.echo(format_transition(t, t0), file=out)
+    typer.echo(summary.timing.line(), file=out)
     if summary.round_trip_s is not None:
-        typer.echo(f"round trip {summary.round_trip_s * 1e3:.0f} ms (measured at the stand-up)")
+        typer.echo(f"round trip {summary.round_trip_s * 1e3:.0f} ms (measured at the stand-up)", file=out)
     if video is not None:
-        typer.echo(f"video: {video}")
+        typer.echo(f"video: {video}", file=out)
     if record is not None:
-        typer.echo(f"recording: {record}")
-    if summary.failure is not None:  # a fault in force at the end or any loss of control: the last line, exit 1
-        typer.echo(summary.failure)
-        raise typer.Exit(1)
+        typer.echo(f"recording: {record}", file=out)
+    status = 0 if summary.failure is None else 1  # a fault in force at the end or any loss of control: exit 1
+    if as_json:
+        print_json(summary_document(summary, robot, policy, pcard, dry_run, status))
+    if summary.failure is not None:  # the reason on the last line
+        typer.echo(summary.failure, file=out)
+        raise typer.Exit(status)
 
 
 def register(app: typer.Typer) -> None:
-    app.command("run")(run_command)
+    app.command("run", epilog=EXAMPLE)(run_command)

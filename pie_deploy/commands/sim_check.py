@@ -1,33 +1,34 @@
-"""``pie-deploy sim-check POLICY``: the contract stage, then a trial suite in MuJoCo; exit 1 when a check fails."""
+"""``pie-deploy sim-check``: the contract stage, then a trial suite in MuJoCo; exit 1 when a check fails."""
 
 from __future__ import annotations
 
 import json
-import math
-import sys
 from pathlib import Path
 from typing import Any
 
 import typer
 
 from pie_deploy.errors import CheckFailed, UserError
+from pie_deploy.grammar import card_option, json_option, jsonable, one_of, policy_option, print_json, resolve_policy
+
+#: The file in ``--out DIR`` that collects one JSON object per finished trial.
+RESULTS_FILE = "trials.jsonl"
+EXAMPLE = "Example: pie-deploy sim-check --policy policies/pie_reference.onnx --suite smoke --report smoke.html"
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
-        return _jsonable(obj.item())
-    return obj
+def make_dir(path: Path, option: str) -> Path:
+    """Create an output directory (and its parents) or refuse in one line."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{option} {path}: cannot create the directory ({exc.strerror})") from None
+    return path
 
 
 def sim_check(
-    policy: Path = typer.Argument(..., help="ONNX policy file (its card embedded, or given with --card)."),
-    card: Path | None = typer.Option(None, "--card", help="YAML card beside the policy (overrides the embedded one)."),
+    policy_arg: Path | None = typer.Argument(None, hidden=True, metavar="[POLICY]"),
+    policy: Path | None = policy_option(),
+    card: Path | None = card_option(),
     suite: str = typer.Option("smoke", "--suite", help="Suite name in scenarios/suites/ or a suite YAML file."),
     workers: int | None = typer.Option(None, "--workers", min=1, help="Worker processes (default: every core)."),
     robots: int | None = typer.Option(None, "--robots", min=1, help="Robots per point (overrides the suite)."),
@@ -41,7 +42,10 @@ def sim_check(
     level: str | None = typer.Option(
         None, "--level", help="Levels of the single-level tracks and sweeps: 3, 1-3 or 1,2,5 (overrides the suite)."
     ),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout (tables go to stderr)."),
+    as_json: bool = json_option("Print one JSON document on stdout (tables go to stderr)."),
+    out: Path | None = typer.Option(
+        None, "--out", help=f"Results directory: one JSON line per finished trial appended to {RESULTS_FILE}."
+    ),
     report: Path | None = typer.Option(None, "--report", help="Write a report: .md (plots as PNG beside) or .html."),
     record: Path | None = typer.Option(None, "--record", help="Record each trial as a bag in this directory."),
     replay: str | None = typer.Option(None, "--replay", help="Rerun one trial from its id (in the report/JSON)."),
@@ -66,6 +70,7 @@ def sim_check(
 
     console = Console(stderr=as_json)
     # Everything the user gave is checked before anything runs.
+    policy = resolve_policy(one_of(policy, policy_arg, "--policy", "the positional POLICY"))
     if not policy.is_file():
         raise UserError(f"{policy}: policy file not found")
     if card is not None and not card.is_file():
@@ -91,10 +96,10 @@ def sim_check(
         )
         specs = [s.with_policy(policy, card) for s in expand(the_suite)]
     if record is not None:
-        try:
-            record.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise UserError(f"{record}: cannot create the recording directory ({exc.strerror})") from None
+        make_dir(record, "--record")
+    results_file = None
+    if out is not None:
+        results_file = make_dir(out, "--out") / RESULTS_FILE
 
     document: dict[str, Any] = {"policy": str(policy)}
     failures: list[str] = []
@@ -112,7 +117,14 @@ def sim_check(
         columns_ = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
         with Progress(*columns_, console=console, transient=as_json, disable=not console.is_terminal) as bar:
             task = bar.add_task("trials" if the_suite is None else f"suite {the_suite.name}", total=len(specs))
-            results = run_trials(specs, workers=workers, record_dir=record, progress=lambda i, r: bar.advance(task))
+
+            def progress(i: int, result: Any) -> None:
+                bar.advance(task)
+                if results_file is not None:  # appended as each trial ends: an interrupted suite keeps its results
+                    with results_file.open("a", encoding="utf-8") as f:
+                        f.write(json.dumps(jsonable(result.to_dict()), allow_nan=False) + "\n")
+
+            results = run_trials(specs, workers=workers, record_dir=record, progress=progress)
         if the_suite is not None:
             summary = summarise(the_suite, results)
             print_summary(console, summary, results)
@@ -137,10 +149,10 @@ def sim_check(
         written = write_report(report, None if contract is None else contract.to_dict(), summary, results)
         console.print(f"report: {', '.join(str(p) for p in written)}")
     if as_json:
-        sys.stdout.write(json.dumps(_jsonable(document), indent=1) + "\n")
+        print_json(document)
     if failures:
         raise CheckFailed("; ".join(failures))
 
 
 def register(app: typer.Typer) -> None:
-    app.command("sim-check")(sim_check)
+    app.command("sim-check", epilog=EXAMPLE)(sim_check)

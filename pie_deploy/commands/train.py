@@ -7,10 +7,11 @@ from pathlib import Path
 import typer
 
 from pie_deploy.errors import UserError
+from pie_deploy.grammar import TrainStage
 
 
 def train_command(
-    stage: str = typer.Argument(..., help="blind (PPO walker) or pie (teacher-student PIE)."),
+    stage: TrainStage = typer.Argument(..., help="blind (PPO walker) or pie (teacher-student PIE)."),
     out: Path = typer.Option(..., "--out", help="Run directory: checkpoint.pt, train.log, curves.png, the .onnx."),
     steps: int | None = typer.Option(None, "--steps", help="Total policy steps over all robots (default 50M)."),
     envs: int | None = typer.Option(None, "--envs", help="Simulated robots stepped together (default 512)."),
@@ -24,7 +25,7 @@ def train_command(
     except ImportError as exc:
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
-    cfg = resolve_config(stage, steps, envs, seed, resume)
+    cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"
@@ -34,4 +35,4 @@ def train_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("train")(train_command)
+    app.command("train", epilog="Example: pie-deploy train blind --out runs/blind --steps 2000000")(train_command)

@@ -16,10 +16,11 @@ from typing import Any
 
 from hal.description import RobotDescription
 from hal.errors import FieldError
+from pie_deploy.config.resources import base_profile_path
 from pie_deploy.config.schema import build, deep_merge, read_yaml
 
 #: The built-in profile shipped with the package.
-DEFAULT_PROFILE_PATH = Path(__file__).resolve().parents[2] / "calibration" / "lite3.yaml"
+DEFAULT_PROFILE_PATH = base_profile_path()
 
 
 @dataclass(frozen=True)

@@ -6,10 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from hal.sim.terrain import Terrain, TrackFile, track_from_file
+from pie_deploy.config.resources import terrains_dir
 from pie_deploy.config.schema import build, read_yaml
 from pie_deploy.errors import UserError
 
-TERRAINS_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "terrains"
+TERRAINS_DIR = terrains_dir()
 
 
 def load_track(name_or_path: str | Path) -> Terrain:

@@ -18,6 +18,7 @@ from hal.errors import FieldError
 from hal.sim.camera import CameraErrors
 from hal.sim.randomisation import RandomisationRanges, draw
 from hal.sim.terrain import TrackFile
+from pie_deploy.config.resources import suites_dir
 from pie_deploy.config.schema import build, read_yaml
 from pie_deploy.errors import UserError
 from pie_deploy.simcheck.trial.spec import (
@@ -30,7 +31,7 @@ from pie_deploy.simcheck.trial.spec import (
     TrialSpec,
 )
 
-SUITES_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "suites"
+SUITES_DIR = suites_dir()
 CAMERA_ERROR_KINDS = tuple(f.name for f in fields(CameraErrors))
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -20,7 +21,7 @@ from pie_deploy.calibrate.camera import (
     ground_from_feet,
 )
 from pie_deploy.calibrate.geometry import pitch_roll_aligning
-from pie_deploy.errors import CheckFailed, UserError
+from pie_deploy.errors import CheckFailed
 from tests.support.calibrate import run_calibrate
 
 FOOT_R = 0.022
@@ -207,9 +208,14 @@ def test_cli_camera_writes_the_mount_and_fails_outside_the_trained_range(tmp_pat
             "3",
             "--policy",
             "policies/pie_reference.onnx",
+            "--json",
         ]
     )
     assert isinstance(res.exception, CheckFailed), res.output
+    doc = json.loads(res.stdout[res.stdout.index("{") :])  # --json: printed before the failed check exits 1
+    assert doc["passed"] is False and "pitch" in doc["failure"] and doc["written"] == str(out)
+    assert doc["mount"]["pitch_deg"] == pytest.approx(23.0, abs=0.5)
+    assert [f["ok"] for f in doc["findings"] if f["name"] == "pitch" and f["source"] == "policy trained"] == [False]
     assert "policy trained" in res.output and "OUT OF RANGE" in res.output
     assert "outside the range the policy was trained on: pitch" in str(res.exception)
     prof = load_profile(out)  # the measured truth is written even though the check fails
@@ -235,5 +241,5 @@ def test_cli_camera_depth_scale_against_a_box(tmp_path):
 
 def test_cli_camera_bad_input_is_one_line(tmp_path):
     res = run_calibrate(["camera", "--robot", "spot", "--out", str(tmp_path / "x.yaml")])
-    assert isinstance(res.exception, UserError)
+    assert res.exit_code == 2 and "'spot' is not one of 'sim', 'lite3'" in res.output
     assert not (tmp_path / "x.yaml").exists()

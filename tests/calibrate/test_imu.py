@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -140,9 +141,12 @@ def test_cli_imu_writes_unit_frame_and_bias(tmp_path):
             "6",
             "--sim-gyro-deg-s",
             "--sim-gyro-world",
+            "--json",
         ]
     )
     assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout[res.stdout.index("{") :])
+    assert (doc["gyro_unit"], doc["gyro_frame"], doc["passed"]) == ("deg_s", "world", True)
     assert "gyro_unit rad_s -> deg_s" in res.output and "gyro_frame body -> world" in res.output
     imu = load_profile(out).imu
     assert (imu.gyro_unit, imu.gyro_frame) == ("deg_s", "world")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -152,9 +154,12 @@ def test_sim_swapped_joints_of_two_kinds_and_a_sign_error_are_named_by_the_pose(
 
 def test_cli_joints_writes_offsets_and_refuses_to_write_a_swap(tmp_path):
     out = tmp_path / "robot.yaml"
-    res = run_calibrate(["joints", "--yes", "--no-move", "--out", str(out), "--sim-offset", "FL_Knee=0.1"])
+    res = run_calibrate(["joints", "--yes", "--no-move", "--out", str(out), "--sim-offset", "FL_Knee=0.1", "--json"])
     assert res.exit_code == 0, res.output
     assert load_profile(out).joints.position_offset_array[idx("FL_Knee")] == pytest.approx(0.1, abs=0.01)
+    doc = json.loads(res.stdout[res.stdout.index("{") :])  # --json: the measurement and the verdict
+    assert doc["routine"] == "joints" and doc["passed"] is True and doc["written"] == str(out)
+    assert doc["offsets"]["FL_Knee"] == pytest.approx(0.1, abs=0.01) and doc["offsets"]["FR_Knee"] == 0.0
     res = run_calibrate(["joints", "--yes", "--out", str(tmp_path / "b.yaml"), "--sim-swap", "FL_HipY,FR_HipY"])
     assert isinstance(res.exception, CheckFailed)  # exit code 1
     assert "swapped FL_HipY/FR_HipY" in str(res.exception)

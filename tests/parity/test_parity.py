@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import math
 import sys
 from pathlib import Path
@@ -253,6 +254,11 @@ def test_cli_exit_codes_and_report(clean: ParityLog, tmp_path: Path, monkeypatch
     result = cli.invoke(app, ["parity", str(bad_path)])
     assert result.exit_code == 1
     assert "first disagreement: projected_gravity at step 0: quaternion order" in result.output
+    result = cli.invoke(app, ["parity", str(bad_path), "--json"])
+    doc = json.loads(result.stdout[result.stdout.index("{") :])
+    assert result.exit_code == 1 and doc["ok"] is False
+    assert doc["first_disagreement"] == {"name": "projected_gravity", "step": 0}
+    assert "quaternion order" in next(t["diagnosis"] for t in doc["terms"] if t["name"] == "projected_gravity")
     # a card given on the command line replaces the log's: far 3 m against a log trained at 2 m
     card_file = tmp_path / "card.yaml"
     card_file.write_text("depth: {far: 3.0}\n")

@@ -200,7 +200,7 @@ def test_export_verb_end_to_end(tmp_path: Path):
     from pie_deploy.cli import app
 
     out = tmp_path / "blind.onnx"
-    result = CliRunner().invoke(app, ["export", "--kind", "mlp", "--steps", "50", "-o", str(out)])
+    result = CliRunner().invoke(app, ["export", "--kind", "mlp", "--steps", "50", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert "UNTRAINED" in result.output and "largest action difference" in result.output
     assert out.read_bytes() == (ROOT / "policies" / "blind_reference.onnx").read_bytes()

@@ -343,7 +343,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_inspect_reports_card_io_parameters_latency():
-    result = _cli("inspect", str(PIE_PATH), "--runs", "30", "--json")
+    result = _cli("inspect", "--policy", str(PIE_PATH), "--runs", "30", "--json")
     assert result.returncode == 0, result.stderr
     info = json.loads(result.stdout)
     assert [i["name"] for i in info["inputs"]] == ["proprio_history", "depth", "h_in"]
@@ -358,7 +358,7 @@ def test_inspect_reports_card_io_parameters_latency():
 def test_inspect_refuses_a_broken_file_in_one_line(tmp_path: Path):
     bad = tmp_path / "broken.onnx"
     bad.write_bytes(PIE_PATH.read_bytes()[:1000])
-    result = _cli("inspect", str(bad))
+    result = _cli("inspect", "--policy", str(bad))
     assert result.returncode == 2
     assert (
         result.stderr.strip().count("\n") == 0 and "broken.onnx" in result.stderr and "Traceback" not in result.stderr

@@ -332,8 +332,8 @@ def test_record_trial_in_simulation_stores_the_judged_outcome(tmp_path: Path, mo
 
     root = Path(__file__).resolve().parents[2]
     policy = root / "policies" / "blind_reference.onnx"
-    args = ["record", "trial", "--policy", str(policy), "--scenario", "step", "--level", "2", "--out", str(tmp_path)]
-    assert _cli(monkeypatch, *args, "--time-limit", "3", "--seed", "4") == 0
+    args = ["record", "trial", "--policy", str(policy), "--terrain", "step", "--level", "2", "--out", str(tmp_path)]
+    assert _cli(monkeypatch, *args, "--duration", "3", "--seed", "4") == 0
     out = capsys.readouterr().out
     bag = tmp_path / "step-L2-s4"
     assert f"bag: {bag}" in out
@@ -345,7 +345,7 @@ def test_record_trial_in_simulation_stores_the_judged_outcome(tmp_path: Path, mo
     assert f"step-L2-s4: {d.info['outcome']} ({d.info['reason']})" in out
     assert len(d.true_pos) > 5 and len(d.terrain_height) == len(d.true_pos)
     # the same trial again: the bag exists, so nothing runs and one line says why
-    assert _cli(monkeypatch, *args, "--time-limit", "3", "--seed", "4") == 2
+    assert _cli(monkeypatch, *args, "--duration", "3", "--seed", "4") == 2
     assert "already exists" in capsys.readouterr().err
 
 
@@ -365,7 +365,7 @@ def test_record_trial_ctrl_c_closes_the_bag_as_aborted(tmp_path: Path, monkeypat
     monkeypatch.setattr(Controller, "run", interrupted)
     root = Path(__file__).resolve().parents[2]
     code = _cli(monkeypatch, "record", "trial", "--policy", str(root / "policies" / "blind_reference.onnx"),
-                "--scenario", "flat", "--out", str(tmp_path))  # fmt: skip
+                "--terrain", "flat", "--out", str(tmp_path))  # fmt: skip
     assert code == 130
     bag = tmp_path / "flat-s0"
     assert not is_unclosed(bag)
@@ -378,10 +378,11 @@ def test_record_trial_ctrl_c_closes_the_bag_as_aborted(tmp_path: Path, monkeypat
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--scenario", "lava"], "unknown"),
-        (["--scenario", "gap", "--level", "11"], "within 1..10"),
-        (["--scenario", "gap", "--robot", "spot"], "choose sim or lite3"),
-        (["--scenario", "gap", "--storage", "rosbag1"], "choose mcap or sqlite3"),
+        (["--terrain", "lava"], "unknown"),
+        (["--terrain", "gap", "--level", "11"], "within 1..10"),
+        (["--terrain", "gap", "--robot", "spot"], "'spot' is not one of 'sim', 'lite3'"),
+        (["--terrain", "gap", "--storage", "rosbag1"], "'rosbag1' is not one of 'mcap', 'sqlite3'"),
+        (["--terrain", "gap", "--cmd", "fast"], "--cmd 'fast': expected three numbers"),
     ],
 )
 def test_record_trial_refuses_bad_input_in_one_line(tmp_path: Path, monkeypatch, capsys, args, message) -> None:
@@ -433,7 +434,7 @@ def test_record_trial_on_an_unwritable_path_fails_before_the_trial(tmp_path: Pat
     (tmp_path / "file").write_text("not a directory")
     root = Path(__file__).resolve().parents[2]
     code = _cli(monkeypatch, "record", "trial", "--policy", str(root / "policies" / "blind_reference.onnx"),
-                "--scenario", "gap", "--out", str(tmp_path / "file" / "bags"))  # fmt: skip
+                "--terrain", "gap", "--out", str(tmp_path / "file" / "bags"))  # fmt: skip
     err = capsys.readouterr().err
     assert code == 2 and "is not a directory" in err and err.count("\n") == 1
     assert ran == []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import sys
@@ -156,9 +157,13 @@ def test_report_verb(trials: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPat
     from pie_deploy.cli import app, run
 
     out = tmp_path / "r.html"
-    result = CliRunner().invoke(app, ["report", str(trials), "--html", str(out), "--detailed", "1"])
+    result = CliRunner().invoke(app, ["report", str(trials), "--report", str(out), "--detailed", "1"])
     assert result.exit_code == 0, result.output
     assert re.search(r"gap\s+3/4\s+1/2", result.output) and out.exists()
+    result = CliRunner().invoke(app, ["report", str(trials), "--no-html", "--json"])
+    doc = json.loads(result.stdout[result.stdout.index("{") :])
+    assert result.exit_code == 0 and doc["report"] is None and len(doc["trials"]) == doc["bags"]
+    assert [doc["success"]["gap"][lv]["successes"] for lv in ("1", "2")] == [3, 1]
     monkeypatch.setattr(sys, "argv", ["pie-deploy", "report", str(tmp_path / "nope")])
     with pytest.raises(SystemExit) as exc:
         run()

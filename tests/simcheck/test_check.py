@@ -180,9 +180,13 @@ def _cli(*args):
 
 def test_cli_zero_policy_smoke_fails_the_walk_with_exit_1_and_json(zero_policy, tmp_path):
     path, card = zero_policy
-    result = _cli(path, "--card", card, "--json", "--workers", "1", "--report", tmp_path / "r.md")
+    results = tmp_path / "results"
+    result = _cli("--policy", path, "--card", card, "--json", "--workers", "1", "--report", tmp_path / "r.md",
+                  "--out", results)  # fmt: skip
     assert result.exit_code == 1, result.output
     doc = json.loads(result.stdout[result.stdout.index("{") :])
+    lines = (results / "trials.jsonl").read_text().splitlines()  # --out: one JSON line per finished trial
+    assert [json.loads(line)["trial_id"] for line in lines] == [t["trial_id"] for t in doc["trials"]]
     assert doc["contract"]["passed"] is True
     summary = doc["summary"]
     assert summary["phase_success"] == {"stand": 1.0, "walk": 0.0}
@@ -190,7 +194,7 @@ def test_cli_zero_policy_smoke_fails_the_walk_with_exit_1_and_json(zero_policy, 
     (trial,) = doc["trials"]
     assert trial["phases"][0]["success"] is True and trial["phases"][1]["reason"] == "stuck"
     # The id replays the same trial.
-    replay = _cli(path, "--card", card, "--replay", trial["trial_id"], "--skip-contract", "--json")
+    replay = _cli("--policy", path, "--card", card, "--replay", trial["trial_id"], "--skip-contract", "--json")
     assert replay.exit_code == 1
     (again,) = json.loads(replay.stdout[replay.stdout.index("{") :])["trials"]
     assert again["trajectory"] == trial["trajectory"] and again["reason"] == "stuck"
@@ -204,17 +208,18 @@ def test_cli_bad_input_is_one_line_exit_2(zero_policy, tmp_path):
         (["--report", tmp_path / "r.txt"], ".md"),
     ]
     for extra, message in cases:
-        result = _cli(path, "--card", card, *extra)
+        result = _cli("--policy", path, "--card", card, *extra)
         assert isinstance(result.exception, UserError) and message in str(result.exception)
     bad_card = tmp_path / "bad.yaml"
     broken = vendor_blind_card_dict()
     broken["control"]["rate_hz"] = -1.0
     bad_card.write_text(yaml.safe_dump(broken))
-    result = _cli(path, "--card", bad_card, "--skip-contract", "--suite", "paper-table3", "--workers", "2")
+    result = _cli("--policy", path, "--card", bad_card, "--skip-contract", "--suite", "paper-table3", "--workers", "2")
     assert isinstance(result.exception, UserError) and "control.rate_hz" in str(result.exception)
     other, other_card = make_constant_policy(tmp_path, value=0.1, name="other")
-    token = json.loads(_cli(path, "--card", card, "--json", "--skip-contract").stdout)["trials"][0]["trial_id"]
-    result = _cli(other, "--card", other_card, "--replay", token)
+    listing = _cli("--policy", path, "--card", card, "--json", "--skip-contract").stdout
+    token = json.loads(listing)["trials"][0]["trial_id"]
+    result = _cli("--policy", other, "--card", other_card, "--replay", token)
     assert isinstance(result.exception, UserError) and "not the policy" in str(result.exception)
 
 
@@ -252,8 +257,8 @@ def test_untrained_pie_reference_fails_every_suite_for_the_right_reasons(suite_n
 def test_cli_pie_reference_every_stage_with_record_and_report(tmp_path):
     from pie_deploy.recording.bag import open_bag
 
-    result = _cli(PIE, "--suite", "paper-table3", "--robots", "1", "--columns", "1", "--workers", "2", "--json",
-                  "--report", tmp_path / "r.html", "--record", tmp_path / "bags")  # fmt: skip
+    result = _cli("--policy", PIE, "--suite", "paper-table3", "--robots", "1", "--columns", "1", "--workers", "2",
+                  "--json", "--report", tmp_path / "r.html", "--record", tmp_path / "bags")  # fmt: skip
     assert result.exit_code == 1
     doc = json.loads(result.stdout[result.stdout.index("{") :])
     assert doc["contract"]["passed"] is True
