@@ -85,9 +85,12 @@ def test_record_trial_with_the_old_spellings_records_the_new_meaning(tmp_path, m
     result = CliRunner().invoke(app, ["record", "trial", "--policy", str(BLIND_POLICY), "--scenario", "flat",
                                       "--vx", "0.3", "--time-limit", "1", "--out", str(tmp_path)])  # fmt: skip
     assert result.exit_code == 0, result.output
+    from pie_deploy.simcheck.trial.spec import spec_from_id
+
     info = load_trial(tmp_path / "flat-s0").info
     assert info["terrain"] == "flat"
-    assert info["extra"]["command"] == [0.3, 0.0, 0.0] and info["extra"]["time_limit_s"] == 1.0
+    (phase,) = spec_from_id(info["extra"]["trial_id"]).phases  # the trial id holds what ran
+    assert tuple(phase.command) == (0.3, 0.0, 0.0) and phase.duration_s == 1.0
 
 
 def test_positional_policy_is_the_hidden_alias_of_policy_for_inspect_and_sim_check():

@@ -30,6 +30,7 @@ from pie_deploy.grammar import (
     card_option,
     host_option,
     policy_option,
+    profile_option,
     resolve_policy,
     robot_option,
 )
@@ -70,7 +71,7 @@ def parse_scenario(name: str, level: int) -> Any:
 
 def _sim_trial(
     policy: Path, card: Path | None, scenario: str, level: int, seed: int, command: tuple[float, float, float],
-    time_limit: float, out: Path, storage: str, randomise: bool,
+    time_limit: float, out: Path, storage: str, randomise: bool, profile_files: list[Path],
 ) -> None:  # fmt: skip
     from hal.sim.randomisation import Randomisation, draw
     from pie_deploy.config.profile import load_profile
@@ -97,7 +98,7 @@ def _sim_trial(
         randomisation=draw(seed) if randomise else Randomisation(),
         labels={"terrain": ref.kind, "level": ref.level},
     ).with_policy(policy, card)
-    profile = load_profile()
+    profile = load_profile(*profile_files)
     runner = PolicyRunner.load(policy, card_yaml=card, profile=profile)  # refuses a bad policy before anything runs
     pcard = runner.card
     depth_px = pcard.depth.source_width * pcard.depth.source_height if pcard.depth else 0
@@ -133,7 +134,7 @@ def _report_bag(bag: Path) -> None:
 
 def _lite3_trial(
     policy: Path, card: Path | None, scenario: str, level: int, out: Path, duration: float | None, host: str | None,
-    dry_run: bool, cmd: str | None,
+    dry_run: bool, cmd: str | None, profile_files: list[Path],
 ) -> None:  # fmt: skip
     """The real robot: ``pie-deploy run --robot lite3 --record`` (the operator starts and stops the policy; the run
     stores what ran), then the operator's verdict goes into the bag's ``metadata.yaml`` (custom data
@@ -150,8 +151,8 @@ def _lite3_trial(
     try:
         run_command(
             robot="lite3", policy=policy, card=card, host=host, cmd=cmd, cmd_profile=None, dry_run=dry_run,
-            duration=duration, video=None, profile_files=[], auto=False, spawn="lying", terrain=None, level=None,
-            realtime=None, record=bag, rt_priority=None, cpu=[], quiet=False, as_json=False,
+            duration=duration, video=None, profile_files=profile_files, auto=False, spawn="lying", terrain=None,
+            level=None, realtime=None, record=bag, rt_priority=None, cpu=[], quiet=False, as_json=False,
         )  # fmt: skip
     except KeyboardInterrupt:
         interrupted = True
@@ -197,6 +198,7 @@ def trial_command(
         "ONNX policy file (card embedded). Default with --robot sim: the reference policy; --robot lite3 needs it."
     ),
     card: Path | None = card_option(),
+    profile_files: list[Path] = profile_option(),
     terrain: str = typer.Option(
         ..., "--terrain", help="Terrain kind: flat, step, gap, stairs, hurdle, ramp (+ -column: ten levels in a row)."
     ),
@@ -229,11 +231,11 @@ def trial_command(
     command = tuple(float(v) for v in parse_cmd(cmd if cmd is not None else SIM_COMMAND))
     if robot == "sim":
         time_limit = SIM_TIME_LIMIT_S if duration is None else duration
-        _sim_trial(policy, card, terrain, level or 1, seed, command, time_limit, out, storage, randomise)
+        _sim_trial(policy, card, terrain, level or 1, seed, command, time_limit, out, storage, randomise, profile_files)
     else:
         if storage != "mcap":
             raise UserError("--storage sqlite3 is for --robot sim (the robot records through `run`, MCAP)")
-        _lite3_trial(policy, card, terrain, level or 1, out, duration, host, dry_run, cmd)
+        _lite3_trial(policy, card, terrain, level or 1, out, duration, host, dry_run, cmd, profile_files)
 
 
 @record_app.command("recover", epilog="Example: pie-deploy record recover bags/flat-s0 --out bags/flat-s0-fixed")
