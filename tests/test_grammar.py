@@ -60,6 +60,7 @@ ALIASES = [
     (("export",), ["--output=x.onnx"], ["--out", "x.onnx"]),
     (("report",), ["bags", "--html", "r.html"], ["bags", "--report", "r.html"]),
     (("fake-robot",), ["--duration-s", "3"], ["--duration", "3"]),
+    (("sysid",), ["runs", "-o", "d.yaml"], ["runs", "--out", "d.yaml"]),
 ]  # fmt: skip
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import typer
 
 from pie_deploy.errors import UserError
+from pie_deploy.grammar import aliased
 
 DEFAULT_OUT = Path("calibration/my_lite3_drive.yaml")
 
@@ -17,7 +18,7 @@ DEFAULT_OUT = Path("calibration/my_lite3_drive.yaml")
 def sysid_command(
     bags: list[Path] = typer.Argument(..., help="Recorded runs (bag directories or .mcap files)."),
     profile_files: list[Path] = typer.Option([], "--profile", help="Profile override file(s) the runs were made on."),
-    out: Path = typer.Option(DEFAULT_OUT, "--out", "-o", help="Profile override to write (sim.* drive keys)."),
+    out: Path = typer.Option(DEFAULT_OUT, "--out", help="Profile override to write (sim.* drive keys)."),
     max_s: float = typer.Option(5.0, "--max-s", help="Seconds of each run to replay (from its first command)."),
     iterations: int = typer.Option(12, "--iterations", help="Most Levenberg-Marquardt iterations."),
     no_write: bool = typer.Option(False, "--no-write", help="Identify and report only."),
@@ -79,4 +80,8 @@ def sysid_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("sysid")(sysid_command)
+    app.command(
+        "sysid",
+        cls=aliased({"-o": "--out"}),  # -o: the old short spelling of --out, accepted for one release
+        epilog="Example: pie-deploy sysid runs/stand_and_walk/ --out calibration/my_lite3_drive.yaml --json",
+    )(sysid_command)

@@ -54,7 +54,7 @@ def recorded(tmp_path_factory) -> Path:
 
 def test_sysid_recovers_the_drive_within_10_percent(recorded: Path, tmp_path: Path):
     out = tmp_path / "drive.yaml"
-    result = CliRunner().invoke(app, ["sysid", str(recorded), "-o", str(out), "--max-s", "4", "--json"])
+    result = CliRunner().invoke(app, ["sysid", str(recorded), "--out", str(out), "--max-s", "4", "--json"])
     assert result.exit_code == 0, result.output
     doc = yaml.safe_load(result.stdout)  # JSON is YAML
     got = {(r["parameter"], r["group"]): (r["value"], r["std"]) for r in doc["rows"]}
