@@ -16,7 +16,7 @@ def train_command(
     steps: int | None = typer.Option(None, "--steps", help="Total policy steps over all robots (default 50M)."),
     envs: int | None = typer.Option(None, "--envs", help="Simulated robots stepped together (default 512)."),
     seed: int | None = typer.Option(None, "--seed", help="Seed of a new run (default 0; a resumed run keeps its own)."),
-    resume: Path | None = typer.Option(None, "--resume", help="Run directory whose checkpoint.pt to continue."),
+    resume: Path | None = typer.Option(None, "--resume", help="Checkpoint (.pt) or run directory to continue."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""

@@ -14,7 +14,7 @@ from pie_deploy.errors import UserError
 from pie_deploy.policy.card import PolicyCard, card_from_dict
 from pie_deploy.train.config import EnvConfig, PpoConfig, TrainConfig
 from pie_deploy.train.export import blind_card_dict, export_policy
-from pie_deploy.train.trainer import CHECKPOINT, TrainResult, load_checkpoint, train
+from pie_deploy.train.trainer import CHECKPOINT, TrainResult, checkpoint_path, load_checkpoint, train
 
 STAGES = ("blind", "pie")
 EXPORT_NAME = {"blind": "lite3_blind_sim.onnx", "pie": "pie_sim.onnx"}
@@ -51,9 +51,10 @@ def resolve_config(
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if resume is not None:
-        if not (resume / CHECKPOINT).is_file():
-            raise UserError(f"{resume}: no {CHECKPOINT} to resume from")
-        cfg = config_from_dict(load_checkpoint(resume / CHECKPOINT)["config"])
+        path = checkpoint_path(resume)
+        if not path.is_file():
+            raise UserError(f"{resume}: no checkpoint to resume from (a .pt file or a run directory with {CHECKPOINT})")
+        cfg = config_from_dict(load_checkpoint(path)["config"])
         if cfg.stage != stage:
             raise UserError(f"{resume}: the checkpoint is of stage {cfg.stage!r}, not {stage!r}")
     else:

@@ -98,6 +98,11 @@ def save_checkpoint(path: Path, alg: Any, meta: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def checkpoint_path(resume: Path) -> Path:
+    """``resume`` itself when it is a file (a committed checkpoint), else the run directory's checkpoint."""
+    return resume if resume.is_file() else resume / CHECKPOINT
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
     return torch.load(path, map_location="cpu", weights_only=False)
 
@@ -152,7 +157,7 @@ def train(
     alg = build_ppo(env, cfg)
     history, iteration, env_steps, wall0 = History(), 0, 0, 0.0
     if resume is not None:
-        ckpt = load_checkpoint(resume / CHECKPOINT)
+        ckpt = load_checkpoint(checkpoint_path(resume))
         alg.load(ckpt, None, True)
         iteration, env_steps, wall0 = int(ckpt["iteration"]), int(ckpt["env_steps"]), float(ckpt["wall_s"])
         history = History(**ckpt["history"])
