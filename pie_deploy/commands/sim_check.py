@@ -57,6 +57,15 @@ def sim_check(
     ),
     skip_contract: bool = typer.Option(False, "--skip-contract", help="Go straight to the trials."),
     skip_trials: bool = typer.Option(False, "--skip-trials", help="Run the contract stage only."),
+    models: list[Path] = typer.Option(
+        [], "--model", help="Another MJCF model of the Lite3: the suite runs on it too, side by side (repeatable)."
+    ),
+    base_body: str | None = typer.Option(None, "--base-body", help="--model: the base body's name (else by name)."),
+    imu: str | None = typer.Option(None, "--imu", help="--model: the IMU site or body (else by name)."),
+    feet: list[str] = typer.Option([], "--foot", help="--model: LEG=NAME, a foot geom or body (FL, FR, HL, HR)."),
+    profile_files: list[Path] = typer.Option(
+        [], "--profile", help="Profile override file(s) for the trials (for example what sysid wrote)."
+    ),
 ) -> None:
     """Check a policy in simulation before it touches the robot: contract, then the suite's trials."""
     from rich.console import Console
@@ -79,6 +88,11 @@ def sim_check(
         raise UserError(f"--target-slowdown must be positive, got {target_slowdown}")
     if report is not None and report.suffix not in (".md", ".html", ".htm"):
         raise UserError(f"{report}: the report is markdown (.md) or HTML (.html)")
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.simcheck.models import ModelRun, prepare
+
+    profile = load_profile(*profile_files)
+    model_runs: list[ModelRun] = prepare(profile, _model_sources(models, base_body, imu, feet)) if models else []
     if replay is not None:
         replay_spec = spec_from_id(replay)
         specs = [replay_spec.with_policy(policy, card)]
@@ -105,7 +119,7 @@ def sim_check(
     failures: list[str] = []
     contract = None
     if not skip_contract:
-        contract = contract_stage(policy, card, budget_ms=budget_ms, target_slowdown=target_slowdown)
+        contract = contract_stage(policy, card, profile, budget_ms=budget_ms, target_slowdown=target_slowdown)
         print_contract(console, contract.to_dict())
         document["contract"] = contract.to_dict()
         if not contract.passed:
@@ -124,7 +138,9 @@ def sim_check(
                     with results_file.open("a", encoding="utf-8") as f:
                         f.write(json.dumps(jsonable(result.to_dict()), allow_nan=False) + "\n")
 
-            results = run_trials(specs, workers=workers, record_dir=record, progress=progress)
+            results = run_trials(
+                specs, workers=workers, record_dir=record, progress=progress, profile_files=list(profile_files)
+            )
         if the_suite is not None:
             summary = summarise(the_suite, results)
             print_summary(console, summary, results)
@@ -145,13 +161,62 @@ def sim_check(
             if not result.success:
                 failures.append(f"trial {result.spec.name}: {result.reason}")
         document["trials"] = [r.to_dict() for r in results]
+        if model_runs:
+            _run_models(model_runs, specs, results, summary, the_suite, workers, profile_files, console, failures)
+            document["models"] = [run.to_dict(model_runs[0]) for run in model_runs]
     if report is not None:
-        written = write_report(report, None if contract is None else contract.to_dict(), summary, results)
+        contract_dict = None if contract is None else contract.to_dict()
+        written = write_report(report, contract_dict, summary, results, models=model_runs or None)
         console.print(f"report: {', '.join(str(p) for p in written)}")
     if as_json:
         print_json(document)
     if failures:
         raise CheckFailed("; ".join(failures))
+
+
+_LEGS = ("FL", "FR", "HL", "HR")
+
+
+def _model_sources(paths: list[Path], base: str | None, imu: str | None, feet: list[str]) -> list[Any]:
+    """The ``--model`` files with the names given on the command line; bad input is one line."""
+    from hal.sim.model import ModelNames, ModelSource
+
+    given: dict[str, str] = {}
+    for item in feet:
+        leg, sep, name = item.partition("=")
+        if not sep or leg not in _LEGS or not name or leg in given:
+            raise UserError(f"--foot {item!r}: expected LEG=NAME once per leg, LEG one of {', '.join(_LEGS)}")
+        given[leg] = name
+    if given and len(given) != len(_LEGS):
+        raise UserError(f"--foot: name all four feet ({', '.join(_LEGS)}), got {', '.join(given)}")
+    names = ModelNames(base=base, imu=imu, feet=tuple(given[leg] for leg in _LEGS) if given else None)  # type: ignore[arg-type]
+    for path in paths:
+        if not path.is_file():
+            raise UserError(f"{path}: model file not found")
+    return [ModelSource(str(path.resolve()), names) for path in paths]
+
+
+def _run_models(
+    runs: list[Any], specs: list[Any], results: list[Any], summary: Any, suite: Any, workers: int | None,
+    profile_files: list[Path], console: Any, failures: list[str],
+) -> None:  # fmt: skip
+    """The same trials on each other model; ours (``runs[0]``) gets the results already run."""
+    from pie_deploy.simcheck.check import run_trials
+    from pie_deploy.simcheck.models import print_models
+    from pie_deploy.simcheck.summary import summarise
+
+    runs[0].results, runs[0].summary = results, summary
+    for run in runs[1:]:
+        run.results = run_trials([s.with_model(run.source) for s in specs], workers=workers,
+                                 profile_files=list(profile_files))  # fmt: skip
+        if suite is not None:
+            run.summary = summarise(suite, run.results)
+            if not run.summary.passed:
+                names = ", ".join(c.name for c in run.summary.checks if not c.passed)
+                failures.append(f"model {run.label}: thresholds: {names}")
+        elif not all(r.success for r in run.results):
+            failures.append(f"model {run.label}: trial {run.results[0].spec.name}: {run.results[0].reason}")
+    print_models(console, runs)
 
 
 def register(app: typer.Typer) -> None:

@@ -341,6 +341,9 @@ _WORKER: dict[str, Any] = {}
 def _worker_init(options: dict[str, Any]) -> None:
     _WORKER.clear()
     _WORKER.update(options)
+    files = _WORKER.pop("profile_files", None)
+    if files:  # the profile each trial runs on (for example a sysid override), loaded once per worker
+        _WORKER["profile"] = load_profile(*files)
 
 
 def _worker_run(item: tuple[int, TrialSpec]) -> tuple[int, TrialResult]:
@@ -360,19 +363,23 @@ def run_trials(
     workers: int | None = None,
     progress: Callable[[int, TrialResult], None] | None = None,
     record_dir: str | Path | None = None,
+    profile_files: list[str | Path] | None = None,
 ) -> list[TrialResult]:
     """Run every trial; results in the order of ``specs`` whatever the number of workers.
 
     ``workers`` 1 runs in this process; more use a spawn-context pool (each process loads the policy once).
     ``progress`` is called as each trial finishes (in completion order) with its index and result.
+    ``profile_files`` are override files layered on the base profile for every trial (default: the base profile).
     """
     from pie_deploy.simcheck.trial.run import load_runner
 
     n = default_workers() if workers is None else workers
-    options = {"record_dir": None if record_dir is None else str(record_dir)}
-    # Refuse a policy or card that does not load here, in one line, before any worker starts.
+    files = [str(f) for f in profile_files or []]
+    options: dict[str, Any] = {"record_dir": None if record_dir is None else str(record_dir), "profile_files": files}
+    # Refuse a policy, card or profile that does not load here, in one line, before any worker starts.
+    profile = load_profile(*files)
     for spec in {(s.policy, s.card, s.policy_sha256): s for s in specs if s.policy}.values():
-        load_runner(spec, load_profile())
+        load_runner(spec, profile)
     results: list[TrialResult | None] = [None] * len(specs)
     items = list(enumerate(specs))
     if n <= 1 or len(specs) <= 1:

@@ -21,6 +21,7 @@ from rich.table import Table
 from pie_deploy.errors import UserError
 from pie_deploy.simcheck.summary import SuiteSummary
 from pie_deploy.simcheck.trial.results import TrialResult
+from pie_deploy.simcheck.trial.tracking import COLUMNS, FIGURES
 
 
 def _fmt(value: float, digits: int = 3) -> str:
@@ -72,6 +73,8 @@ def print_summary(console: Console, summary: SuiteSummary, results: list[TrialRe
     for group, names in summary.estimates.items():
         for name, s in names.items():
             table.add_row(escape(f"{name} ({group})"), f"RMSE {_fmt(s['rmse'])}  bias {_fmt(s['bias'])}")
+    for name, value in summary.tracking.items():
+        table.add_row(f"{name} (mean)", f"{_fmt(value)} {FIGURES[name]}".rstrip())
     for c in summary.checks:
         mark = "[green]ok[/green]" if c.passed else "[red]FAIL[/red]"
         sign = ">=" if c.sense == "min" else "<="
@@ -79,7 +82,7 @@ def print_summary(console: Console, summary: SuiteSummary, results: list[TrialRe
     console.print(table)
     if len(results) <= 20:
         trials = Table(title="trials", header_style="bold")
-        for col in ("trial", "outcome", "reason", "phase", "t (s)", "dist (m)", "level"):
+        for col in ("trial", "outcome", "reason", "phase", "t (s)", "dist (m)", "level", *COLUMNS.values()):
             trials.add_column(col)
         for r in results:
             trials.add_row(
@@ -90,8 +93,11 @@ def print_summary(console: Console, summary: SuiteSummary, results: list[TrialRe
                 f"{r.sim_time_s:.2f}",
                 f"{r.metrics.get('distance_m', float('nan')):.2f}",
                 "-" if r.terminated_level is None else str(r.terminated_level),
+                *(_fmt(r.metrics.get(k, float("nan"))) for k in COLUMNS),
             )
         console.print(trials)
+
+
 
 
 # ---- plots -----------------------------------------------------------------------------------------------------
@@ -201,6 +207,11 @@ def _markdown(
             for kind, curve in summary.camera_error_curves.items():
                 lines.append(f"- {kind}: " + ", ".join(f"{k:g} -> {_fmt(v, 2)}" for k, v in curve.items()))
             lines.append("")
+        if summary.tracking:
+            lines += ["### Tracking and interventions (mean over trials)", "", "| figure | value | unit |"]
+            lines.append("|---|---|---|")
+            lines += [f"| {k} | {_fmt(v)} | {FIGURES[k]} |" for k, v in summary.tracking.items()]
+            lines.append("")
         if summary.estimates:
             lines += ["### Estimator quality (estimate - truth)", "", "| grouping | estimate | RMSE | bias | samples |"]
             lines.append("|---|---|---|---|---|")
@@ -211,22 +222,31 @@ def _markdown(
         for name, ref in images.items():
             lines += [f"![{name}]({ref})", ""]
     if results:
-        lines += ["## Trials", "", "| trial | outcome | reason | phase | t (s) | distance (m) | level | replay id |"]
-        lines.append("|---|---|---|---|---|---|---|---|")
+        figures = " | ".join(FIGURES)
+        head = f"| trial | outcome | reason | phase | t (s) | distance (m) | level | {figures} | replay id |"
+        lines += ["## Trials", "", head]
+        lines.append("|---|---|---|---|---|---|---|" + "---|" * len(FIGURES) + "---|")
         for r in results:
             level = "-" if r.terminated_level is None else str(r.terminated_level)
+            cells = " | ".join(_fmt(r.metrics.get(k, float("nan"))) for k in FIGURES)
             lines.append(
                 f"| {r.spec.name} | {r.outcome} | {r.reason} | {r.phase} | {r.sim_time_s:.2f} | "
-                f"{r.metrics.get('distance_m', float('nan')):.2f} | {level} | `{r.trial_id}` |"
+                f"{r.metrics.get('distance_m', float('nan')):.2f} | {level} | {cells} | `{r.trial_id}` |"
             )
         lines.append("")
     return "\n".join(lines)
 
 
 def write_report(
-    path: str | Path, contract: dict[str, Any] | None, summary: SuiteSummary | None, results: list[TrialResult]
+    path: str | Path,
+    contract: dict[str, Any] | None,
+    summary: SuiteSummary | None,
+    results: list[TrialResult],
+    *,
+    models: list[Any] | None = None,
 ) -> list[Path]:
-    """Write the report at ``path`` (``.md`` or ``.html``); returns every file written."""
+    """Write the report at ``path`` (``.md`` or ``.html``); returns every file written. ``models``: the
+    :class:`~pie_deploy.simcheck.models.ModelRun` list of ``sim-check --model`` (ours first), as a section."""
     path = Path(path)
     if path.suffix not in (".md", ".html", ".htm"):
         raise UserError(f"{path}: the report is markdown (.md) or HTML (.html)")
@@ -243,14 +263,22 @@ def write_report(
             png.write_bytes(data)
             written.append(png)
             refs[name] = png.name
-        text = _markdown(contract, summary, results, refs)
+        text = _markdown(contract, summary, results, refs) + _models_markdown(models)
     else:
         refs = {name: "data:image/png;base64," + base64.b64encode(data).decode() for name, data in pngs.items()}
-        body = _markdown(contract, summary, results, {})
+        body = _markdown(contract, summary, results, {}) + _models_markdown(models)
         text = _html(body, refs)
     path.write_text(text)
     written.insert(0, path)
     return written
+
+
+def _models_markdown(models: list[Any] | None) -> str:
+    if not models:
+        return ""
+    from pie_deploy.simcheck.models import markdown
+
+    return "\n" + "\n".join(markdown(models))
 
 
 def _html(markdown_text: str, images: dict[str, str]) -> str:

@@ -10,6 +10,7 @@ the number of worker processes.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ from pie_deploy.simcheck.trial.spec import (
     TerrainRef,
     TrialSpec,
 )
+from pie_deploy.simcheck.trial.tracking import FIGURES
 
 SUITES_DIR = suites_dir()
 CAMERA_ERROR_KINDS = tuple(f.name for f in fields(CameraErrors))
@@ -90,6 +92,18 @@ class Thresholds:
     min_mean_terminated_level: dict[str, float] = field(default_factory=dict)
     #: Estimator quality: maximum RMSE per estimate name (v_hat m/s, foot_clearance m, height_map m).
     max_estimate_rmse: dict[str, float] = field(default_factory=dict)
+    #: Tracking and intervention figures (names and units: ``pie_deploy.simcheck.trial.tracking.FIGURES``), the
+    #: suite's mean over trials: at most / at least these. ``yaw_drift_rad_s`` is compared by its magnitude.
+    max_tracking: dict[str, float] = field(default_factory=dict)
+    min_tracking: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("max_tracking", "min_tracking"):
+            for figure, limit in getattr(self, name).items():
+                if figure not in FIGURES:
+                    raise FieldError(name, f"unknown figure {figure!r} (known: {', '.join(FIGURES)})")
+                if not math.isfinite(limit):
+                    raise FieldError(f"{name}.{figure}", "must be a finite number")
 
 
 @dataclass(frozen=True)

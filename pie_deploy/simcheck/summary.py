@@ -15,6 +15,7 @@ from typing import Any
 from pie_deploy.simcheck.suites import Suite
 from pie_deploy.simcheck.trial.results import ErrorStats, TrialResult
 from pie_deploy.simcheck.trial.spec import CONTACT_LINKS
+from pie_deploy.simcheck.trial.tracking import FIGURES
 
 
 @dataclass
@@ -44,6 +45,8 @@ class SuiteSummary:
     #: Link -> terrain contacts (not terminating ones alone) per metre of forward progress, over all trials:
     #: total contacts / total distance (trials that went backwards count no distance).
     contacts_per_m: dict[str, float] = field(default_factory=dict)
+    #: Tracking and intervention figure -> mean over the trials that have it (see trial.tracking.FIGURES).
+    tracking: dict[str, float] = field(default_factory=dict)
     checks: list[ThresholdCheck] = field(default_factory=list)
 
     @property
@@ -110,6 +113,7 @@ def summarise(suite: Suite, results: list[TrialResult]) -> SuiteSummary:
         mean_terminated_level={t: _mean(v) for t, v in sorted(terminated.items())},
         camera_error_curves={k: {x: _rate(v) for x, v in sorted(d.items())} for k, d in sorted(curves.items())},
         estimates={g: {n: _stats_dict(s) for n, s in sorted(d.items())} for g, d in sorted(est.items())},
+        tracking=tracking_means(results),
     )
     summary.contacts_per_m = contacts_per_metre(results)
     summary.checks = check_thresholds(suite, summary, results)
@@ -121,6 +125,13 @@ def contacts_per_metre(results: list[TrialResult]) -> dict[str, float]:
     distance = sum(max(0.0, r.metrics.get("distance_m", 0.0)) for r in results)
     counts = {link: sum(r.metrics.get(f"contacts_{link}", 0.0) for r in results) for link in CONTACT_LINKS}
     return {link: (n / distance if distance > 0 else float("nan")) for link, n in counts.items()}
+def tracking_means(results: list[TrialResult]) -> dict[str, float]:
+    """Each tracking figure's mean over the trials where it is a number (NaN where none is)."""
+    out = {}
+    for name in FIGURES:
+        values = [r.metrics[name] for r in results if r.metrics.get(name, float("nan")) == r.metrics.get(name)]
+        out[name] = round(_mean(values), 6) if values else float("nan")
+    return out
 
 
 def check_thresholds(suite: Suite, summary: SuiteSummary, results: list[TrialResult]) -> list[ThresholdCheck]:
@@ -153,4 +164,8 @@ def check_thresholds(suite: Suite, summary: SuiteSummary, results: list[TrialRes
                 pooled = pooled.merge(r.estimates[name])
         if pooled.n:
             add(f"{name} RMSE", pooled.rmse, limit, "max")
+    for sense, limits in (("max", t.max_tracking), ("min", t.min_tracking)):
+        for name, limit in limits.items():
+            value = summary.tracking.get(name, float("nan"))
+            add(name, abs(value) if name == "yaw_drift_rad_s" else value, limit, sense)
     return checks

@@ -17,6 +17,7 @@ from typing import Any
 from pie_deploy.simcheck.trial.results import ErrorStats, PhaseResult, TrialResult
 from pie_deploy.simcheck.trial.spec import CONTACT_LINKS, Phase, TrialSpec, trial_id
 from pie_deploy.simcheck.trial.terrain import Track
+from pie_deploy.simcheck.trial.tracking import TrackingStats
 
 #: Trajectory summary sampling period (s, simulated time).
 TRAJECTORY_DT_S = 0.1
@@ -240,6 +241,8 @@ class TrialObserver:
         self.safety_detail = ""
         term = spec.termination
         self.contacts = ContactCounter(term.terminate_on if term.body_collision else ())
+        self.tracking = TrackingStats()
+        self.tau_limit = np.abs(robot.model.actuator_forcerange[:12, 1]).copy()  # with the drawn motor strength
 
     @property
     def command(self) -> tuple[float, float, float]:
@@ -296,6 +299,21 @@ class TrialObserver:
         terminal_contact = self.contacts.update(truth.contacts)
         if t - self.t0 < self.settle_end - 1e-9:
             return
+        if mode == "POLICY" and record.velocity_command is not None:
+            guard = record.safety
+            self.tracking.add(
+                dt=self.card.control.period_s,
+                command=record.velocity_command,
+                lin_vel_body=truth.lin_vel_body,
+                yaw_rate=float(truth.ang_vel_body[2]),
+                yaw=float(truth.rpy[2]),
+                base_height=height,
+                foot_pos=truth.foot_pos,
+                foot_clearance=truth.foot_clearance,
+                clipped=(guard.clipped_step, guard.clipped_limit, guard.clipped_torque),
+                tau=truth.tau,
+                tau_limit=self.tau_limit,
+            )
         safety, fault = None, None
         if mode in ("DAMP", "RELEASE"):
             self.safety_detail = record.mode_reason
@@ -352,6 +370,7 @@ def trial_result(spec: TrialSpec, w: TrialObserver, robot: Any, wall_s: float) -
         "min_base_height_m": round(w.min_height, 6) if w.min_height != float("inf") else float("nan"),
         "policy_steps": float(w.policy_steps),
         **w.contacts.metrics(distance),
+        **w.tracking.figures(),
     }
     return TrialResult(
         trial_id=trial_id(spec),

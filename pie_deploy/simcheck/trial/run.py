@@ -109,6 +109,7 @@ def run_trial(
         seed=spec.seed,
         dynamics=_dynamics(rand),
         spawn=Spawn("standing", x=track.start_x),
+        model=spec.model,
     )
     camera = None
     if card.depth is not None:

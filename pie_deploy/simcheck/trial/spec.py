@@ -20,6 +20,7 @@ from typing import Any, Literal
 
 from hal.errors import FieldError
 from hal.sim.camera import CameraErrors
+from hal.sim.model import ModelSource
 from hal.sim.randomisation import Randomisation
 from hal.sim.terrain import TrackFile
 from pie_deploy.config.schema import build, to_dict
@@ -160,6 +161,8 @@ class TrialSpec:
     policy_sha256: str = ""
     policy: str = ""
     card: str | None = None
+    #: Another MJCF model of the Lite3 to run on (``sim-check --model``); None: the project's ``lite3.xml``.
+    model: ModelSource | None = None
 
     def __post_init__(self) -> None:
         if not self.phases:
@@ -179,6 +182,11 @@ class TrialSpec:
         return replace(
             self, policy=str(policy), card=None if card is None else str(card), policy_sha256=file_sha256(policy)
         )
+
+
+    def with_model(self, model: ModelSource | None) -> TrialSpec:
+        """The same trial on another MJCF model of the Lite3 (None: ours)."""
+        return replace(self, model=model)
 
 
 def file_sha256(path: str | Path) -> str:

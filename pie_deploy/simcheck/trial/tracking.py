@@ -1,0 +1,143 @@
+"""Tracking and intervention figures of one trial, accumulated per control period during the policy's phases.
+
+How well the policy tracks its command, where the robot goes without being told, and how often something other
+than the policy decided the joint targets:
+
+* ``v{x,y}_err_mean`` / ``_p95`` (m/s) and ``wz_err_mean`` / ``_p95`` (rad/s): |true body velocity - command| per
+  axis, mean and 95th percentile over the periods;
+* ``yaw_drift_rad_s``: heading change not commanded, per second (true yaw change minus the integral of the
+  commanded yaw rate, over the time; signed, positive = left);
+* ``mean_base_height_m``: base height above the terrain below it, mean;
+* ``foot_slip_m``: horizontal distance the feet moved while on the ground (clearance at most
+  :data:`CONTACT_CLEARANCE_M` at both ends of a period), summed over the four feet;
+* ``guard_step_share``, ``guard_soft_limit_share``, ``guard_torque_share``, ``guard_any_share``: share of periods in
+  which the safety guard changed the policy's targets by the per-period step limit, the soft joint limits, the
+  torque-feasibility clip, or any of them;
+* ``torque_saturation_share``: share of joint-periods with the drive's torque at its limit (within
+  :data:`SATURATION_FRACTION`).
+
+Pure bookkeeping over numbers handed in (no simulator here), so each rule is testable on its own.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: A foot counts as on the ground when its clearance is at most this (m).
+CONTACT_CLEARANCE_M = 0.005
+#: A joint counts as torque-saturated at this fraction of its limit or more.
+SATURATION_FRACTION = 0.99
+#: The figures, in the order tables show them, with their units.
+FIGURES: dict[str, str] = {
+    "vx_err_mean": "m/s",
+    "vx_err_p95": "m/s",
+    "vy_err_mean": "m/s",
+    "vy_err_p95": "m/s",
+    "wz_err_mean": "rad/s",
+    "wz_err_p95": "rad/s",
+    "yaw_drift_rad_s": "rad/s",
+    "mean_base_height_m": "m",
+    "foot_slip_m": "m",
+    "guard_step_share": "",
+    "guard_soft_limit_share": "",
+    "guard_torque_share": "",
+    "guard_any_share": "",
+    "torque_saturation_share": "",
+}
+#: The figures in the terminal's per-trial tables (name -> column header); every figure is in the JSON and reports.
+COLUMNS: dict[str, str] = {
+    "vx_err_mean": "|vx err|",
+    "wz_err_mean": "|wz err|",
+    "yaw_drift_rad_s": "yaw drift",
+    "mean_base_height_m": "height (m)",
+    "foot_slip_m": "slip (m)",
+    "guard_any_share": "guard",
+    "torque_saturation_share": "tau sat",
+}
+
+
+@dataclass
+class TrackingStats:
+    """Per-period accumulator; :meth:`figures` gives the trial's figures (NaN where no period counted)."""
+
+    errors: list[tuple[float, float, float]] = field(default_factory=list)
+    heights: list[float] = field(default_factory=list)
+    periods: int = 0
+    step: int = 0
+    soft_limit: int = 0
+    torque: int = 0
+    any_clip: int = 0
+    joint_periods: int = 0
+    saturated: int = 0
+    slip_m: float = 0.0
+    time_s: float = 0.0
+    yaw_change: float = 0.0
+    commanded_yaw: float = 0.0
+    _feet: np.ndarray | None = None
+    _grounded: np.ndarray | None = None
+    _yaw: float | None = None
+
+    def add(
+        self,
+        *,
+        dt: float,
+        command: np.ndarray,
+        lin_vel_body: np.ndarray,
+        yaw_rate: float,
+        yaw: float,
+        base_height: float,
+        foot_pos: np.ndarray,
+        foot_clearance: np.ndarray,
+        clipped: tuple[int, int, int],
+        tau: np.ndarray,
+        tau_limit: np.ndarray,
+    ) -> None:
+        """One period: the command (vx, vy, wz) in force, the truth after it (body velocity m/s, yaw rate rad/s,
+        yaw rad, base height m, foot positions (4, 3) m and clearances (4,) m, torques and limits (12,) N m) and
+        the guard's counts of joints moved by (step limit, soft limit, torque clip)."""
+        self.periods += 1
+        self.errors.append(
+            (abs(lin_vel_body[0] - command[0]), abs(lin_vel_body[1] - command[1]), abs(yaw_rate - command[2]))
+        )
+        self.heights.append(base_height)
+        n_step, n_limit, n_torque = clipped
+        self.step += n_step > 0
+        self.soft_limit += n_limit > 0
+        self.torque += n_torque > 0
+        self.any_clip += (n_step + n_limit + n_torque) > 0
+        self.joint_periods += len(tau)
+        self.saturated += int(np.count_nonzero(np.abs(tau) >= SATURATION_FRACTION * tau_limit))
+        grounded = foot_clearance <= CONTACT_CLEARANCE_M
+        if self._feet is not None and self._grounded is not None:
+            both = grounded & self._grounded
+            self.slip_m += float(np.linalg.norm((foot_pos - self._feet)[both, :2], axis=1).sum())
+        self._feet, self._grounded = foot_pos.copy(), grounded
+        if self._yaw is not None:
+            self.yaw_change += math.remainder(yaw - self._yaw, 2 * math.pi)  # unwrapped, period by period
+            self.commanded_yaw += command[2] * dt
+            self.time_s += dt
+        self._yaw = yaw
+
+    def figures(self) -> dict[str, float]:
+        nan = float("nan")
+        out = dict.fromkeys(FIGURES, nan)
+        if not self.periods:
+            return out
+        err = np.asarray(self.errors)
+        for i, axis in enumerate(("vx", "vy", "wz")):
+            out[f"{axis}_err_mean"] = round(float(err[:, i].mean()), 6)
+            out[f"{axis}_err_p95"] = round(float(np.percentile(err[:, i], 95)), 6)
+        if self.time_s > 0:
+            out["yaw_drift_rad_s"] = round((self.yaw_change - self.commanded_yaw) / self.time_s, 6)
+        out["mean_base_height_m"] = round(float(np.mean(self.heights)), 6)
+        out["foot_slip_m"] = round(self.slip_m, 6)
+        n = self.periods
+        out["guard_step_share"] = round(self.step / n, 6)
+        out["guard_soft_limit_share"] = round(self.soft_limit / n, 6)
+        out["guard_torque_share"] = round(self.torque / n, 6)
+        out["guard_any_share"] = round(self.any_clip / n, 6)
+        out["torque_saturation_share"] = round(self.saturated / max(self.joint_periods, 1), 6)
+        return out
