@@ -14,6 +14,8 @@ from typer.testing import CliRunner
 from pie_deploy.cli import app
 from pie_deploy.config.profile import load_profile
 from pie_deploy.errors import UserError
+from pie_deploy.simcheck.check import run_trials
+from pie_deploy.simcheck.suites import expand, load_suite
 from pie_deploy.sysid.data import load_recording
 from pie_deploy.sysid.replay import DriveParams, replay
 from tests.support.paths import BLIND_POLICY
@@ -76,6 +78,12 @@ def test_sysid_recovers_the_drive_within_10_percent(recorded: Path, tmp_path: Pa
     rms = float(np.sqrt(np.mean((replay(rec, profile, identified, steps) - rec.q[1:]) ** 2)))
     assert rms < 0.001
     assert "motor_strength" in out.read_text() and out.read_text().startswith("# Drive parameters identified")
+
+    # and the trials run on it: the same smoke trial on the identified drive is another trial
+    spec = expand(load_suite("smoke"))[0].with_policy(BLIND_POLICY)
+    (default,) = run_trials([spec], workers=1)
+    (tuned,) = run_trials([spec], workers=1, profile_files=[out])
+    assert tuned.metrics != default.metrics
 
 
 def test_bad_input_is_one_line_before_any_work(tmp_path: Path):
