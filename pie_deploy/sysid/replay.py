@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hal import geometry
+from hal.sim.model import model_facts
 from hal.sim.robot import SimRobot, Spawn
 from hal.types import JointCommand
 from pie_deploy.config.profile import RobotProfile
@@ -40,17 +41,19 @@ class DriveParams:
     delay_s: float
 
     @classmethod
-    def from_profile(cls, profile: RobotProfile, model_armature: float = 0.01) -> DriveParams:
-        """The profile's values (per group, from the front-left leg), ``model_armature`` where it sets none."""
+    def from_profile(cls, profile: RobotProfile) -> DriveParams:
+        """The profile's values per group (from the front-left leg); where the profile sets none, the MJCF's own
+        (``lite3.xml``: armature 0.01, no damping or friction loss)."""
         sim = profile.sim
+        facts = model_facts(profile)
 
-        def group(values: list[float] | None, default: float) -> tuple[float, float, float]:
-            v = [default] * 3 if values is None else values[:3]
+        def group(values: list[float] | None, name: str) -> tuple[float, float, float]:
+            v = facts[name][:3] if values is None else values[:3]
             return (float(v[0]), float(v[1]), float(v[2]))
 
         return cls(
-            group(sim.joint_armature, model_armature), group(sim.joint_damping, 0.0),
-            group(sim.joint_frictionloss, 0.0), sim.motor_strength, sim.system_delay_s,
+            group(sim.joint_armature, "armature"), group(sim.joint_damping, "damping"),
+            group(sim.joint_frictionloss, "frictionloss"), sim.motor_strength, sim.system_delay_s,
         )  # fmt: skip
 
     def profile(self, base: RobotProfile, delay_steps: int | None = None) -> RobotProfile:
