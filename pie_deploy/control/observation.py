@@ -95,10 +95,6 @@ def projected_gravity(rpy: np.ndarray, out: np.ndarray | None = None) -> np.ndar
     return out
 
 
-
-
-
-
 class ObservationBuilder:
     """Builds o_t by the card's term list. One instance per control loop (it owns its output buffer).
 
@@ -161,13 +157,45 @@ class ObservationBuilder:
             write(self._raw[sl], state, command, last_action)
         return self._raw
 
-    def build(self, state: RobotState, command: np.ndarray, last_action: np.ndarray) -> np.ndarray:
-        """o_t as ``(obs_size,)`` float32 (a view of an internal buffer, overwritten by the next call)."""
-        raw = self.raw_terms(state, command, last_action)
+    def _scale_and_clip(self, raw: np.ndarray) -> np.ndarray:
+        """Each term times its scale, clipped to its own and the global clip, in place (any leading axes)."""
         np.multiply(raw, self._scale, out=raw)
         np.clip(raw, self._lo, self._hi, out=raw)
-        self._out[:] = raw
+        return raw
+
+    def build(self, state: RobotState, command: np.ndarray, last_action: np.ndarray) -> np.ndarray:
+        """o_t as ``(obs_size,)`` float32 (a view of an internal buffer, overwritten by the next call)."""
+        self._out[:] = self._scale_and_clip(self.raw_terms(state, command, last_action))
         return self._out
+
+    def build_batch(
+        self,
+        gyro: np.ndarray,
+        gravity: np.ndarray,
+        command: np.ndarray,
+        q_sdk: np.ndarray,
+        dq_sdk: np.ndarray,
+        last_action: np.ndarray,
+    ) -> np.ndarray:
+        """o_t for N robots at once, ``(N, obs_size)`` float32 (a new array), for the trainer's environment.
+
+        Inputs are the raw terms of :meth:`build` for N robots: body gyro (N, 3) rad/s, projected gravity (N, 3)
+        (:func:`projected_gravity` of the IMU's roll/pitch), command (N, 3), q and dq (N, 12) in SDK order, last
+        raw action (N, 12) in policy order. The layout, scales, clips, stand pose and joint map are this builder's,
+        so the trainer's observation is the robot's by construction (tests compare the two row by row).
+        """
+        raw = np.empty((len(gyro), self.size))
+        values = {
+            "base_ang_vel": gyro,
+            "projected_gravity": gravity,
+            "command": command,
+            "joint_pos": self.joint_map.to_policy(q_sdk) - self._stand,
+            "joint_vel": self.joint_map.to_policy(dq_sdk),
+            "last_action": last_action,
+        }
+        for name, sl in self.slices.items():
+            raw[:, sl] = values[name]
+        return self._scale_and_clip(raw).astype(np.float32)
 
 
 class ProprioHistory:

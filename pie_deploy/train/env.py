@@ -9,8 +9,8 @@ Data flow, one policy step (50 Hz) for all N robots at once::
       -> mujoco.rollout over N models (thread pool; PD in the actuators; 5 ms x 4 substeps, no Python per step)
       -> qpos, qvel (N, ...) + contact sensors (N, decimation, ...)
       -> rewards (pie_deploy.train.rewards), terminations, curriculum, resets (new randomisation and terrain)
-      -> observations: "policy" = o_t built with the card's terms, scales and clips (the ObservationBuilder's
-         numbers and joint map) from noisy measurements; "critic" = noise-free o_t + privileged quantities
+      -> observations: "policy" = o_t from ObservationBuilder.build_batch (the deployment's builder: the card's
+         terms, scales, clips, joint map) on noisy measurements; "critic" = noise-free o_t + privileged quantities
 
 Frames and units: world z up; base frame x forward, y left, z up; the free joint's qvel[0:3] is the world-frame
 linear velocity and qvel[3:6] the body-frame angular velocity (the IMU gyro), as :class:`hal.sim.robot.SimRobot`
@@ -67,35 +67,6 @@ class EpisodeStats:
     tracking_error: list[float]
     falls: int
     timeouts: int
-
-
-def batch_observation(
-    builder: ObservationBuilder,
-    gyro: np.ndarray,
-    gravity: np.ndarray,
-    command: np.ndarray,
-    q_sdk: np.ndarray,
-    dq_sdk: np.ndarray,
-    last_action: np.ndarray,
-) -> np.ndarray:
-    """o_t for N robots (N, obs_size) float32, with ``builder``'s term layout, scales, clips, stand pose and joint
-    map (the numbers the robot's :meth:`ObservationBuilder.build` uses). Inputs as its raw terms: body gyro rad/s,
-    projected gravity, command, SDK-order q and dq, policy-order last action."""
-    raw = np.empty((len(gyro), builder.size))
-    jm = builder.joint_map
-    values = {
-        "base_ang_vel": gyro,
-        "projected_gravity": gravity,
-        "command": command,
-        "joint_pos": jm.to_policy(q_sdk) - builder._stand,
-        "joint_vel": jm.to_policy(dq_sdk),
-        "last_action": last_action,
-    }
-    for name, sl in builder.slices.items():
-        raw[:, sl] = values[name]
-    np.multiply(raw, builder._scale, out=raw)
-    np.clip(raw, builder._lo, builder._hi, out=raw)
-    return raw.astype(np.float32)
 
 
 class LeggedEnv(VecEnv):
@@ -248,8 +219,7 @@ class LeggedEnv(VecEnv):
         def u(scale: float, dim: int) -> np.ndarray:
             return rng.uniform(-scale, scale, (n, dim)) if scale else 0.0
 
-        policy = batch_observation(
-            self.builder,
+        policy = self.builder.build_batch(
             k["ang_vel"] + u(noise.gyro, 3),
             k["gravity"] + u(noise.gravity, 3),
             self.commands,
@@ -257,9 +227,7 @@ class LeggedEnv(VecEnv):
             k["dq"] + u(noise.joint_vel, 12),
             self.last_action,
         )
-        clean = batch_observation(
-            self.builder, k["ang_vel"], k["gravity"], self.commands, k["q"], k["dq"], self.last_action
-        )
+        clean = self.builder.build_batch(k["ang_vel"], k["gravity"], self.commands, k["q"], k["dq"], self.last_action)
         height = k["pos"][:, 2] - patch_height(self._tops, k["pos"][:, None, :2], self.cfg.terrain)[:, 0]
         priv = np.concatenate(
             [

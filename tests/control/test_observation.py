@@ -128,6 +128,32 @@ def test_build_maps_joint_order_and_clips() -> None:
     np.testing.assert_allclose(obs[15:], np.clip(last, -3, 3), rtol=1e-6)
 
 
+@pytest.mark.parametrize("reverse_joints", [False, True])
+def test_build_batch_equals_build_row_by_row(reverse_joints: bool) -> None:
+    """The trainer's batched observation is the robot's: same terms, scales, clips, stand pose and joint map."""
+    data = pie_reference_card_dict()
+    data["observation"]["terms"][4]["clip"] = 0.3  # joint_vel: a per-term clip that bites
+    if reverse_joints:
+        data["joint_names"] = list(reversed(data["joint_names"]))
+    card = card_from_dict(data)
+    builder = ObservationBuilder(card, PROFILE)
+    rng = np.random.default_rng(4)
+    states = [_state(rng) for _ in range(6)]
+    cmds = rng.uniform(-1, 1, (6, 3))
+    lasts = rng.normal(0, 30, (6, 12))  # some beyond the global clip
+    batch = builder.build_batch(
+        np.stack([s.imu.gyro for s in states]),
+        projected_gravity(np.stack([s.imu.rpy for s in states])),
+        cmds,
+        np.stack([s.q for s in states]),
+        np.stack([s.dq for s in states]),
+        lasts,
+    )
+    assert batch.shape == (6, card.obs_size) and batch.dtype == np.float32
+    for i, state in enumerate(states):
+        np.testing.assert_allclose(batch[i], builder.build(state, cmds[i], lasts[i]), rtol=1e-6, atol=1e-7)
+
+
 def test_build_reuses_its_buffer() -> None:
     card = card_from_dict(vendor_blind_card_dict())
     builder = ObservationBuilder(card, PROFILE)
