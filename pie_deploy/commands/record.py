@@ -153,6 +153,7 @@ def _lite3_trial(
             robot="lite3", policy=policy, card=card, host=host, cmd=cmd, cmd_profile=None, dry_run=dry_run,
             duration=duration, video=None, profile_files=profile_files, auto=False, spawn="lying", terrain=None,
             level=None, realtime=None, record=bag, rt_priority=None, cpu=[], quiet=False, as_json=False,
+            allow_sim_only=False,
         )  # fmt: skip
     except KeyboardInterrupt:
         interrupted = True
