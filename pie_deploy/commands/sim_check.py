@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import typer
 
 from pie_deploy.errors import CheckFailed, UserError
-from pie_deploy.grammar import card_option, json_option, jsonable, one_of, policy_option, print_json, resolve_policy
+from pie_deploy.grammar import card_option, json_option, one_of, policy_option, print_json, resolve_policy
 
-#: The file in ``--out DIR`` that collects one JSON object per finished trial.
-RESULTS_FILE = "trials.jsonl"
 EXAMPLE = "Example: pie-deploy sim-check --policy policies/pie_reference.onnx --suite smoke --report smoke.html"
 
 
@@ -44,7 +41,19 @@ def sim_check(
     ),
     as_json: bool = json_option("Print one JSON document on stdout (tables go to stderr)."),
     out: Path | None = typer.Option(
-        None, "--out", help=f"Results directory: one JSON line per finished trial appended to {RESULTS_FILE}."
+        None, "--out", help="Results directory: a manifest, then one JSON line per trial appended as it ends."
+    ),
+    resume: Path | None = typer.Option(
+        None, "--resume", help="Continue the results directory of an interrupted run: only its missing trials run."
+    ),
+    executor: str = typer.Option(
+        "pool", "--executor", help="Where trials run: pool (worker processes here) or ray (pie-deploy[ray])."
+    ),
+    address: str | None = typer.Option(
+        None, "--address", help="With --executor ray: join the Ray cluster at HOST:PORT (default: a local instance)."
+    ),
+    estimate: bool = typer.Option(
+        False, "--estimate", help="Price the suite from a measured sample (core-hours, wall time) and stop."
     ),
     report: Path | None = typer.Option(None, "--report", help="Write a report: .md (plots as PNG beside) or .html."),
     record: Path | None = typer.Option(None, "--record", help="Record each trial as a bag in this directory."),
@@ -71,7 +80,11 @@ def sim_check(
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from pie_deploy.simcheck.check import contract_stage, run_trials
+    from pie_deploy.simcheck.check import contract_stage
+    from pie_deploy.simcheck.execution.stage import make_executor, manifest, run_stage
+    from pie_deploy.simcheck.execution.stage import resume as resume_stage
+    from pie_deploy.simcheck.execution.store import ResultStore
+    from pie_deploy.simcheck.execution.tasks import environment
     from pie_deploy.simcheck.report import print_contract, print_summary, write_report
     from pie_deploy.simcheck.suites import expand, load_suite, parse_levels, with_overrides
     from pie_deploy.simcheck.summary import summarise
@@ -93,7 +106,13 @@ def sim_check(
 
     profile = load_profile(*profile_files)
     model_runs: list[ModelRun] = prepare(profile, _model_sources(models, base_body, imu, feet)) if models else []
-    if replay is not None:
+    if out is not None and resume is not None:
+        raise UserError("--out starts a new results directory, --resume continues one: give one of them")
+    the_executor = make_executor(executor, workers=workers, address=address)
+    store = None
+    if resume is not None:
+        store, the_suite, specs = resume_stage(resume, policy, card, profile_files)
+    elif replay is not None:
         replay_spec = spec_from_id(replay)
         specs = [replay_spec.with_policy(policy, card)]
         if replay_spec.policy_sha256 and replay_spec.policy_sha256 != specs[0].policy_sha256:
@@ -111,11 +130,10 @@ def sim_check(
         specs = [s.with_policy(policy, card) for s in expand(the_suite)]
     if record is not None:
         make_dir(record, "--record")
-    results_file = None
     if out is not None:
-        results_file = make_dir(out, "--out") / RESULTS_FILE
+        store = ResultStore.create(make_dir(out, "--out"), manifest(the_suite, specs, policy, card, profile_files))
 
-    document: dict[str, Any] = {"policy": str(policy)}
+    document: dict[str, Any] = {"policy": str(policy), "versions": environment()}
     failures: list[str] = []
     contract = None
     if not skip_contract:
@@ -129,18 +147,45 @@ def sim_check(
     summary = None
     if not skip_trials:
         columns_ = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
-        with Progress(*columns_, console=console, transient=as_json, disable=not console.is_terminal) as bar:
-            task = bar.add_task("trials" if the_suite is None else f"suite {the_suite.name}", total=len(specs))
-
-            def progress(i: int, result: Any) -> None:
-                bar.advance(task)
-                if results_file is not None:  # appended as each trial ends: an interrupted suite keeps its results
-                    with results_file.open("a", encoding="utf-8") as f:
-                        f.write(json.dumps(jsonable(result.to_dict()), allow_nan=False) + "\n")
-
-            results = run_trials(
-                specs, workers=workers, record_dir=record, progress=progress, profile_files=list(profile_files)
-            )
+        held = 0 if store is None else len(specs) - len(store.missing())
+        sample = 0 if the_suite is None else the_suite.estimate_sample
+        try:
+            with Progress(*columns_, console=console, transient=as_json, disable=not console.is_terminal) as bar:
+                label = "trials" if the_suite is None else f"suite {the_suite.name}"
+                task = bar.add_task(f"{label} ({the_executor.name})", total=len(specs), completed=held)
+                stage = run_stage(
+                    specs,
+                    the_executor,
+                    store=store,  # each result appended as its trial ends: an interrupted suite keeps its results
+                    record_dir=record,
+                    progress=lambda i, r: bar.advance(task),
+                    sample=sample,
+                    estimate_only=estimate,
+                    note=lambda line: console.print(line, markup=False, soft_wrap=True),
+                    profile_files=list(profile_files),
+                )
+        except KeyboardInterrupt:
+            if store is not None:
+                kept = len(specs) - len(store.missing())
+                console.print(
+                    f"interrupted: {kept} of {len(specs)} trials in {store.path}; continue with --resume {store.path}",
+                    soft_wrap=True,
+                    markup=False,
+                )
+            else:
+                console.print("interrupted")
+            raise typer.Exit(130) from None
+        finally:
+            stop = getattr(the_executor, "stop", None)
+            if stop is not None:
+                stop()
+        results = stage.results
+        if stage.estimate is not None:
+            document["estimate"] = stage.estimate.to_dict()
+        if not stage.complete:
+            if as_json:
+                print_json(document)
+            return
         if the_suite is not None:
             summary = summarise(the_suite, results)
             print_summary(console, summary, results)

@@ -6,17 +6,14 @@ describe the graph, probe it with random, extreme and realistic inputs for NaN/i
 measure the step latency (p50/p99) against the control period and an optional budget for the target computer (for
 example the Lite3's RK3588: ``--budget-ms`` with ``--target-slowdown``, the target's speed relative to this machine).
 
-Trial stage (:func:`run_trials`): the suite's trials run in worker processes (default: every core), each through
-:func:`pie_deploy.simcheck.trial.run.run_trial`; results come back in trial order, so the summary is the same for any
-number of workers. Each worker loads the policy once and resets it per trial.
+Trial stage: :func:`pie_deploy.simcheck.execution.runner.run_trials` (the executors: a process pool by default,
+or Ray); results come back in trial order, so the summary is the same for any executor and number of workers.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,8 +22,9 @@ import numpy as np
 
 from hal.sim.randomisation import rng_for
 from pie_deploy.config.profile import RobotProfile, load_profile
-from pie_deploy.simcheck.trial.results import TrialResult
-from pie_deploy.simcheck.trial.spec import TrialSpec
+
+# The trial stage lives in pie_deploy.simcheck.execution; its entry points keep their names here.
+from pie_deploy.simcheck.execution.runner import default_workers, run_trials
 
 #: Random stream label of the contract probes.
 PROBE_STREAM = 0x50524F42
@@ -333,67 +331,4 @@ def runner_order(sdk_values: np.ndarray, sdk_index: list[int]) -> np.ndarray:
     return np.asarray(sdk_values)[np.asarray(sdk_index)]
 
 
-# ---- trial stage -----------------------------------------------------------------------------------------------
-
-_WORKER: dict[str, Any] = {}
-
-
-def _worker_init(options: dict[str, Any]) -> None:
-    _WORKER.clear()
-    _WORKER.update(options)
-    files = _WORKER.pop("profile_files", None)
-    if files:  # the profile each trial runs on (for example a sysid override), loaded once per worker
-        _WORKER["profile"] = load_profile(*files)
-
-
-def _worker_run(item: tuple[int, TrialSpec]) -> tuple[int, TrialResult]:
-    from pie_deploy.simcheck.trial.run import run_trial
-
-    index, spec = item
-    return index, run_trial(spec, **_WORKER)
-
-
-def default_workers() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
-
-
-def run_trials(
-    specs: list[TrialSpec],
-    *,
-    workers: int | None = None,
-    progress: Callable[[int, TrialResult], None] | None = None,
-    record_dir: str | Path | None = None,
-    profile_files: list[str | Path] | None = None,
-) -> list[TrialResult]:
-    """Run every trial; results in the order of ``specs`` whatever the number of workers.
-
-    ``workers`` 1 runs in this process; more use a spawn-context pool (each process loads the policy once).
-    ``progress`` is called as each trial finishes (in completion order) with its index and result.
-    ``profile_files`` are override files layered on the base profile for every trial (default: the base profile).
-    """
-    from pie_deploy.simcheck.trial.run import load_runner
-
-    n = default_workers() if workers is None else workers
-    files = [str(f) for f in profile_files or []]
-    options: dict[str, Any] = {"record_dir": None if record_dir is None else str(record_dir), "profile_files": files}
-    # Refuse a policy, card or profile that does not load here, in one line, before any worker starts.
-    profile = load_profile(*files)
-    for spec in {(s.policy, s.card, s.policy_sha256): s for s in specs if s.policy}.values():
-        load_runner(spec, profile)
-    results: list[TrialResult | None] = [None] * len(specs)
-    items = list(enumerate(specs))
-    if n <= 1 or len(specs) <= 1:
-        _worker_init(options)
-        for item in items:
-            index, result = _worker_run(item)
-            results[index] = result
-            if progress is not None:
-                progress(index, result)
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(min(n, len(specs)), initializer=_worker_init, initargs=(options,)) as pool:
-            for index, result in pool.imap_unordered(_worker_run, items, chunksize=1):
-                results[index] = result
-                if progress is not None:
-                    progress(index, result)
-    return [r for r in results if r is not None]
+__all__ = ["Check", "ContractReport", "contract_stage", "default_workers", "run_trials", "runner_order"]

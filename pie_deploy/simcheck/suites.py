@@ -115,8 +115,12 @@ class Suite:
     #: Table II ranges with overrides; set ``randomise: false`` on a group for nominal dynamics.
     randomisation: RandomisationRanges = field(default_factory=RandomisationRanges)
     thresholds: Thresholds = field(default_factory=Thresholds)
+    #: Trials to run first and price the whole suite from (core-hours, wall time) before the rest starts; 0: none.
+    estimate_sample: int = 0
 
     def __post_init__(self) -> None:
+        if self.estimate_sample < 0:
+            raise FieldError("estimate_sample", "must be >= 0")
         if not self.groups:
             raise FieldError("groups", "a suite needs at least one group")
         names = [g.name for g in self.groups]

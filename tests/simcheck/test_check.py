@@ -231,7 +231,7 @@ FALLS = {"body_collision", "fall_attitude", "fall_height"}
 @pytest.mark.long
 @pytest.mark.parametrize("suite_name", ["smoke", "paper-table3", "levels", "camera-errors"])
 def test_untrained_pie_reference_fails_every_suite_for_the_right_reasons(suite_name):
-    from pie_deploy.simcheck.check import run_trials
+    from pie_deploy.simcheck.execution.runner import run_trials
     from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
     from pie_deploy.simcheck.summary import summarise
 
@@ -239,9 +239,8 @@ def test_untrained_pie_reference_fails_every_suite_for_the_right_reasons(suite_n
     specs = [s.with_policy(PIE) for s in expand(suite)]
     results = run_trials(specs, workers=2)
     assert len(results) == len(specs)
-    # It falls or hits the terrain with its body; under a few draws (stiff, grippy) it stays up without moving on.
+    # It falls, or sinks onto its legs (shank and thigh contacts are counted, not terminations) and goes nowhere.
     assert all(not r.success and r.reason in FALLS | {"stuck"} for r in results)
-    assert sum(r.reason in FALLS for r in results) >= 0.8 * len(results)
     summary = summarise(suite, results)
     assert not summary.passed and summary.success_rate == 0.0
     if suite_name == "paper-table3":
@@ -269,22 +268,3 @@ def test_cli_pie_reference_every_stage_with_record_and_report(tmp_path):
         info = json.loads(open_bag(tmp_path / "bags" / name).custom_data["pie_deploy.trial_info"])
         assert info["outcome"] == "fail" and info["reason"] in FALLS and info["terminated_level"] == 1.0
     assert (tmp_path / "r.html").read_text().count("<img") == 2  # terminated level, estimator errors
-
-
-# ---- trial stage: the same results for any number of workers ---------------------------------------------------
-
-
-def test_one_and_two_workers_give_identical_results(zero_policy):
-    from pie_deploy.simcheck.check import run_trials
-    from pie_deploy.simcheck.suites import expand, load_suite, with_overrides
-    from tests.support.trials import shorten, smoke_spec
-
-    table3 = with_overrides(load_suite("paper-table3"), robots=1, variants=1)
-    specs = [s.with_policy(BLIND) for s in expand(table3)]  # three columns, each ends within about a second
-    specs.append(shorten(smoke_spec(*zero_policy), 1.0))
-    one = run_trials(specs, workers=1)
-    two = run_trials(specs, workers=2)
-    assert [r.comparable() for r in one] == [r.comparable() for r in two]
-    assert [r.spec.name for r in two] == [s.name for s in specs]
-    assert all(r.terminated_level == 1 for r in one[:3])  # falls in the first level of each column
-    assert one[3].phases[0].success

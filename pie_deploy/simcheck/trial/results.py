@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from pie_deploy.config.schema import to_dict
-from pie_deploy.simcheck.trial.spec import TrialSpec, spec_to_dict
+from pie_deploy.simcheck.trial.spec import TrialSpec, spec_from_dict, spec_to_dict
 
 
 @dataclass
@@ -86,6 +86,26 @@ class TrialResult:
             for k, v in self.estimates.items()
         }
         return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "<result>") -> TrialResult:
+        """The inverse of :meth:`to_dict` (also after a JSON round trip, where NaN was written as null)."""
+        nan = float("nan")
+        return cls(
+            trial_id=data["trial_id"],
+            spec=spec_from_dict(data["spec"], source),
+            outcome=data["outcome"],
+            reason=data["reason"],
+            phase=data["phase"],
+            sim_time_s=data["sim_time_s"],
+            phases=[PhaseResult(**p) for p in data["phases"]],
+            terminated_level=data.get("terminated_level"),
+            metrics={k: nan if v is None else v for k, v in data.get("metrics", {}).items()},
+            estimates={k: ErrorStats(v["n"], v["total"], v["total_sq"]) for k, v in data.get("estimates", {}).items()},
+            trajectory={k: [nan if x is None else x for x in v] for k, v in data.get("trajectory", {}).items()},
+            detail=data.get("detail", ""),
+            wall_s=data.get("wall_s", 0.0),
+        )
 
     def comparable(self) -> dict[str, Any]:
         """Everything deterministic (for replay and worker-count checks): the dict without wall time, NaN as None."""
