@@ -23,10 +23,16 @@ from pie_deploy.simcheck.trial.tracking import TrackingStats
 TRAJECTORY_DT_S = 0.1
 
 
+#: Words in a leg body's name -> its link (the project's model names them ``FL_HIP``, ``FL_THIGH``, ``FL_SHANK``;
+#: other Lite3 models use ``calf`` and the like for the shank).
+LINK_WORDS = (("hip", ("hip",)), ("thigh", ("thigh", "upper")), ("shank", ("shank", "calf", "shin", "lower", "foot")))
+
+
 def contact_link(body: str) -> str:
-    """The link a robot body belongs to (of :data:`CONTACT_LINKS`): ``FL_THIGH`` -> ``thigh``, ``TORSO`` -> ``base``."""
+    """The link a robot body belongs to (of :data:`CONTACT_LINKS`): ``FL_THIGH`` -> ``thigh``, ``FL_calf`` ->
+    ``shank``; the torso and anything fixed to it that is not a leg (a head, a camera mount) -> ``base``."""
     name = body.lower()
-    return next((link for link in CONTACT_LINKS[1:] if name.endswith(link)), "base")
+    return next((link for link, words in LINK_WORDS if any(w in name for w in words)), "base")
 
 
 class ContactCounter:

@@ -84,6 +84,7 @@ def test_contacts_count_once_per_touch_by_link_and_only_terminating_links_end_a_
     from pie_deploy.simcheck.trial.monitor import ContactCounter, contact_link
 
     assert [contact_link(b) for b in ("TORSO", "FL_HIP", "HR_THIGH", "FR_SHANK")] == ["base", "hip", "thigh", "shank"]
+    assert [contact_link(b) for b in ("FL_calf", "HR_thigh_link", "head")] == ["shank", "thigh", "base"]
     counter = ContactCounter(("base",))
     touches = [(), ("FL_SHANK",), ("FL_SHANK",), ("FL_SHANK", "FR_THIGH"), (), ("FL_SHANK",)]
     assert [counter.update(t) for t in touches] == [False] * 6
