@@ -61,27 +61,42 @@ class Blob:
 
 @dataclass(frozen=True)
 class TrialTask:
-    """One trial to run: its position in the suite, its id (the whole spec), the policy's and card's content
-    hashes (keys into the blobs sent along) and where to record a bag, if anywhere."""
+    """One trial to run: its position in the suite, its id (the whole spec), the content hashes of its policy,
+    card and profile override files (keys into the blobs sent along) and where to record a bag, if anywhere."""
 
     index: int
     trial_id: str
     policy: str
     card: str | None = None
     record_dir: str | None = None
+    #: Profile override files layered on the base profile, in order (content hashes).
+    profile: tuple[str, ...] = ()
 
 
-def run_task(task: TrialTask, policy: Blob, card: Blob | None = None) -> TrialResult:
+#: Profiles loaded in this worker, by the content hashes of their override files.
+_PROFILES: dict[tuple[str, ...], Any] = {}
+
+
+def run_task(task: TrialTask, policy: Blob, card: Blob | None = None, profile: tuple[Blob, ...] = ()) -> TrialResult:
     """Run ``task`` in this (worker) process. Deterministic: the result depends only on the id and the content.
     The result's spec names the worker's cached files; the caller puts back its own spec."""
+    from pie_deploy.config.profile import load_profile
     from pie_deploy.simcheck.trial.run import run_trial
     from pie_deploy.simcheck.trial.spec import spec_from_id
 
-    if policy.sha256 != task.policy or (card is not None and card.sha256 != task.card):
+    sent = (policy.sha256, None if card is None else card.sha256, tuple(b.sha256 for b in profile))
+    if sent != (task.policy, task.card, task.profile):
         raise ValueError(f"task {task.index}: the content sent is not the content named (sha256 differs)")
     _maybe_kill_once()
+    if task.profile not in _PROFILES:
+        _PROFILES[task.profile] = load_profile(*(b.materialise() for b in profile))
     spec = spec_from_id(task.trial_id).with_policy(policy.materialise(), None if card is None else card.materialise())
-    return run_trial(spec, record_dir=task.record_dir)
+    return run_trial(spec, record_dir=task.record_dir, profile=_PROFILES[task.profile])
+
+
+def task_blobs(task: TrialTask, blobs: dict[str, Blob]) -> tuple[Blob, Blob | None, tuple[Blob, ...]]:
+    """The content ``task`` names, from ``blobs``: policy, card (or None), profile override files."""
+    return blobs[task.policy], blobs.get(task.card or ""), tuple(blobs[h] for h in task.profile)
 
 
 def pin_threads() -> None:
