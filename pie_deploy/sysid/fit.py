@@ -8,8 +8,9 @@ each recording. Coarse to fine in time: the fit runs on the first second of each
 on the whole window, each stage starting from the last; a short replay diverges less from the recording when the
 parameters are still far off (fewer local minima) and costs less.
 
-Uncertainty: the Gauss-Newton covariance ``s^2 (J^T J)^-1`` at the solution, ``s^2`` the residual variance, mapped
-from log-space to each parameter (one standard deviation). A parameter the recordings do not excite shows a large
+Uncertainty: the Gauss-Newton covariance ``s^2 (J^T J)^-1`` at the solution, ``s^2`` the residual variance inflated
+for residuals correlated in time (lag-one autocorrelation), mapped from log-space to each parameter (one standard
+deviation). A parameter the recordings do not excite shows a large
 uncertainty instead of a confident wrong value.
 """
 
@@ -192,13 +193,30 @@ class _Fit:
         return 0.0
 
     def uncertainty(self) -> DriveParams:
-        return _uncertainty(self.jac, self.r, self.u, self.dt)
+        return _uncertainty(self.jac, self.r, self.u, self.dt, _correlation_factor(self.r, self.recordings))
 
 
-def _uncertainty(jac: np.ndarray, r: np.ndarray, u: np.ndarray, dt: float) -> DriveParams:
-    """One standard deviation per parameter from the last Jacobian: s^2 (J^T J)^-1, log-space mapped back."""
+def _correlation_factor(r: np.ndarray, recordings: list[DriveRecording]) -> float:
+    """How much fewer independent residuals there are than residuals: (1 + rho) / (1 - rho), rho the mean lag-one
+    autocorrelation of each joint's residual series (a replay that drifts from the recording leaves correlated
+    residuals, and treating them as independent would make the uncertainty far too small)."""
+    rhos, start = [], 0
+    for rec in recordings:
+        block = r[start : start + rec.periods * rec.q.shape[1]].reshape(rec.periods, -1)
+        start += block.size
+        for col in (block - block.mean(axis=0)).T:
+            denom = float(col @ col)
+            if denom > 0 and len(col) > 2:
+                rhos.append(float(col[1:] @ col[:-1]) / denom)
+    rho = float(np.clip(np.mean(rhos), 0.0, 0.99)) if rhos else 0.0
+    return (1.0 + rho) / (1.0 - rho)
+
+
+def _uncertainty(jac: np.ndarray, r: np.ndarray, u: np.ndarray, dt: float, factor: float = 1.0) -> DriveParams:
+    """One standard deviation per parameter from the last Jacobian: ``factor`` s^2 (J^T J)^-1 (``factor`` for
+    correlated residuals, see :func:`_correlation_factor`), log-space mapped back."""
     n, p = jac.shape
-    s2 = float(r @ r) / max(n - p, 1)
+    s2 = factor * float(r @ r) / max(n - p, 1)
     cov = s2 * np.linalg.pinv(jac.T @ jac)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     v = np.exp(u) * sd[:-1]  # d exp(u) = exp(u) du
