@@ -99,3 +99,30 @@ def test_bad_input_is_one_line_before_any_work(tmp_path: Path):
         result = runner.invoke(app, ["sysid", *args])
         assert isinstance(result.exception, UserError) and message in str(result.exception), result.output
         assert "\n" not in str(result.exception)
+
+
+def test_a_real_robot_bag_with_states_at_1_khz_pairs_each_command_with_the_state_it_was_computed_from(tmp_path: Path):
+    """States at 1 kHz, commands at 50 Hz (what a Lite3 bag holds): each command meets the newest state at or
+    before its stamp, and the replay from the first state reproduces the recorded joints exactly."""
+    from hal.sim.robot import SimRobot, Spawn
+    from hal.types import JointCommand
+    from pie_deploy.recording.recorder import Recorder
+
+    profile = load_profile()
+    robot = SimRobot(profile, realtime=True, spawn=Spawn("standing"))  # send() only stores; step() advances
+    stand, rng = profile.stand, np.random.default_rng(3)
+    with Recorder(tmp_path / "lite3", list(profile.joints.names)) as rec:
+        rec.write_state(robot.read_state())
+        for k in range(60):
+            target = stand.pose_array + rng.normal(0.0, 0.05, 12)
+            cmd = JointCommand(robot.clock.now(), target, np.zeros(12), np.zeros(12), np.full(12, 40.0), np.ones(12))
+            robot.send(cmd)
+            rec.write_command(cmd)
+            for _ in range(20):  # 1 ms state stream between two commands
+                robot.step(0.001)
+                rec.write_state(robot.read_state())
+    recording = load_recording(tmp_path / "lite3", list(profile.joints.names))
+    assert recording.periods == 59  # the last command has no next one to pair with
+    np.testing.assert_allclose(np.diff(recording.stamps), 0.02)
+    predicted = replay(recording, profile, DriveParams.from_profile(profile), 0)
+    np.testing.assert_allclose(predicted, recording.q[1:], atol=1e-9)
