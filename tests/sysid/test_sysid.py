@@ -113,12 +113,12 @@ def test_a_real_robot_bag_with_states_at_1_khz_pairs_each_command_with_the_state
     stand, rng = profile.stand, np.random.default_rng(3)
     with Recorder(tmp_path / "lite3", list(profile.joints.names)) as rec:
         rec.write_state(robot.read_state())
-        for k in range(60):
+        for _ in range(60):
             target = stand.pose_array + rng.normal(0.0, 0.05, 12)
             cmd = JointCommand(robot.clock.now(), target, np.zeros(12), np.zeros(12), np.full(12, 40.0), np.ones(12))
             robot.send(cmd)
             rec.write_command(cmd)
-            for _ in range(20):  # 1 ms state stream between two commands
+            for _ms in range(20):  # 1 ms state stream between two commands
                 robot.step(0.001)
                 rec.write_state(robot.read_state())
     recording = load_recording(tmp_path / "lite3", list(profile.joints.names))
