@@ -14,6 +14,8 @@ from pie_deploy.simcheck import suites
 from tests.support.paths import REPO
 
 SOURCES = ("policies", "scenarios", "calibration")
+#: Files of those folders that stay out of the wheel: training checkpoints (resumable training state, never run).
+TRAINING_ONLY = {".pt"}
 
 
 def test_the_packaged_folders_are_the_top_level_sources():
@@ -45,6 +47,7 @@ def test_the_wheel_carries_every_packaged_file(tmp_path: Path):
     names = set(zipfile.ZipFile(wheel).namelist())
     for name in SOURCES:
         for f in (REPO / name).rglob("*"):
-            if f.is_file():
+            if f.is_file() and f.suffix not in TRAINING_ONLY:
                 assert f"pie_deploy/_data/{f.relative_to(REPO)}" in names, f
+    assert not [n for n in names if Path(n).suffix in TRAINING_ONLY]
     assert "hal/sim/lite3.xml" in names
