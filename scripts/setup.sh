@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up pie-deploy on a fresh Linux machine with Python 3.11: system library for the RealSense driver,
 # a virtual environment in .venv, and the package with its test extras (editable, so calibration/,
-# policies/ and scenarios/ are read from this checkout).
+# policies/ and scenarios/ are read from this checkout), at the versions pinned in constraints.txt.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,4 +20,5 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
 fi
 
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
-.venv/bin/python -m pip install -q --disable-pip-version-check -e '.[dev]'
+# Exact versions from constraints.txt (the ranges are in pyproject.toml; scripts/lock.sh refreshes the pins).
+.venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev]'
