@@ -64,6 +64,13 @@ class Physics(StrEnum):
     joints = "joints"
 
 
+class Executor(StrEnum):
+    """Where sim-check's trials run."""
+
+    pool = "pool"
+    ray = "ray"
+
+
 class FaultDirection(StrEnum):
     both = "both"
     to_robot = "to-robot"

@@ -8,7 +8,15 @@ from typing import Any
 import typer
 
 from pie_deploy.errors import CheckFailed, UserError
-from pie_deploy.grammar import card_option, json_option, one_of, policy_option, print_json, resolve_policy
+from pie_deploy.grammar import (
+    Executor,
+    card_option,
+    json_option,
+    one_of,
+    policy_option,
+    print_json,
+    resolve_policy,
+)
 
 EXAMPLE = "Example: pie-deploy sim-check --policy policies/pie_reference.onnx --suite smoke --report smoke.html"
 
@@ -46,11 +54,14 @@ def sim_check(
     resume: Path | None = typer.Option(
         None, "--resume", help="Continue the results directory of an interrupted run: only its missing trials run."
     ),
-    executor: str = typer.Option(
-        "pool", "--executor", help="Where trials run: pool (worker processes here) or ray (pie-deploy[ray])."
+    executor: Executor = typer.Option(
+        Executor.pool, "--executor", help="Where trials run: pool (worker processes here) or ray (needs the ray extra)."
     ),
     address: str | None = typer.Option(
-        None, "--address", help="With --executor ray: join the Ray cluster at HOST:PORT (default: a local instance)."
+        None,
+        "--address",
+        metavar="HOST:PORT",
+        help="With --executor ray: join the Ray cluster at HOST:PORT (default: a local instance).",
     ),
     estimate: bool = typer.Option(
         False, "--estimate", help="Price the suite from a measured sample (core-hours, wall time) and stop."
@@ -108,7 +119,7 @@ def sim_check(
     model_runs: list[ModelRun] = prepare(profile, _model_sources(models, base_body, imu, feet)) if models else []
     if out is not None and resume is not None:
         raise UserError("--out starts a new results directory, --resume continues one: give one of them")
-    the_executor = make_executor(executor, workers=workers, address=address)
+    the_executor = make_executor(str(executor), workers=workers, address=address)
     store = None
     if resume is not None:
         store, the_suite, specs = resume_stage(resume, policy, card, profile_files)

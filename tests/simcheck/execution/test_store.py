@@ -126,3 +126,19 @@ def test_a_node_with_other_versions_is_named():
     line = environment_mismatch(here, {"127.0.0.2": dict(here), "127.0.0.3": other})
     assert line == f"node 127.0.0.3 has onnxruntime 1.17.0, this machine {here['onnxruntime']}"
     assert "missing" in environment_mismatch(here, {"n": {k: v for k, v in here.items() if k != "mujoco"}})
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--address", "127.0.0.2:6379"], "--address joins a Ray cluster"),
+        (["--out", "a", "--resume", "b"], "give one of them"),
+        (["--resume", "nowhere"], "not a sim-check output folder"),
+        (["--executor", "spark"], "'spark' is not one of 'pool', 'ray'"),
+    ],
+)
+def test_bad_executor_and_folder_options_are_one_line_and_exit_2(tmp_path, args, message):
+    run = _cli(REPO / "policies" / "blind_reference.onnx", "--skip-contract", *args, cwd=tmp_path)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 2 and message in err, err
+    assert not any(tmp_path.iterdir())  # nothing written
