@@ -24,6 +24,9 @@ class CommandConfig:
     wz: tuple[float, float] = (-1.0, 1.0)
     resample_s: float = 10.0
     still_below: float = 0.15
+    #: Fraction of commands that are straight (vy = 0, wz = 0): deployment's most common command, which a uniform
+    #: wz draw almost never gives exactly (the first walker drifted -2 deg/s in yaw at wz = 0).
+    straight_p: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,21 @@ class TerrainConfig:
     max_level: int = 4
     initial_max_level: int = 1
     promote_error: float = 0.25
+
+
+@dataclass(frozen=True)
+class ContactRanges:
+    """Foot/ground contact quantities the URDF does not fix, drawn per robot like Table II (uniform ranges).
+
+    The foot study (docs/foot-contact.md) found each moves a trained trot's yaw drift by up to 10 deg and its speed
+    by up to 0.03 m/s, so none is guessed: the feet get condim 4 with a torsional coefficient (m: torque per unit
+    normal force; a rubber patch of radius a gives about 2/3 mu a) in ``torsion_m``, 0 being the URDF's point contact;
+    the sphere radius in ``radius_m`` about the URDF's 0.022 m; the contact time constant (solref[0], s) in
+    ``timeconst_s`` about MuJoCo's 0.02 s default."""
+
+    torsion_m: tuple[float, float] = (0.0, 0.02)
+    radius_m: tuple[float, float] = (0.018, 0.026)
+    timeconst_s: tuple[float, float] = (0.01, 0.03)
 
 
 @dataclass(frozen=True)
@@ -58,6 +76,7 @@ class RewardScales:
 
     tracking_lin_vel: float = 1.0
     tracking_ang_vel: float = 0.5
+    tracking_yaw_fine: float = 0.5
     lin_vel_z: float = -2.0
     ang_vel_xy: float = -0.05
     orientation: float = -1.0
@@ -70,6 +89,8 @@ class RewardScales:
     dof_pos_limits: float = -10.0
     #: Width of the tracking kernels exp(-err^2 / sigma), (m/s)^2 and (rad/s)^2.
     tracking_sigma: float = 0.25
+    #: Width of the fine yaw-rate kernel, (rad/s)^2: 0.04 rad/s of error halves it (the wide kernel loses < 1 %).
+    fine_yaw_sigma: float = 0.0025
     #: Target base height above the terrain below it (m): the stand pose's height with a 1 cm margin.
     base_height_target: float = 0.30
     #: Air time (s) that earns nothing; longer swings earn, shorter ones cost.
@@ -96,6 +117,7 @@ class EnvConfig:
     action_clip: float = 10.0
     randomise: bool = True
     ranges: RandomisationRanges = field(default_factory=RandomisationRanges)
+    contact: ContactRanges = field(default_factory=ContactRanges)
     commands: CommandConfig = field(default_factory=CommandConfig)
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)

@@ -44,7 +44,7 @@ from pie_deploy.control.safety import GuardLimits, clip_targets
 from pie_deploy.policy.card import PolicyCard
 from pie_deploy.train import rewards
 from pie_deploy.train.config import EnvConfig
-from pie_deploy.train.plant import Plant, build_plant
+from pie_deploy.train.plant import FootContact, Plant, build_plant
 from pie_deploy.train.terrain import draw_tops, patch_height, patch_terrain
 
 #: Probability that a reset without a level change still redraws the robot's randomisation and terrain.
@@ -146,11 +146,16 @@ class LeggedEnv(VecEnv):
             patch_terrain(self._tops[i], cfg.terrain),
             cfg.physics_dt,
             cfg.decimation,
+            self._foot_contact() if cfg.randomise else None,
         )
         self._kp[i], self._kd[i], self._torque_limit[i] = plant.kp, plant.kd, plant.torque_limit
         self._delay[i] = plant.delay_substeps
         self._privileged_plant[i] = (self._rand[i].friction, self._rand[i].payload_kg)
         return plant
+
+    def _foot_contact(self) -> FootContact:
+        c, rng = self.cfg.contact, self._rng
+        return FootContact(rng.uniform(*c.torsion_m), rng.uniform(*c.radius_m), rng.uniform(*c.timeconst_s))
 
     @property
     def models(self) -> list[mujoco.MjModel]:
@@ -192,6 +197,7 @@ class LeggedEnv(VecEnv):
         )
         still = np.linalg.norm(cmd[:, :2], axis=1) < c.still_below
         cmd[still, :2] = 0.0
+        cmd[rng.random(len(ids)) < c.straight_p, 1:] = 0.0
         self.commands[ids] = cmd
 
     # ------------------------------------------------------------------------------------------- state

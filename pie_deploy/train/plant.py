@@ -16,10 +16,19 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from hal.sim.model import BASE_BODY, build_model, joint_ids
+from hal.sim.model import BASE_BODY, FOOT_GEOMS, build_model, joint_ids
 from hal.sim.randomisation import Randomisation
 from hal.sim.terrain import Terrain
 from pie_deploy.config.profile import RobotProfile
+
+
+@dataclass(frozen=True)
+class FootContact:
+    """One robot's foot contact (see :class:`pie_deploy.train.config.ContactRanges`); None fields keep lite3.xml's."""
+
+    torsion_m: float | None = None
+    radius_m: float | None = None
+    timeconst_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -41,6 +50,7 @@ def build_plant(
     terrain: Terrain | None,
     physics_dt: float,
     decimation: int,
+    contact: FootContact | None = None,
 ) -> Plant:
     """The model of one robot: ``kp``/``kd`` (12,) are the card's gains in SDK order, before randomisation."""
     m = build_model(profile, terrain, foot_friction=rand.friction)
@@ -51,6 +61,8 @@ def build_plant(
     m.body_inertia[base] *= m.body_mass[base] / nominal_mass
     m.body_ipos[base] += np.asarray(rand.com_shift_m, dtype=np.float64)
     m.geom_friction[:, 0] = rand.friction
+    if contact is not None:
+        _set_feet(m, contact)
     _, _, act = joint_ids(m, profile.joints.names)
     strength = rand.motor_strength
     kp_eff = np.asarray(kp, dtype=np.float64) * rand.kp_factor * strength
@@ -63,3 +75,17 @@ def build_plant(
     mujoco.mj_setConst(m, mujoco.MjData(m))
     delay = min(decimation, round(rand.system_delay_s / physics_dt))
     return Plant(m, kp_eff, kd_eff, m.actuator_forcerange[act, 1].copy(), delay)
+
+
+def _set_feet(m: mujoco.MjModel, contact: FootContact) -> None:
+    """Foot sphere radius, torsional friction (condim 4) and contact time constant, in the compiled model."""
+    feet = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in FOOT_GEOMS]
+    for g in feet:
+        if contact.torsion_m is not None:
+            m.geom_condim[g] = 4
+            m.geom_friction[g, 1] = contact.torsion_m
+        if contact.radius_m is not None:
+            m.geom_size[g, 0] = contact.radius_m
+            m.geom_rbound[g] = contact.radius_m
+        if contact.timeconst_s is not None:
+            m.geom_solref[g, 0] = contact.timeconst_s

@@ -9,6 +9,8 @@ term                weight    definition
 ==================  ========  ==================================================================================
 tracking_lin_vel    +1.0      exp(-|v_cmd_xy - v_xy|^2 / sigma), sigma 0.25 (m/s)^2; v in the base frame
 tracking_ang_vel    +0.5      exp(-(wz_cmd - wz)^2 / sigma)
+tracking_yaw_fine   +0.5      exp(-(wz_cmd - wz)^2 / 0.0025): a narrow kernel, so that a small steady yaw-rate
+                              error (a heading drift) still costs; not in legged_gym
 lin_vel_z           -2.0      vz^2 (base frame)
 ang_vel_xy          -0.05     wx^2 + wy^2
 orientation         -1.0      gx^2 + gy^2 of the projected gravity (0 when level)
@@ -68,6 +70,10 @@ def tracking_ang_vel(s: StepQuantities, c: RewardScales) -> np.ndarray:
     return np.exp(-((s.command[:, 2] - s.ang_vel[:, 2]) ** 2) / c.tracking_sigma)
 
 
+def tracking_yaw_fine(s: StepQuantities, c: RewardScales) -> np.ndarray:
+    return np.exp(-((s.command[:, 2] - s.ang_vel[:, 2]) ** 2) / c.fine_yaw_sigma)
+
+
 def lin_vel_z(s: StepQuantities, c: RewardScales) -> np.ndarray:
     return s.lin_vel[:, 2] ** 2
 
@@ -115,6 +121,7 @@ TERMS: dict[str, Callable[[StepQuantities, RewardScales], np.ndarray]] = {
     for fn in (
         tracking_lin_vel,
         tracking_ang_vel,
+        tracking_yaw_fine,
         lin_vel_z,
         ang_vel_xy,
         orientation,

@@ -38,6 +38,8 @@ def config_from_dict(data: dict) -> TrainConfig:
     env["commands"] = c.CommandConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env["commands"].items()})
     env["terrain"] = c.TerrainConfig(**env["terrain"])
     env["noise"] = c.NoiseConfig(**env["noise"])
+    if "contact" in env:
+        env["contact"] = c.ContactRanges(**{k: tuple(v) for k, v in env["contact"].items()})
     env["rewards"] = c.RewardScales(**env["rewards"])
     ppo = {k: tuple(v) if isinstance(v, list) else v for k, v in data["ppo"].items()}
     rest = {k: v for k, v in data.items() if k not in ("env", "ppo")}

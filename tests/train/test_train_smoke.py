@@ -19,17 +19,17 @@ from pie_deploy.train.trainer import CHECKPOINT, CURVES, LOG
 
 
 def tiny_config(steps: int) -> TrainConfig:
-    env = EnvConfig(num_envs=8, randomise=False, noise=NoiseConfig(0.0, 0.0, 0.0, 0.0), threads=1)
+    env = EnvConfig(num_envs=16, randomise=False, noise=NoiseConfig(0.0, 0.0, 0.0, 0.0), threads=1)
     ppo = PpoConfig(num_steps_per_env=24, actor_hidden=(32, 32), critic_hidden=(32, 32), num_mini_batches=2)
     return TrainConfig(total_steps=steps, seed=3, env=env, ppo=ppo, checkpoint_every_s=1e9)
 
 
 def test_ppo_iterations_raise_the_reward_and_export_a_valid_policy(tmp_path: Path):
-    cfg = tiny_config(steps=8 * 24 * 16)
+    cfg = tiny_config(steps=16 * 24 * 20)
     report = run_stage(cfg, tmp_path, progress=False)
     rewards = np.asarray(report.result.history.step_reward)
-    assert len(rewards) == 16
-    assert rewards[-4:].mean() > rewards[:4].mean()
+    assert len(rewards) == 20
+    assert rewards[-5:].mean() > 1.1 * rewards[:5].mean()
     for name in (CHECKPOINT, LOG, CURVES):
         assert (tmp_path / name).is_file()
     card = report.card
@@ -43,10 +43,10 @@ def test_ppo_iterations_raise_the_reward_and_export_a_valid_policy(tmp_path: Pat
 
 
 def test_a_run_resumes_from_its_checkpoint(tmp_path: Path):
-    cfg = tiny_config(steps=8 * 24 * 2)
+    cfg = tiny_config(steps=16 * 24 * 2)
     first = run_stage(cfg, tmp_path, progress=False)
-    again = run_stage(replace(cfg, total_steps=8 * 24 * 4), tmp_path, resume=tmp_path, progress=False)
+    again = run_stage(replace(cfg, total_steps=16 * 24 * 4), tmp_path, resume=tmp_path, progress=False)
     assert first.result.iterations == 2 and again.result.iterations == 4
-    assert again.result.history.env_steps == [8 * 24 * i for i in (1, 2, 3, 4)]
-    assert again.card.provenance["steps"] == 8 * 24 * 4
+    assert again.result.history.env_steps == [16 * 24 * i for i in (1, 2, 3, 4)]
+    assert again.card.provenance["steps"] == 16 * 24 * 4
     assert card_from_dict(again.card.to_dict()).trained
