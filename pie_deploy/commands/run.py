@@ -337,7 +337,7 @@ def run_command(
             recording = TrialRecording(
                 record,
                 info,
-                list(profile.joints.names),
+                profile,
                 terrain_heights=getattr(bus, "terrain_heights", None),
                 height_map=pcard.height_map,
             ).open()

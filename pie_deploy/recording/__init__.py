@@ -1,1 +1,1 @@
-"""ROS 2 bags: topics and messages, the writer, reading and recovery, reports and video."""
+"""ROS 2 bags: the loop-side recorder, the writer, trial info, reading and recovery, reports and video."""

@@ -3,9 +3,9 @@
 The control loop never waits on the disk: every ``write_*`` method copies the few arrays it needs, appends one tuple
 to a bounded in-memory queue and returns (a few microseconds). A background writer
 (:mod:`pie_deploy.recording.writer`, a thread or a process) turns the tuples into ROS messages
-(:mod:`pie_deploy.recording.messages`), serialises them (CDR) and writes them. When the queue is full the newest item
+(:mod:`pie_deploy.ros.messages`), serialises them (CDR) and writes them. When the queue is full the newest item
 is dropped and counted (``stats.dropped``), never waited for. The topics are listed in
-:mod:`pie_deploy.recording.topics`; the trial metadata (:class:`~pie_deploy.recording.trial.TrialInfo`) is also
+:mod:`pie_deploy.ros.topics`; the trial metadata (:class:`~pie_deploy.recording.trial.TrialInfo`) is also
 written into ``metadata.yaml`` (``custom_data``).
 
 Ctrl-C is handled by the caller closing the recorder (``with Recorder(...)``), which drains the queue and writes the
@@ -25,9 +25,6 @@ import numpy as np
 
 from hal.types import DepthFrame, JointCommand, RobotState
 from pie_deploy.policy.card import HeightMapSpec
-from pie_deploy.recording import messages as M
-from pie_deploy.recording.messages import GroundTruthSample, TerrainHeights, f32, to_ns
-from pie_deploy.recording.topics import LOOP_TIMING_FIELDS
 from pie_deploy.recording.trial import TrialInfo
 from pie_deploy.recording.writer import (
     END,
@@ -39,6 +36,10 @@ from pie_deploy.recording.writer import (
     preflight,
     start_writer_thread,
 )
+from pie_deploy.ros import messages as M
+from pie_deploy.ros.messages import GroundTruthSample, TerrainHeights, f32, to_ns
+from pie_deploy.ros.topics import LOOP_TIMING_FIELDS
+from pie_deploy.ros.urdf import RobotFrames
 
 __all__ = ["GroundTruthSample", "Recorder", "RecorderConfig", "RecorderStats", "TrialInfo", "preflight"]
 
@@ -59,7 +60,9 @@ class Recorder:
     (SDK order). All ``write_*`` methods are non-blocking and safe to call from the control loop thread; each
     copies what it is given, so the caller may reuse its buffers. ``terrain_heights`` and ``height_map`` let the
     writer complete the ground truth (terrain height below the base, true height map on the card's grid); a
-    callable does not cross processes, so ``terrain_heights`` needs the thread writer.
+    callable does not cross processes, so ``terrain_heights`` needs the thread writer. ``frames`` (the robot's URDF
+    and transforms, :func:`pie_deploy.ros.urdf.robot_frames`) adds ``/robot_description``, ``/tf_static`` and
+    ``/tf``; ``joint_names`` should then be ``frames.joint_names``.
     """
 
     def __init__(
@@ -70,8 +73,10 @@ class Recorder:
         expected_bytes: int = 0,
         terrain_heights: TerrainHeights | None = None,
         height_map: HeightMapSpec | None = None,
+        frames: RobotFrames | None = None,
     ) -> None:
         self.path = Path(path)
+        self.frames = frames
         self.terrain_heights = terrain_heights
         self.height_map = height_map
         self.config = config or RecorderConfig()
@@ -116,11 +121,13 @@ class Recorder:
         the bag exists (a thread: milliseconds; a process: about a second)."""
         preflight(self.path, self.expected_bytes)
         if self.config.writer == "process":
-            proc = ProcessWriter(self.path, self.joint_names, self.config, self.stats, self.height_map)
+            proc = ProcessWriter(self.path, self.joint_names, self.config, self.stats, self.height_map, self.frames)
             self._proc = proc.start()
             return self
         SwitchInterval.lower(self.config.switch_interval_s)
-        bag = BagWriter(self.path, self.joint_names, self.config, self.stats, self.terrain_heights, self.height_map)
+        bag = BagWriter(
+            self.path, self.joint_names, self.config, self.stats, self.terrain_heights, self.height_map, self.frames
+        )
         try:
             self._thread = start_writer_thread(bag, self._thread_source)
         except BaseException:

@@ -118,13 +118,16 @@ class TrialRecording:
     other exception or never finished as ``aborted`` with what happened; the bag is closed either way.
     """
 
-    def __init__(self, path: str | Path, info: TrialInfo, joint_names: list[str], **recorder: Any) -> None:
-        """``recorder`` goes to :class:`~pie_deploy.recording.recorder.Recorder` (config, expected_bytes,
+    def __init__(self, path: str | Path, info: TrialInfo, profile: Any, **recorder: Any) -> None:
+        """``profile`` (the loaded robot profile) names the joints and gives the URDF and mounts the bag carries;
+        ``recorder`` goes to :class:`~pie_deploy.recording.recorder.Recorder` (config, expected_bytes,
         terrain_heights, height_map)."""
         from pie_deploy.recording.recorder import Recorder
+        from pie_deploy.ros.urdf import robot_frames
 
         self.info = replace(info, extra=dict(info.extra))
-        self.recorder = Recorder(path, joint_names, **recorder)
+        frames = robot_frames(profile.joints, profile.camera.mount)
+        self.recorder = Recorder(path, frames.joint_names, frames=frames, **recorder)
         self.path = self.recorder.path
         self.opened = False
         self.closed = False

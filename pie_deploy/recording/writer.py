@@ -27,8 +27,9 @@ from rosbags.rosbag2.errors import WriterError
 
 from pie_deploy.errors import UserError
 from pie_deploy.policy.card import HeightMapSpec
-from pie_deploy.recording.messages import TRIAL, MessageBuilder, TerrainHeights
-from pie_deploy.recording.topics import LATCHED_TOPICS, TOPICS, latched_qos, make_typestore
+from pie_deploy.ros.messages import TRIAL, MessageBuilder, TerrainHeights
+from pie_deploy.ros.topics import LATCHED_TOPICS, TOPICS, latched_qos, make_typestore
+from pie_deploy.ros.urdf import RobotFrames
 
 
 @dataclass
@@ -117,8 +118,10 @@ class BagWriter:
         stats: RecorderStats,
         terrain_heights: TerrainHeights | None = None,
         height_map: HeightMapSpec | None = None,
+        frames: RobotFrames | None = None,
     ) -> None:
         self.path = path
+        self.frames = frames
         self.joint_names = list(joint_names)
         self.config = config
         self.stats = stats
@@ -171,7 +174,7 @@ class BagWriter:
 
     def run(self, source: Source) -> None:
         """Write items from ``source`` until it returns :data:`END`; flushes every ``flush_period_s``."""
-        builder = MessageBuilder(self.typestore, self.joint_names, self.terrain_heights, self.height_map)
+        builder = MessageBuilder(self.typestore, self.joint_names, self.terrain_heights, self.height_map, self.frames)
         writer = self._writer
         assert writer is not None
         conns = self._conns
@@ -252,14 +255,15 @@ def start_writer_thread(bag: BagWriter, source: Source) -> threading.Thread:
 
 
 def _writer_process(
-    path: Path, joint_names: list[str], config: RecorderConfig, height_map: Any, mpq: Any, conn: Any, done: Any
-) -> None:
+    path: Path, joint_names: list[str], config: RecorderConfig, height_map: Any, frames: Any, mpq: Any, conn: Any,
+    done: Any,
+) -> None:  # fmt: skip
     """The writer process: opens the bag, writes the batches it receives, closes the bag at the end mark or when
     the parent process has gone (killed), then reports its stats."""
     import multiprocessing as mp
     import queue as queue_mod
 
-    bag = BagWriter(path, joint_names, config, RecorderStats(), height_map=height_map)
+    bag = BagWriter(path, joint_names, config, RecorderStats(), height_map=height_map, frames=frames)
     try:
         bag.open()
     except (OSError, WriterError) as exc:
@@ -297,13 +301,14 @@ class ProcessWriter:
     thread. ``stats`` (the recorder's) is updated in place; :meth:`close` copies the writer's counts back."""
 
     def __init__(
-        self, path: Path, joint_names: list[str], config: RecorderConfig, stats: RecorderStats, height_map: Any
-    ) -> None:
+        self, path: Path, joint_names: list[str], config: RecorderConfig, stats: RecorderStats, height_map: Any,
+        frames: RobotFrames | None = None,
+    ) -> None:  # fmt: skip
         self.path = path
         self.config = config
         self.stats = stats
         self.error: str | None = None
-        self._args = (path, list(joint_names), config, height_map)
+        self._args = (path, list(joint_names), config, height_map, frames)
         self._batch: list[tuple] = []
         self._batch_t0 = 0.0
         self._lock = threading.Lock()
@@ -318,11 +323,11 @@ class ProcessWriter:
         self._mpq = ctx.Queue()
         self._conn, child_conn = ctx.Pipe(duplex=False)
         self._done = ctx.Value("q", 0, lock=False)
-        path, names, config, height_map = self._args
+        path, names, config, height_map, frames = self._args
         child_config = replace(config, writer="thread", switch_interval_s=None)
         self._proc = ctx.Process(
             target=_writer_process,
-            args=(path, names, child_config, height_map, self._mpq, child_conn, self._done),
+            args=(path, names, child_config, height_map, frames, self._mpq, child_conn, self._done),
             name="pie-recorder",
             daemon=True,
         )

@@ -143,7 +143,7 @@ def test_round_trip_topic_by_topic(tmp_path: Path, storage: str, writer: str) ->
     assert truth[10].pose.position.x == pytest.approx(0.1) and truth[10].terrain_height == 0.1
     assert [m.body_collision for m in truth].count(True) == 1
     odom = got["/ground_truth/odom"][10][1]
-    assert odom.twist.twist.linear.x == pytest.approx(0.49) and odom.child_frame_id == "base_link"
+    assert odom.twist.twist.linear.x == pytest.approx(0.49) and odom.child_frame_id == "TORSO"
     modes = [(m.mode, m.previous, m.reason) for _, m in got["/pie/controller_mode"]]
     assert modes == [("stand", "", "start"), ("policy", "stand", "operator")]
     assert got["/pie/safety_event"][0][1].kind == "soft_limit"

@@ -178,8 +178,7 @@ def _open_recording(path: Path, spec: TrialSpec, profile: Any, card: Any, robot:
         profile=profile,
         extra={"trial_id": trial_id(spec), "column": spec.terrain.column},
     )
-    names = list(profile.joints.names)
     rec = TrialRecording(
-        path, info, names, config=config, terrain_heights=robot.terrain_heights, height_map=card.height_map
+        path, info, profile, config=config, terrain_heights=robot.terrain_heights, height_map=card.height_map
     )
     return rec.open()

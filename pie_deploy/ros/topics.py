@@ -20,6 +20,9 @@ Topics (standard message types where ROS has one, SDK joint order):
                                                                   clearance and height map, terrain height, contact
 ``/pie/trial_info``               pie_msgs/TrialInfo              trial metadata; first at the start (outcome
                                                                   empty), again at the end with the outcome
+``/robot_description``            std_msgs/String                 the URDF (:mod:`pie_deploy.ros.urdf`), once
+``/tf_static``                    tf2_msgs/TFMessage              IMU and camera mounts, feet, once
+``/tf``                           tf2_msgs/TFMessage              leg joints (50 Hz); world -> TORSO in simulation
 ================================  ==============================  ==================================================
 
 The ``pie_msgs`` definitions are registered with rosbags' type system and stored in the bag, so any reader decodes
@@ -132,10 +135,13 @@ TOPICS: dict[str, str] = {
     "/ground_truth/odom": "nav_msgs/msg/Odometry",
     "/pie/ground_truth": "pie_msgs/msg/GroundTruth",
     "/pie/trial_info": "pie_msgs/msg/TrialInfo",
+    "/robot_description": "std_msgs/msg/String",
+    "/tf_static": "tf2_msgs/msg/TFMessage",
+    "/tf": "tf2_msgs/msg/TFMessage",
 }
 
 #: Topics whose last message a late subscriber should get (transient local, like a latched ROS 1 topic).
-LATCHED_TOPICS = ("/pie/trial_info", "/camera/depth/camera_info")
+LATCHED_TOPICS = ("/pie/trial_info", "/camera/depth/camera_info", "/robot_description", "/tf_static")
 
 
 def make_typestore() -> Typestore:

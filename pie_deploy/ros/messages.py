@@ -2,8 +2,11 @@
 
 The control loop queues plain tuples (``(kind, stamp_ns, ...arrays)``, kinds below); :class:`MessageBuilder` turns
 each into one or more ``(topic, message)`` pairs. The 1 kHz topics (``/joint_states``, ``/imu``) are filled into
-CDR byte templates (:class:`CdrTemplate`) instead of being serialised each time. Frames: ``base_link`` (joints,
-commands), ``imu_link``, ``camera_depth_optical_frame`` (images), ``world`` (ground truth).
+CDR byte templates (:class:`CdrTemplate`) instead of being serialised each time. Frames (:mod:`pie_deploy.ros.urdf`):
+``TORSO`` (the base: joints, commands), ``imu_link``, ``camera_depth_optical_frame`` (images), ``world`` (ground
+truth). Given the robot's :class:`~pie_deploy.ros.urdf.RobotFrames`, the builder also sends, before the first item,
+``/robot_description`` and ``/tf_static``, then ``/tf``: world -> TORSO from the ground truth and each leg joint's
+transform from ``/joint_states`` (at most every :data:`JOINT_TF_PERIOD_NS`, as robot_state_publisher would).
 """
 
 from __future__ import annotations
@@ -20,10 +23,13 @@ from rosbags.typesys.store import Typestore
 
 from hal.geometry import rpy_to_quat
 from pie_deploy.policy.card import HeightMapSpec
-from pie_deploy.recording.topics import LOOP_TIMING_FIELDS
+from pie_deploy.ros.topics import LOOP_TIMING_FIELDS
+from pie_deploy.ros.urdf import BASE_FRAME, IMU_FRAME, OPTICAL_FRAME, WORLD_FRAME, RobotFrames, Transform
 
 #: Item kinds on the recorder's queue (first element of each tuple).
 STATE, CMD, CMDVEL, DEPTH, DEPTH_IN, POLICY, MODE, SAFETY, TRUTH, TRIAL, TIMING = range(11)
+#: Shortest interval between two joint ``/tf`` messages (ns of message time): 50 Hz, the policy's rate.
+JOINT_TF_PERIOD_NS = 20_000_000
 
 
 @dataclass
@@ -65,8 +71,12 @@ class MessageBuilder:
         joint_names: list[str],
         terrain_heights: TerrainHeights | None = None,
         height_map: HeightMapSpec | None = None,
+        frames: RobotFrames | None = None,
     ) -> None:
         t = store.types
+        self.frames = frames
+        self._described = frames is None
+        self._joint_tf_ns = -JOINT_TF_PERIOD_NS
         self.t = t
         self.joint_names = list(joint_names)
         self.terrain_heights = terrain_heights
@@ -79,14 +89,14 @@ class MessageBuilder:
 
     def joint_state(self, ns: int, q: Any, dq: Any, tau: Any) -> Any:
         return self.t["sensor_msgs/msg/JointState"](
-            header=self.header(ns, "base_link"), name=self.joint_names, position=q, velocity=dq, effort=tau
+            header=self.header(ns, BASE_FRAME), name=self.joint_names, position=q, velocity=dq, effort=tau
         )
 
     def imu(self, ns: int, quat_xyzw: Any, gyro: Any, acc: Any) -> Any:
         t = self.t
         x, y, z, w = (float(v) for v in quat_xyzw)
         return t["sensor_msgs/msg/Imu"](
-            header=self.header(ns, "imu_link"),
+            header=self.header(ns, IMU_FRAME),
             orientation=t["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
             orientation_covariance=self._zero9,
             angular_velocity=self.vec3(gyro),
@@ -135,6 +145,38 @@ class MessageBuilder:
         return self.t["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
     def build(self, item: tuple) -> list[tuple[str, Any]]:
+        """The (topic, message) pairs of one queued item; a message may already be CDR bytes (a bytearray)."""
+        out = self._build(item)
+        if not self._described:  # the robot's description goes first, stamped like the first item
+            self._described = True
+            out = self.description(item[1]) + out
+        return out
+
+    def description(self, ns: int) -> list[tuple[str, Any]]:
+        """``/robot_description`` (the URDF) and ``/tf_static`` (IMU and camera mounts, feet)."""
+        assert self.frames is not None
+        text = self.t["std_msgs/msg/String"](data=self.frames.urdf)
+        return [("/robot_description", text), ("/tf_static", self.tf(ns, self.frames.static))]
+
+    def tf(self, ns: int, transforms: list[Transform]) -> Any:
+        """A ``tf2_msgs/TFMessage`` of ``transforms``, all stamped ``ns``."""
+        t = self.t
+        msgs = [
+            t["geometry_msgs/msg/TransformStamped"](
+                header=self.header(ns, tr.parent),
+                child_frame_id=tr.child,
+                transform=t["geometry_msgs/msg/Transform"](
+                    translation=self.vec3(tr.xyz),
+                    rotation=t["geometry_msgs/msg/Quaternion"](
+                        x=tr.quat_xyzw[0], y=tr.quat_xyzw[1], z=tr.quat_xyzw[2], w=tr.quat_xyzw[3]
+                    ),
+                ),
+            )
+            for tr in transforms
+        ]
+        return t["tf2_msgs/msg/TFMessage"](transforms=msgs)
+
+    def _build(self, item: tuple) -> list[tuple[str, Any]]:
         kind, ns = item[0], item[1]
         t = self.t
         if kind == STATE:
@@ -146,11 +188,15 @@ class MessageBuilder:
             imu = self._imu_cdr.fill(ns, (quat[1], quat[2], quat[3], quat[0]), gyro, acc)
             if joints is None:
                 joints = self.joint_state(ns, q, dq, tau)
-            return [("/joint_states", joints), ("/imu", imu)]
+            out = [("/joint_states", joints), ("/imu", imu)]
+            if self.frames is not None and ns - self._joint_tf_ns >= JOINT_TF_PERIOD_NS:
+                self._joint_tf_ns = ns
+                out.append(("/tf", self.tf(ns, self.frames.joint_transforms(q))))
+            return out
         if kind == CMD:
             _, _, q, dq, tau, kp, kd = item
             msg = t["pie_msgs/msg/JointCommand"](
-                header=self.header(ns, "base_link"),
+                header=self.header(ns, BASE_FRAME),
                 name=self.joint_names,
                 position=q,
                 velocity=dq,
@@ -209,7 +255,7 @@ class MessageBuilder:
                 orientation=t["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
             )
             truth = t["pie_msgs/msg/GroundTruth"](
-                header=self.header(ns, "world"),
+                header=self.header(ns, WORLD_FRAME),
                 pose=pose,
                 linear_velocity_world=self.vec3(gt.lin_vel_world),
                 linear_velocity_body=self.vec3(gt.lin_vel_body),
@@ -221,8 +267,8 @@ class MessageBuilder:
             )
             cov = np.zeros(36)
             odom = t["nav_msgs/msg/Odometry"](
-                header=self.header(ns, "world"),
-                child_frame_id="base_link",
+                header=self.header(ns, WORLD_FRAME),
+                child_frame_id=BASE_FRAME,
                 pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
                 twist=t["geometry_msgs/msg/TwistWithCovariance"](
                     twist=t["geometry_msgs/msg/Twist"](
@@ -231,7 +277,12 @@ class MessageBuilder:
                     covariance=cov,
                 ),
             )
-            return [("/ground_truth/odom", odom), ("/pie/ground_truth", truth)]
+            out = [("/ground_truth/odom", odom), ("/pie/ground_truth", truth)]
+            if self.frames is not None:
+                p = gt.base_pos
+                base = Transform(WORLD_FRAME, BASE_FRAME, (float(p[0]), float(p[1]), float(p[2])), (x, y, z, w))
+                out.append(("/tf", self.tf(ns, [base])))
+            return out
         if kind == TRIAL:
             _, _, info = item
             d = asdict(info)
@@ -244,7 +295,7 @@ class MessageBuilder:
         """A single-channel little-endian image (``16UC1`` uint16 or ``32FC1`` float32) in the camera frame."""
         h, w = img.shape
         return self.t["sensor_msgs/msg/Image"](
-            header=self.header(ns, "camera_depth_optical_frame"),
+            header=self.header(ns, OPTICAL_FRAME),
             height=h,
             width=w,
             encoding=encoding,
@@ -258,7 +309,7 @@ class MessageBuilder:
         p = np.array([intr.fx, 0.0, intr.cx, 0.0, 0.0, intr.fy, intr.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
         t = self.t
         return t["sensor_msgs/msg/CameraInfo"](
-            header=self.header(ns, "camera_depth_optical_frame"),
+            header=self.header(ns, OPTICAL_FRAME),
             height=intr.height,
             width=intr.width,
             distortion_model="plumb_bob",
