@@ -338,6 +338,7 @@ def run_command(
                 record,
                 info,
                 profile,
+                clock=clock,
                 terrain_heights=getattr(bus, "terrain_heights", None),
                 height_map=pcard.height_map,
             ).open()

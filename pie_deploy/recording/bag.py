@@ -292,12 +292,14 @@ def _series(rows: list[tuple[float, Any]]) -> Series:
 @dataclass
 class TrialData:
     """A bag reduced to what reports need. ``info`` is the last ``/pie/trial_info`` (or ``metadata.yaml`` custom
-    data) as a dict, empty for a foreign bag. Velocities m/s (body frame), heights m, times s."""
+    data) as a dict, empty for a foreign bag. Velocities m/s (body frame), heights m, times s from the bag's first
+    message, which was at ``start_time`` (s of the bag's clock: UNIX epoch for ROS time)."""
 
     path: Path
     info: dict[str, Any]
     topics: dict[str, TopicInfo]
     recovered: bool = False
+    start_time: float = 0.0
     cmd_vel: Series = field(default_factory=Series)  # vx, vy, wz
     v_hat: Series = field(default_factory=Series)
     est_foot_clearance: Series = field(default_factory=Series)
@@ -332,13 +334,14 @@ class TrialData:
         return int(lv) if lv not in (None, "") else None
 
 
-def _stamp(msg: Any, t_ns: int) -> float:
+def _stamp_ns(msg: Any, t_ns: int) -> int:
+    """A message's header stamp (ns), or its log time when it has none."""
     header = getattr(msg, "header", None)
     if header is not None:
         ns = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
         if ns:
-            return ns * 1e-9
-    return t_ns * 1e-9
+            return ns
+    return t_ns
 
 
 def _info_from_msg(msg: Any) -> dict[str, Any]:
@@ -382,8 +385,12 @@ def load_trial(path: str | Path, depth_inputs: int = 8) -> TrialData:
     has_truth = "/pie/ground_truth" in topics
     if odom_topic and not has_truth:
         wanted.append(odom_topic)
+    start_ns: int | None = None
     for topic, t_ns, msg in bag.messages([w for w in wanted if w in topics]):
-        t = _stamp(msg, t_ns)
+        ns = _stamp_ns(msg, t_ns)
+        if start_ns is None:
+            start_ns = ns
+        t = (ns - start_ns) * 1e-9  # relative first: ROS-time seconds as float64 would lose sub-microseconds
         if topic == "/cmd_vel":
             rows["cmd_vel"].append((t, (msg.linear.x, msg.linear.y, msg.angular.z)))
         elif topic == "/pie/policy_step":
@@ -430,6 +437,7 @@ def load_trial(path: str | Path, depth_inputs: int = 8) -> TrialData:
         idx = np.unique(np.linspace(0, len(depth_all) - 1, min(depth_inputs, len(depth_all))).round().astype(int))
         depth_all = [depth_all[i] for i in idx]
     data = TrialData(path=Path(path), info=info, topics=topics, recovered=bag.recovered)
+    data.start_time = (start_ns or 0) * 1e-9
     for name in [
         "cmd_vel",
         "v_hat",

@@ -62,7 +62,9 @@ class Recorder:
     writer complete the ground truth (terrain height below the base, true height map on the card's grid); a
     callable does not cross processes, so ``terrain_heights`` needs the thread writer. ``frames`` (the robot's URDF
     and transforms, :func:`pie_deploy.ros.urdf.robot_frames`) adds ``/robot_description``, ``/tf_static`` and
-    ``/tf``; ``joint_names`` should then be ``frames.joint_names``.
+    ``/tf``; ``joint_names`` should then be ``frames.joint_names``. ``clock`` is the run's clock (``now()`` in s,
+    what the ``write_*`` stamps are on): at :meth:`open` the wall clock and it are read once, and every stamp is
+    written as ROS time (UNIX epoch) = stamp + that offset; without a clock stamps are written as given.
     """
 
     def __init__(
@@ -74,9 +76,13 @@ class Recorder:
         terrain_heights: TerrainHeights | None = None,
         height_map: HeightMapSpec | None = None,
         frames: RobotFrames | None = None,
+        clock: Any = None,
     ) -> None:
         self.path = Path(path)
         self.frames = frames
+        self.clock = clock
+        #: ROS time minus the run's clock (ns), fixed at :meth:`open`; 0 without a clock (stamps as given).
+        self.epoch_offset_ns = 0
         self.terrain_heights = terrain_heights
         self.height_map = height_map
         self.config = config or RecorderConfig()
@@ -106,8 +112,12 @@ class Recorder:
 
     @property
     def last_stamp(self) -> float:
-        """Newest stamp queued so far (s): where an end-of-trial message belongs."""
-        return self._last_ns * 1e-9
+        """Newest stamp queued so far (s of the run's clock): where an end-of-trial message belongs."""
+        return max(0, self._last_ns - self.epoch_offset_ns) * 1e-9
+
+    def _ns(self, stamp: float) -> int:
+        """A stamp of the run's clock (s) -> ROS time (ns)."""
+        return to_ns(stamp) + self.epoch_offset_ns
 
     @property
     def _writer(self) -> Any:
@@ -120,6 +130,8 @@ class Recorder:
         """Create the bag (after :func:`preflight`) and start the writer. Raises UserError in one line. Blocks until
         the bag exists (a thread: milliseconds; a process: about a second)."""
         preflight(self.path, self.expected_bytes)
+        if self.clock is not None:  # one mapping per run: wall clock and run clock read back to back
+            self.epoch_offset_ns = time.time_ns() - to_ns(self.clock.now())
         if self.config.writer == "process":
             proc = ProcessWriter(self.path, self.joint_names, self.config, self.stats, self.height_map, self.frames)
             self._proc = proc.start()
@@ -186,19 +198,19 @@ class Recorder:
         """``/joint_states`` and ``/imu`` from one robot state (1 kHz on a Lite3)."""
         imu = state.imu
         self._put(
-            (M.STATE, to_ns(state.stamp), state.q.copy(), state.dq.copy(), state.tau.copy(),
-             imu.rpy.copy(), imu.gyro.copy(), imu.acc.copy())
+            (M.STATE, self._ns(state.stamp), state.q.copy(), state.dq.copy(), state.tau.copy(),
+             imu.rpy.copy(), imu.gyro.copy(), imu.acc.copy(), float(state.stamp), int(state.tick))
         )  # fmt: skip
 
     def write_command(self, cmd: JointCommand) -> None:
         """``/pie/joint_command``: the command actually sent (after the safety guard)."""
         self._put(
-            (M.CMD, to_ns(cmd.stamp), cmd.q.copy(), cmd.dq.copy(), cmd.tau_ff.copy(), cmd.kp.copy(), cmd.kd.copy())
+            (M.CMD, self._ns(cmd.stamp), cmd.q.copy(), cmd.dq.copy(), cmd.tau_ff.copy(), cmd.kp.copy(), cmd.kd.copy())
         )
 
     def write_cmd_vel(self, stamp: float, vx: float, vy: float, wz: float) -> None:
         """``/cmd_vel``: the velocity command given to the policy (m/s, m/s, rad/s)."""
-        self._put((M.CMDVEL, to_ns(stamp), float(vx), float(vy), float(wz)))
+        self._put((M.CMDVEL, self._ns(stamp), float(vx), float(vy), float(wz)))
 
     def write_depth(self, frame: DepthFrame) -> None:
         """``/camera/depth/image_raw`` (and ``camera_info`` when the intrinsics change)."""
@@ -208,14 +220,14 @@ class Recorder:
         send_info = intr != self._camera_info_sent
         self._camera_info_sent = intr
         depth = np.ascontiguousarray(frame.depth, dtype=np.uint16).copy()
-        self._put((M.DEPTH, to_ns(frame.stamp), depth, intr if send_info else None))
+        self._put((M.DEPTH, self._ns(frame.stamp), depth, intr if send_info else None))
 
     def write_depth_input(self, stamp: float, image: np.ndarray) -> None:
         """``/pie/depth_input``: the network's depth input; for a stack, the newest (last) frame. float32 HxW."""
         img = np.asarray(image, dtype=np.float32)
         while img.ndim > 2:
             img = img[-1]
-        self._put((M.DEPTH_IN, to_ns(stamp), np.ascontiguousarray(img).copy()))
+        self._put((M.DEPTH_IN, self._ns(stamp), np.ascontiguousarray(img).copy()))
 
     def write_policy_step(
         self,
@@ -230,7 +242,7 @@ class Recorder:
         """``/pie/policy_step``: raw action (policy order) and the estimator outputs the card names."""
         est = estimates or {}
         self._put(
-            (M.POLICY, to_ns(stamp), int(step), f32(action), f32(est.get("v_hat")), f32(est.get("foot_clearance")),
+            (M.POLICY, self._ns(stamp), int(step), f32(action), f32(est.get("v_hat")), f32(est.get("foot_clearance")),
              f32(est.get("height_map")), float(latency_s), float(depth_age_s), bool(depth_changed))
         )  # fmt: skip
 
@@ -239,11 +251,11 @@ class Recorder:
         if mode == self._last_mode:
             return
         previous, self._last_mode = self._last_mode, mode
-        self._put((M.MODE, to_ns(stamp), str(mode), previous, str(reason)))
+        self._put((M.MODE, self._ns(stamp), str(mode), previous, str(reason)))
 
     def write_safety(self, stamp: float, kind: str, detail: str = "") -> None:
         """``/pie/safety_event``."""
-        self._put((M.SAFETY, to_ns(stamp), str(kind), str(detail)))
+        self._put((M.SAFETY, self._ns(stamp), str(kind), str(detail)))
 
     def write_ground_truth(self, stamp: float, truth: Any) -> None:
         """``/ground_truth/odom`` and ``/pie/ground_truth`` (simulation only).
@@ -263,16 +275,16 @@ class Recorder:
             float(getattr(truth, "terrain_height", math.nan)),
             bool(truth.body_collision),
         )
-        self._put((M.TRUTH, to_ns(stamp), gt))
+        self._put((M.TRUTH, self._ns(stamp), gt))
 
     def write_loop_timing(self, stamp: float, timings: Any) -> None:
         """``/pie/loop_timing`` from the runtime's per-period timings (s)."""
-        self._put((M.TIMING, to_ns(stamp), *(float(getattr(timings, f, math.nan)) for f in LOOP_TIMING_FIELDS)))
+        self._put((M.TIMING, self._ns(stamp), *(float(getattr(timings, f, math.nan)) for f in LOOP_TIMING_FIELDS)))
 
     def write_trial_info(self, stamp: float, info: TrialInfo) -> None:
         """``/pie/trial_info`` and, at close, ``metadata.yaml`` custom data. Write at the start and at the end."""
         copy = TrialInfo(**{**asdict(info), "extra": dict(info.extra)})
-        self._put((M.TRIAL, to_ns(stamp), copy))
+        self._put((M.TRIAL, self._ns(stamp), copy))
 
     def observe(self, record: StepLike) -> None:
         """Record one control period handed over by the runtime (see :class:`StepLike`); non-blocking."""

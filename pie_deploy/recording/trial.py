@@ -120,8 +120,8 @@ class TrialRecording:
 
     def __init__(self, path: str | Path, info: TrialInfo, profile: Any, **recorder: Any) -> None:
         """``profile`` (the loaded robot profile) names the joints and gives the URDF and mounts the bag carries;
-        ``recorder`` goes to :class:`~pie_deploy.recording.recorder.Recorder` (config, expected_bytes,
-        terrain_heights, height_map)."""
+        ``recorder`` goes to :class:`~pie_deploy.recording.recorder.Recorder` (config, clock, expected_bytes,
+        terrain_heights, height_map); with the run's ``clock`` the bag is stamped in ROS time."""
         from pie_deploy.recording.recorder import Recorder
         from pie_deploy.ros.urdf import robot_frames
 
@@ -137,7 +137,8 @@ class TrialRecording:
         if not self.opened:
             self.recorder.open()
             self.opened = True
-            self.recorder.write_trial_info(0.0, self.info)
+            clock = self.recorder.clock
+            self.recorder.write_trial_info(0.0 if clock is None else clock.now(), self.info)
         return self
 
     @property

@@ -84,6 +84,7 @@ class MessageBuilder:
         self.serialize = store.serialize_cdr
         self._joints_cdr: CdrTemplate | None = None
         self._imu_cdr: CdrTemplate | None = None
+        self._clock_cdr: CdrTemplate | None = None
         self._grid = None if height_map is None else height_map.points()
         self._zero9 = np.zeros(9)
 
@@ -105,7 +106,7 @@ class MessageBuilder:
             linear_acceleration_covariance=self._zero9,
         )
 
-    def _state_templates(self) -> tuple[CdrTemplate, CdrTemplate]:
+    def _state_templates(self) -> tuple[CdrTemplate, CdrTemplate, CdrTemplate]:
         """Byte templates for the 1 kHz topics (their layout is fixed once the joint names are)."""
         n = len(self.joint_names)
         probe = _STAMP_PROBE_NS
@@ -115,7 +116,12 @@ class MessageBuilder:
         )
         vecs = [np.arange(m, dtype=np.float64) + 1e6 * (k + 1) + 0.25 for k, m in enumerate((4, 3, 3))]
         imu = CdrTemplate(self.serialize(self.imu(probe, *vecs), "sensor_msgs/msg/Imu"), vecs)
-        return joints, imu
+        sentinels = (("<d", 1e6 + 0.125), ("<I", 0xC0FFEE42))
+        clock_msg = self.t["pie_msgs/msg/StateClock"](
+            header=self.header(probe), process_time=sentinels[0][1], robot_tick=sentinels[1][1]
+        )
+        clock = CdrTemplate(self.serialize(clock_msg, "pie_msgs/msg/StateClock"), [], sentinels)
+        return joints, imu, clock
 
     def complete_truth(self, gt: GroundTruthSample) -> None:
         """Terrain height below the base and the true height map (card grid, base yaw frame, card units)."""
@@ -180,15 +186,16 @@ class MessageBuilder:
         kind, ns = item[0], item[1]
         t = self.t
         if kind == STATE:
-            _, _, q, dq, tau, rpy, gyro, acc = item
+            _, _, q, dq, tau, rpy, gyro, acc, process_time, tick = item
             if self._joints_cdr is None:
-                self._joints_cdr, self._imu_cdr = self._state_templates()
+                self._joints_cdr, self._imu_cdr, self._clock_cdr = self._state_templates()
             quat = rpy_to_quat(rpy)
             joints = self._joints_cdr.fill(ns, q, dq, tau) if len(q) == len(self.joint_names) else None
             imu = self._imu_cdr.fill(ns, (quat[1], quat[2], quat[3], quat[0]), gyro, acc)
             if joints is None:
                 joints = self.joint_state(ns, q, dq, tau)
-            out = [("/joint_states", joints), ("/imu", imu)]
+            clock = self._clock_cdr.fill(ns, scalars=(process_time, tick & 0xFFFFFFFF))
+            out = [("/joint_states", joints), ("/imu", imu), ("/pie/state_clock", clock)]
             if self.frames is not None and ns - self._joint_tf_ns >= JOINT_TF_PERIOD_NS:
                 self._joint_tf_ns = ns
                 out.append(("/tf", self.tf(ns, self.frames.joint_transforms(q))))
@@ -328,21 +335,27 @@ _STAMP_PROBE_NS = 0x5EC05EC0 * 1_000_000_000 + 0x0ABCDEF1
 
 
 class CdrTemplate:
-    """CDR bytes of a message with a fixed layout, refilled in place: the header stamp and float64 arrays.
+    """CDR bytes of a message with a fixed layout, refilled in place: the header stamp, float64 arrays and scalars.
 
-    Built from rosbags' own serialisation of a probe message (stamp :data:`_STAMP_PROBE_NS`, arrays of sentinel
-    values), so the bytes are exactly what rosbags writes; only the values change. ~20x faster than serialising.
+    Built from rosbags' own serialisation of a probe message (stamp :data:`_STAMP_PROBE_NS`, arrays and scalars of
+    sentinel values; scalars given as ``(struct format, value)``), so the bytes are exactly what rosbags writes;
+    only the values change. ~20x faster than serialising.
     """
 
-    def __init__(self, data: memoryview | bytes, sentinels: list[np.ndarray]) -> None:
+    def __init__(
+        self, data: memoryview | bytes, sentinels: list[np.ndarray], scalars: tuple[tuple[str, Any], ...] = ()
+    ) -> None:
         self.data = bytes(data)
         stamp = struct.pack("<iI", _STAMP_PROBE_NS // 1_000_000_000, _STAMP_PROBE_NS % 1_000_000_000)
         self.stamp_at = self.data.index(stamp)
         self.arrays = [(self.data.index(v.astype("<f8").tobytes()), len(v)) for v in sentinels]
+        self.scalars = [(fmt, self.data.index(struct.pack(fmt, value))) for fmt, value in scalars]
 
-    def fill(self, ns: int, *arrays: Any) -> bytearray:
+    def fill(self, ns: int, *arrays: Any, scalars: tuple[Any, ...] = ()) -> bytearray:
         buf = bytearray(self.data)
         struct.pack_into("<iI", buf, self.stamp_at, ns // 1_000_000_000, ns % 1_000_000_000)
         for (at, n), values in zip(self.arrays, arrays):
             buf[at : at + 8 * n] = np.asarray(values, dtype="<f8").tobytes()
+        for (fmt, at), value in zip(self.scalars, scalars):
+            struct.pack_into(fmt, buf, at, value)
         return buf

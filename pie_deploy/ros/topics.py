@@ -15,6 +15,7 @@ Topics (standard message types where ROS has one, SDK joint order):
 ``/pie/controller_mode``          pie_msgs/ControllerMode         state-machine transitions with the reason
 ``/pie/safety_event``             pie_msgs/SafetyEvent            what the safety guard did and why
 ``/pie/loop_timing``              pie_msgs/LoopTiming             time per part of each period, period error (s)
+``/pie/state_clock``              pie_msgs/StateClock             each state's process time and the robot's tick
 ``/ground_truth/odom``            nav_msgs/Odometry               simulation only: base pose (world), twist (body)
 ``/pie/ground_truth``             pie_msgs/GroundTruth            simulation only: pose, velocities, true foot
                                                                   clearance and height map, terrain height, contact
@@ -25,8 +26,10 @@ Topics (standard message types where ROS has one, SDK joint order):
 ``/tf``                           tf2_msgs/TFMessage              leg joints (50 Hz); world -> TORSO in simulation
 ================================  ==============================  ==================================================
 
-The ``pie_msgs`` definitions are registered with rosbags' type system and stored in the bag, so any reader decodes
-them without this package.
+Stamps are ROS time: UNIX epoch nanoseconds, the run's clock mapped once per run onto the wall clock (on the robot
+the monotonic clock; in simulation the run's wall-clock start plus simulated time). The run's own clock and the
+robot's tick are kept on ``/pie/state_clock``. The ``pie_msgs`` definitions are registered with rosbags' type
+system and stored in the bag, so any reader decodes them without this package.
 """
 
 from __future__ import annotations
@@ -86,6 +89,14 @@ float32[] height_map
 float64 terrain_height
 bool body_collision
 """,
+    "pie_msgs/msg/StateClock": """\
+# When one robot state was taken, on each clock: header.stamp is ROS time (UNIX epoch, mapped once per run from
+# the run's clock), process_time the run's own clock (s: monotonic on the robot, simulated time in simulation),
+# robot_tick the robot's own counter (ms on a Lite3; 0 where the robot reports none).
+std_msgs/Header header
+float64 process_time
+uint32 robot_tick
+""",
     "pie_msgs/msg/LoopTiming": """\
 # Wall-clock seconds spent in each part of one control period; period_error is wake-up minus deadline.
 std_msgs/Header header
@@ -132,6 +143,7 @@ TOPICS: dict[str, str] = {
     "/pie/controller_mode": "pie_msgs/msg/ControllerMode",
     "/pie/safety_event": "pie_msgs/msg/SafetyEvent",
     "/pie/loop_timing": "pie_msgs/msg/LoopTiming",
+    "/pie/state_clock": "pie_msgs/msg/StateClock",
     "/ground_truth/odom": "nav_msgs/msg/Odometry",
     "/pie/ground_truth": "pie_msgs/msg/GroundTruth",
     "/pie/trial_info": "pie_msgs/msg/TrialInfo",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -159,10 +160,12 @@ def test_lite3_dry_run_against_the_fake_robot(tmp_path):
             }
         )
     )
+    bag = tmp_path / "lite3_bag"
+    before = time.time_ns()
     try:
         result = invoke(
             "--robot", "lite3", "--host", "127.0.0.1", "--policy", BLIND, "--dry-run", "--auto",
-            "--duration", "2", "--profile", str(override), "--quiet", "--rt-priority", "1",
+            "--duration", "2", "--profile", str(override), "--quiet", "--rt-priority", "1", "--record", str(bag),
         )  # fmt: skip  (--rt-priority: see tests/support/fake_robot.py, UDP_RT_PRIORITY)
     finally:
         fake.stop()
@@ -170,6 +173,32 @@ def test_lite3_dry_run_against_the_fake_robot(tmp_path):
     assert "STAND_UP -> POLICY: stand-up complete" in result.output
     assert len(fake.received) > 300 and all(cmd.is_damping() for _, cmd in fake.received)
     assert fake.sdk_control is False
+    _check_lite3_bag(bag, before, time.time_ns())
+
+
+def _check_lite3_bag(bag: Path, before: int, after: int) -> None:
+    """The real-robot bag, read by an independent MCAP reader: the robot's description, ROS time, what ran."""
+    import json
+
+    from tests.support.bags import read_mcap, stamp_ns
+
+    topics = read_mcap(bag)
+    assert "/robot_description" in topics and "/tf" in topics and "/ground_truth/odom" not in topics
+    static = {(t.header.frame_id, t.child_frame_id) for t in topics["/tf_static"][0][1].transforms}
+    assert ("TORSO", "camera_link") in static and ("TORSO", "imu_link") in static
+    names = list(topics["/joint_states"][0][1].name)
+    assert len(names) == 12 and all(n.endswith("_joint") for n in names)
+    stamps = [t for messages in topics.values() for t, _ in messages]
+    assert before <= min(stamps) and max(stamps) <= after  # ROS time: the wall clock, not time since boot
+    clocks = topics["/pie/state_clock"]
+    assert any(msg.robot_tick for _, msg in clocks)  # the robot's own tick is kept
+    for t, msg in clocks[:: max(1, len(clocks) // 20)]:
+        assert t == stamp_ns(msg) and msg.process_time < after * 1e-9 - 1e6  # the monotonic clock, not the epoch
+    (_, first), *_, (_, last) = topics["/pie/trial_info"]
+    assert first.robot == "lite3" and first.outcome == "" and first.policy_sha256 and first.card_json
+    source = json.loads(last.extra_json)["command_source"]
+    assert (last.outcome, last.scenario, source) == ("success", "run/flat", "zero")
+    assert 1.5 < last.duration < 4.0 and json.loads(last.profile_json)["network"]["state_port"]
 
 
 def _gl_available() -> bool:

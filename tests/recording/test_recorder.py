@@ -30,6 +30,7 @@ def _state(i: int) -> RobotState:
     s.imu.rpy[:] = (0.01 * i, -0.02, 0.3)
     s.imu.gyro[:] = (1.0, 2.0, 3.0)
     s.imu.acc[:] = (0.0, 0.0, 9.81)
+    s.tick = 70_000 + i
     return s
 
 
@@ -99,6 +100,7 @@ def test_round_trip_topic_by_topic(tmp_path: Path, storage: str, writer: str) ->
         "/pie/trial_info": 2,
         "/joint_states": 1000,
         "/imu": 1000,
+        "/pie/state_clock": 1000,
         "/pie/controller_mode": 2,
         "/cmd_vel": 50,
         "/pie/policy_step": 50,
@@ -116,6 +118,8 @@ def test_round_trip_topic_by_topic(tmp_path: Path, storage: str, writer: str) ->
         np.testing.assert_array_equal(msg.position, s.q)
         np.testing.assert_array_equal(msg.velocity, s.dq)
         np.testing.assert_array_equal(msg.effort, s.tau)
+    for (t, msg), s in zip(got["/pie/state_clock"], produced["state"]):
+        assert (t, msg.process_time, msg.robot_tick) == (round(s.stamp * 1e9), s.stamp, s.tick)
     imu = got["/imu"][7][1]
     w, x, y, z = rpy_to_quat(produced["state"][7].imu.rpy)
     assert (imu.orientation.w, imu.orientation.x, imu.orientation.y, imu.orientation.z) == pytest.approx((w, x, y, z))
@@ -225,6 +229,32 @@ def test_preflight_reports_problems_in_one_line(tmp_path: Path, monkeypatch) -> 
     assert not (tmp_path / "new" / "bag").exists()
 
 
+def test_with_the_run_clock_stamps_are_ros_time_and_the_run_clock_is_kept(tmp_path: Path) -> None:
+    """One mapping per run: ROS time = run clock + (wall clock - run clock at open); the robot's tick is kept."""
+    import time
+
+    class RunClock:  # a robot computer that booted 1000 s ago
+        def now(self) -> float:
+            return 1000.0
+
+    bag = tmp_path / "ros_time"
+    before = time.time_ns()
+    with Recorder(bag, NAMES, clock=RunClock()) as rec:
+        for i in range(3):
+            rec.write_state(_state(1_000_000 + i))  # stamps 1000.000, 1000.001, 1000.002 s
+        rec.write_trial_info(1000.0, TrialInfo())
+    after = time.time_ns()
+    got = _read(bag)
+    for (t, msg), i in zip(got["/pie/state_clock"], range(3)):
+        assert before + i * 1_000_000 <= t <= after + i * 1_000_000
+        assert t > 1_577_836_800 * 10**9  # after 2020
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == t
+        assert msg.process_time == pytest.approx(1000.0 + 0.001 * i) and msg.robot_tick == 70_000 + 1_000_000 + i
+    (t_js, _), (t_clock, _) = got["/joint_states"][1], got["/pie/state_clock"][1]
+    assert t_js == t_clock and got["/pie/state_clock"][1][0] - got["/pie/state_clock"][0][0] == 1_000_000
+    assert rec.last_stamp == pytest.approx(1000.002)
+
+
 def test_observe_maps_a_step_record_onto_the_topics(tmp_path: Path) -> None:
     Step = namedtuple(
         "Step", "stamp state mode velocity_command action estimates latency_s depth_age_s depth_changed command"
@@ -240,6 +270,7 @@ def test_observe_maps_a_step_record_onto_the_topics(tmp_path: Path) -> None:
     assert {k: len(v) for k, v in got.items()} == {
         "/joint_states": 5,
         "/imu": 5,
+        "/pie/state_clock": 5,
         "/pie/controller_mode": 1,
         "/cmd_vel": 5,
         "/pie/policy_step": 5,

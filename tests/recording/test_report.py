@@ -146,7 +146,8 @@ def test_foreign_bag_with_standard_topics(tmp_path: Path) -> None:
             w.write(c_odom, ns, store.serialize_cdr(odom, "nav_msgs/msg/Odometry"))
     d = load_trial(bag)
     assert d.info == {} and len(d.cmd_vel) == 10 and len(d.true_vel_body) == 10
-    assert d.true_vel_body.v[0, 0] == pytest.approx(0.28) and d.cmd_vel.t[1] == pytest.approx(1.02)
+    assert d.true_vel_body.v[0, 0] == pytest.approx(0.28) and d.cmd_vel.t[1] == pytest.approx(0.02)
+    assert d.start_time == pytest.approx(1.0)  # times are from the bag's first message
     t = tables([d])
     assert t.unknown == [str(bag)] and not t.success
     page = write_html([d], tmp_path / "f.html").read_text()

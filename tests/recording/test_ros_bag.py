@@ -4,6 +4,7 @@ robot can be drawn (URDF on /robot_description, mounts on /tf_static, world -> T
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
@@ -12,29 +13,21 @@ import pytest
 
 from pie_deploy.simcheck.trial.run import run_trial
 from pie_deploy.simcheck.trial.spec import Phase
+from tests.support.bags import read_mcap, stamp_ns
 from tests.support.paths import PIE_POLICY
 from tests.support.trials import shorten, smoke_spec
 
-mcap_reader = pytest.importorskip("mcap.reader")
-mcap_ros2 = pytest.importorskip("mcap_ros2.decoder")
-
-
-def read_all(bag: Path) -> dict[str, list]:
-    """Topic -> decoded messages, every channel of every MCAP file in ``bag``."""
-    out: dict[str, list] = defaultdict(list)
-    for path in sorted(bag.glob("*.mcap")):
-        with open(path, "rb") as fh:
-            reader = mcap_reader.make_reader(fh, decoder_factories=[mcap_ros2.DecoderFactory()])
-            for _schema, channel, message, decoded in reader.iter_decoded_messages():
-                out[channel.topic].append((message.log_time, decoded))
-    return out
+pytest.importorskip("mcap_ros2.decoder")
+read_all = read_mcap
 
 
 @pytest.fixture(scope="module")
 def sim_bag(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("bags")
     spec = replace(shorten(smoke_spec(PIE_POLICY), 1.0), phases=[Phase("stand", (0.0, 0.0, 0.0), 1.0)])
+    before = time.time_ns()
     run_trial(spec, record_dir=root)
+    (root / "wall.txt").write_text(f"{before} {time.time_ns()}")
     return root / spec.name
 
 
@@ -73,3 +66,14 @@ def test_a_sim_trial_bag_draws_the_robot(sim_bag) -> None:
     frames |= {link.name for link in urdf.robot.links}
     for topic in ("/imu", "/camera/depth/image_raw", "/ground_truth/odom", "/joint_states"):
         assert topics[topic][0][1].header.frame_id in frames, topic
+
+
+def test_a_sim_bag_starts_at_the_runs_wall_clock_time_plus_simulated_time(sim_bag) -> None:
+    before, after = (int(v) for v in (sim_bag.parent / "wall.txt").read_text().split())
+    topics = read_all(sim_bag)
+    clocks = topics["/pie/state_clock"]
+    start = clocks[0][0] - round(clocks[0][1].process_time * 1e9)  # the ROS time of simulated time 0
+    assert before <= start <= after
+    for t, msg in clocks:
+        assert t == stamp_ns(msg) == start + round(msg.process_time * 1e9)  # sim time runs faster than the wall
+    assert all(t > 1_577_836_800 * 10**9 for messages in topics.values() for t, _ in messages)  # after 2020

@@ -179,6 +179,7 @@ def _open_recording(path: Path, spec: TrialSpec, profile: Any, card: Any, robot:
         extra={"trial_id": trial_id(spec), "column": spec.terrain.column},
     )
     rec = TrialRecording(
-        path, info, profile, config=config, terrain_heights=robot.terrain_heights, height_map=card.height_map
-    )
+        path, info, profile, config=config, clock=robot.clock, terrain_heights=robot.terrain_heights,
+        height_map=card.height_map,
+    )  # fmt: skip
     return rec.open()
