@@ -334,10 +334,17 @@ def run_command(
             command_source = given or ("keyboard" if teleop is not None else "zero")
             run_level = 1 if level is None else level
             info = _run_info(robot, policy, card, pcard, profile, profile_files, terrain, run_level, command_source)
+            from pie_deploy.recording.writer import RecorderConfig
+
+            # On the robot the writer is a process of its own: the loop only hands over batches (no GIL shared
+            # with the UDP receiver), and a killed loop still leaves a closed bag. In simulation a thread, which
+            # can complete the ground truth from the terrain.
+            config = RecorderConfig(writer="process" if robot == "lite3" else "thread")
             recording = TrialRecording(
                 record,
                 info,
                 profile,
+                config=config,
                 clock=clock,
                 terrain_heights=getattr(bus, "terrain_heights", None),
                 height_map=pcard.height_map,
