@@ -115,6 +115,11 @@ class Recorder:
         """Newest stamp queued so far (s of the run's clock): where an end-of-trial message belongs."""
         return max(0, self._last_ns - self.epoch_offset_ns) * 1e-9
 
+    def _map_clock(self) -> None:
+        """One mapping per run: the wall clock and the run's clock read back to back (no clock: offset 0)."""
+        if self.clock is not None:
+            self.epoch_offset_ns = time.time_ns() - to_ns(self.clock.now())
+
     def _ns(self, stamp: float) -> int:
         """A stamp of the run's clock (s) -> ROS time (ns)."""
         return to_ns(stamp) + self.epoch_offset_ns
@@ -130,8 +135,7 @@ class Recorder:
         """Create the bag (after :func:`preflight`) and start the writer. Raises UserError in one line. Blocks until
         the bag exists (a thread: milliseconds; a process: about a second)."""
         preflight(self.path, self.expected_bytes)
-        if self.clock is not None:  # one mapping per run: wall clock and run clock read back to back
-            self.epoch_offset_ns = time.time_ns() - to_ns(self.clock.now())
+        self._map_clock()
         if self.config.writer == "process":
             proc = ProcessWriter(self.path, self.joint_names, self.config, self.stats, self.height_map, self.frames)
             self._proc = proc.start()

@@ -222,10 +222,15 @@ class BagWriter:
             self.error = f"{self.path}: writing the recording failed: {exc.strerror or exc}"
 
 
-def start_writer_thread(bag: BagWriter, source: Source) -> threading.Thread:
-    """Open ``bag`` on a new daemon thread that writes from ``source`` and closes the bag at the end.
+def start_writer_thread(
+    bag: Any, source: Source, errors: tuple[type[BaseException], ...] = (OSError, WriterError),
+    what: str = "create the recording",
+) -> threading.Thread:  # fmt: skip
+    """Open ``bag`` (a :class:`BagWriter`, or any sink with ``path``, ``error``, ``open``, ``run`` and ``close``) on
+    a new daemon thread that writes from ``source`` and closes it at the end.
 
-    Blocks until the bag is open; raises :class:`UserError` in one line when it cannot be created.
+    Blocks until it is open; raises :class:`UserError` in one line ("PATH: cannot WHAT: why") when opening raised
+    one of ``errors``.
     """
     ready = threading.Event()
     failure: list[str] = []
@@ -233,7 +238,7 @@ def start_writer_thread(bag: BagWriter, source: Source) -> threading.Thread:
     def main() -> None:
         try:
             bag.open()
-        except (OSError, WriterError) as exc:
+        except errors as exc:
             failure.append(str(getattr(exc, "strerror", None) or exc))
             ready.set()
             return
@@ -250,7 +255,7 @@ def start_writer_thread(bag: BagWriter, source: Source) -> threading.Thread:
     ready.wait()
     if failure:
         thread.join()
-        raise UserError(f"{bag.path}: cannot create the recording: {failure[0]}")
+        raise UserError(f"{bag.path}: cannot {what}: {failure[0]}")
     return thread
 
 

@@ -1,0 +1,159 @@
+"""The live view: the bag's topics served as they happen through the Foxglove SDK's WebSocket server.
+
+``pie-deploy run --foxglove [PORT]`` (and ``sim-check --foxglove`` for one trial) adds a :class:`LiveView` to the
+controller's observers. It is the recorder with another sink: the control loop copies and queues exactly as for a
+bag (the same ``write_*`` methods, never blocking), and a background thread builds the same messages
+(:class:`~pie_deploy.ros.messages.MessageBuilder`), serialises them to CDR and logs them on one Foxglove channel per
+topic whose schema is the ros2msg definition a bag stores, so Foxglove decodes them exactly as it decodes the bags.
+Latched topics (``/robot_description``, ``/tf_static``, ``/camera/depth/camera_info``, ``/pie/trial_info``) are
+sent again to each client that subscribes later.
+
+The server binds 127.0.0.1 unless told otherwise (``--foxglove-host``): the robot's computer does not offer its
+data to the network by default. Open Foxglove and connect to ``ws://HOST:PORT``.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from pie_deploy.recording.recorder import Recorder
+from pie_deploy.recording.writer import RecorderConfig, RecorderStats, Source, SwitchInterval, start_writer_thread
+from pie_deploy.ros.messages import MessageBuilder, TerrainHeights
+from pie_deploy.ros.topics import LATCHED_TOPICS, TOPICS, make_typestore
+from pie_deploy.ros.urdf import RobotFrames
+
+#: The Foxglove WebSocket server's usual port.
+DEFAULT_PORT = 8765
+
+
+class FoxgloveSink:
+    """Serialised messages onto Foxglove channels (the writer side of a :class:`LiveView`; one thread)."""
+
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        joint_names: list[str],
+        stats: RecorderStats,
+        terrain_heights: TerrainHeights | None = None,
+        height_map: Any = None,
+        frames: RobotFrames | None = None,
+    ) -> None:
+        self.host, self.port = host, port
+        self.path = f"foxglove ws://{host}:{port}"
+        self.joint_names = list(joint_names)
+        self.stats = stats
+        self.terrain_heights = terrain_heights
+        self.height_map = height_map
+        self.frames = frames
+        self.typestore = make_typestore()
+        self.error: str | None = None
+        self.server: Any = None
+        self.context: Any = None
+        self._channels: dict[str, Any] = {}
+        self._latched: dict[str, tuple[int, bytes]] = {}
+        self._resend = threading.Event()
+
+    def open(self) -> None:
+        """Start the server and advertise one channel per topic (raises OSError/RuntimeError when it cannot)."""
+        import foxglove
+        from foxglove.websocket import ServerListener
+
+        sink = self
+
+        class Listener(ServerListener):  # foxglove calls this from its own thread: only flag the resend
+            def on_subscribe(self, client: Any, channel: Any) -> None:
+                if channel.topic in LATCHED_TOPICS:
+                    sink._resend.set()
+
+        context = self.context = foxglove.Context()  # kept: the channels live only as long as their context
+        for topic, msgtype in TOPICS.items():
+            text, _ = self.typestore.generate_msgdef(msgtype, ros_version=2)
+            schema = foxglove.Schema(name=msgtype, encoding="ros2msg", data=text.encode())
+            self._channels[topic] = foxglove.Channel(topic, schema=schema, message_encoding="cdr", context=context)
+        self.server = foxglove.start_server(
+            name="pie-deploy", host=self.host, port=self.port, context=context, server_listener=Listener()
+        )
+        self.port = self.server.port
+
+    def run(self, source: Source) -> None:
+        """Log items from ``source`` until it returns :data:`~pie_deploy.recording.writer.END`."""
+        from pie_deploy.recording.writer import END
+
+        builder = MessageBuilder(self.typestore, self.joint_names, self.terrain_heights, self.height_map, self.frames)
+        serialize = self.typestore.serialize_cdr
+        channels = self._channels
+        while True:
+            item = source()
+            if item is END:
+                break
+            if self._resend.is_set():
+                self._resend.clear()
+                for topic, (ns, data) in self._latched.items():
+                    channels[topic].log(data, log_time=ns)
+            if item is None:
+                continue
+            for topic, msg in builder.build(item):
+                data = bytes(msg) if isinstance(msg, bytearray) else bytes(serialize(msg, TOPICS[topic]))
+                channels[topic].log(data, log_time=item[1])
+                if topic in LATCHED_TOPICS:
+                    self._latched[topic] = (item[1], data)
+                self.stats.written += 1
+                self.stats.bytes += len(data)
+
+    def close(self) -> None:
+        server, self.server = self.server, None
+        if server is not None:
+            server.stop()
+
+
+class LiveView(Recorder):
+    """The control loop's data live on a Foxglove WebSocket server at ``host:port`` (0 picks a free port; read
+    :attr:`port` after :meth:`open`). Same arguments as :class:`~pie_deploy.recording.recorder.Recorder` but no
+    path; ``config.queue_size`` bounds what may wait for the sender (the newest items are dropped beyond it)."""
+
+    def __init__(
+        self,
+        joint_names: list[str],
+        *,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        config: RecorderConfig | None = None,
+        terrain_heights: TerrainHeights | None = None,
+        height_map: Any = None,
+        frames: RobotFrames | None = None,
+        clock: Any = None,
+    ) -> None:
+        super().__init__(
+            f"ws://{host}:{port}", joint_names, config, terrain_heights=terrain_heights, height_map=height_map,
+            frames=frames, clock=clock,
+        )  # fmt: skip
+        self.host, self.port = host, port
+
+    def open(self) -> LiveView:
+        """Start the server (UserError in one line when the port is taken) and the sender thread."""
+        self._map_clock()
+        sink = FoxgloveSink(
+            self.host, self.port, self.joint_names, self.stats, self.terrain_heights, self.height_map, self.frames
+        )
+        SwitchInterval.lower(self.config.switch_interval_s)  # the loop gets the GIL back from the sender quickly
+        try:
+            self._thread = start_writer_thread(
+                sink, self._thread_source, errors=(OSError, RuntimeError), what="serve the live view"
+            )
+        except BaseException:
+            SwitchInterval.restore(self.config.switch_interval_s)
+            raise
+        self._bag = sink  # type: ignore[assignment]  # the loop side checks only .error
+        self.port = sink.port
+        return self
+
+    def close(self) -> RecorderStats:
+        if self._thread is not None:
+            self._stop = True
+            self._thread.join()
+            self._thread = None
+            SwitchInterval.restore(self.config.switch_interval_s)
+        return self.stats
+

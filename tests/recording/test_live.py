@@ -1,0 +1,67 @@
+"""The live view: a real WebSocket client gets the Foxglove advertisement with the bags' schemas and decodes the
+messages, as Foxglove would."""
+
+from __future__ import annotations
+
+import socket
+
+import numpy as np
+import pytest
+
+from hal.types import RobotState
+from pie_deploy.config.profile import load_profile
+from pie_deploy.errors import UserError
+from pie_deploy.recording.live import LiveView
+from pie_deploy.ros.topics import TOPICS, make_typestore
+from pie_deploy.ros.urdf import robot_frames
+
+pytest.importorskip("foxglove")
+pytest.importorskip("websockets")
+pytest.importorskip("mcap_ros2")
+
+from tests.support.foxglove import FoxgloveClient
+
+
+def test_a_client_decodes_joint_states_and_the_robot_description() -> None:
+    profile = load_profile()
+    frames = robot_frames(profile.joints, profile.camera.mount)
+    live = LiveView(frames.joint_names, port=0, frames=frames).open()
+    try:
+        client = FoxgloveClient(live.port, ["/joint_states", "/robot_description", "/tf_static"])
+        client.read(lambda c: len(c.channels) == len(TOPICS))
+        store = make_typestore()
+        for topic, msgtype in TOPICS.items():  # the same ros2msg definitions as the bags, CDR-encoded
+            channel = client.channels[topic]
+            kind = (channel["schemaName"], channel["schemaEncoding"], channel["encoding"])
+            assert kind == (msgtype, "ros2msg", "cdr")
+            assert channel["schema"] == store.generate_msgdef(msgtype, ros_version=2)[0]
+        client.read(lambda c: len(c._decoders) == 3, timeout_s=5)
+        state = RobotState()
+        for i in range(20):  # the description goes out before the first state; a late subscriber gets it again
+            state.stamp = 0.001 * i
+            state.q[:] = i
+            live.write_state(state)
+        client.read(lambda c: len(c.messages["/joint_states"]) >= 10 and c.messages["/robot_description"])
+    finally:
+        live.close()
+        client.close()
+    (_, description), *_ = client.messages["/robot_description"]
+    assert description.data.startswith('<?xml') and "FL_HipX_joint" in description.data
+    _, js = client.messages["/joint_states"][-1]
+    assert list(js.name) == frames.joint_names
+    assert np.all(np.array(js.position) == js.header.stamp.nanosec // 1_000_000)  # q = i at stamp i ms
+    static = client.messages["/tf_static"][0][1]
+    assert {t.child_frame_id for t in static.transforms} >= {"imu_link", "camera_link"}
+
+
+def test_a_port_in_use_is_one_line() -> None:
+    blocker = socket.socket()
+    blocker.bind(("127.0.0.1", 0))
+    blocker.listen()
+    port = blocker.getsockname()[1]
+    try:
+        with pytest.raises(UserError, match=f"127.0.0.1:{port}: cannot serve the live view") as exc:
+            LiveView([f"j{i}" for i in range(12)], port=port).open()
+        assert "\n" not in str(exc.value)
+    finally:
+        blocker.close()
