@@ -16,6 +16,7 @@ import numpy as np
 
 from pie_deploy.errors import UserError
 from pie_deploy.recording.bag import find_bags, open_bag
+from pie_deploy.ros.urdf import urdf_joint_name
 
 JOINT_STATES = "/joint_states"
 JOINT_COMMAND = "/pie/joint_command"
@@ -71,9 +72,10 @@ def load_recording(path: str | Path, joint_names: list[str], max_s: float | None
         raise UserError(f"{bag_path}: no {missing[0]} topic (sysid needs the joint states and the joint commands)")
     states: list[tuple[float, np.ndarray, np.ndarray]] = []
     commands: list[tuple[float, ...]] = []
+    accepted = (list(joint_names), [urdf_joint_name(n) for n in joint_names])  # SDK names, or the URDF's
     for topic, t_ns, msg in bag.messages([JOINT_STATES, JOINT_COMMAND]):
         names = list(msg.name)
-        if names and names != list(joint_names):
+        if names and names not in accepted:
             raise UserError(f"{bag_path}: {topic} joints {names[:3]}... are not the profile's (SDK order)")
         t = _stamp(msg, t_ns)
         if topic == JOINT_STATES:
