@@ -18,6 +18,7 @@ import io
 import itertools
 import json
 import math
+import warnings
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -154,7 +155,9 @@ def _png(fig) -> str:
     import matplotlib.pyplot as plt
 
     buf = io.BytesIO()
-    fig.tight_layout()
+    with warnings.catch_warnings():  # a colour bar's axes do not take part in tight_layout; the rest still does
+        warnings.simplefilter("ignore", UserWarning)
+        fig.tight_layout()
     fig.savefig(buf, format="png")
     plt.close(fig)
     return base64.b64encode(buf.getvalue()).decode()
@@ -168,13 +171,21 @@ def plot_success(t: ReportTables) -> str | None:
     for terrain, d in t.success.items():
         lv = list(d)
         ax.plot(lv, [d[x].rate * 100 for x in lv], "o-", label=terrain)
-    ax.set_xlabel("level")
+    _level_axis(ax, t.levels)
     ax.set_ylabel("success (%)")
     ax.set_ylim(-5, 105)
     ax.set_title("Success rate against level")
     ax.legend()
     ax.grid(alpha=0.3)
     return _png(fig)
+
+
+def _level_axis(ax, levels: list[int]) -> None:
+    """An x axis of whole levels: a tick at each level shown, half a level of room either side (so that a single
+    level sits in the middle of a sensible axis instead of on a fractional scale)."""
+    ax.set_xticks(levels)
+    ax.set_xlim(min(levels) - 0.5, max(levels) + 0.5)
+    ax.set_xlabel("level")
 
 
 def plot_velocity(tr: TrialData) -> str | None:
@@ -196,18 +207,46 @@ def plot_velocity(tr: TrialData) -> str | None:
     return _png(fig)
 
 
+def track_profile(tr: TrialData) -> tuple[np.ndarray, np.ndarray] | None:
+    """(x, surface height) along the centre line of the trial's whole track, from its start to its finish line,
+    rebuilt from the trial's terrain kind and level (a column when ``extra.column``); None for other tracks."""
+    from hal.sim.terrain import build_column, build_track
+
+    kind, level = tr.terrain, tr.level
+    try:
+        if (tr.info.get("extra") or {}).get("column"):
+            terrain = build_column(kind)
+        elif kind == "flat" or level is None:
+            return None
+        else:
+            terrain = build_track(kind, int(level))
+    except (KeyError, ValueError, TypeError):
+        return None
+    ends = [b.center[0] + s * b.half_size[0] for b in terrain.boxes for s in (-1, 1)] or [0.0]
+    finish = terrain.finish_x if math.isfinite(terrain.finish_x) else max(ends)
+    x = np.linspace(min(0.0, min(ends)), finish + 0.5, 600)
+    return x, terrain.height_at(x, np.zeros_like(x))
+
+
 def plot_height(tr: TrialData) -> str | None:
+    """Base height along the track over the terrain: the whole track's profile where the trial says which track it
+    was (so an obstacle shows even when the robot never reached it), else the terrain under the robot's path."""
     if not len(tr.true_pos):
         return None
     fig = _figure()
     ax = fig.add_subplot(111)
     x = tr.true_pos.v[:, 0]
     ax.plot(x, tr.true_pos.v[:, 2], label="base height")
-    ground = tr.terrain_height.v[:, 0] if len(tr.terrain_height) else np.zeros(0)
-    if len(ground) == len(x) and np.isfinite(ground).any():
-        bottom = min(-0.1, float(np.nanmin(ground)) - 0.1)
-        ax.fill_between(x, np.nan_to_num(ground, nan=bottom), bottom, color="0.7", label="terrain")
+    profile = track_profile(tr)
+    if profile is None and len(tr.terrain_height) == len(x):
+        profile = x, tr.terrain_height.v[:, 0]
+    if profile is not None and np.isfinite(profile[1]).any():
+        px, ground = profile
+        # a deep gap would squash the robot's height into a line: show at most 0.4 m below the ground plane
+        bottom = max(min(-0.1, float(np.nanmin(ground)) - 0.1), -0.4)
+        ax.fill_between(px, np.nan_to_num(ground, nan=bottom), bottom, color="0.7", label="terrain")
         ax.set_ylim(bottom=bottom)
+        ax.set_xlim(min(px[0], float(np.min(x))), max(px[-1], float(np.max(x))))
     ax.set_xlabel("x along the track (m)")
     ax.set_ylabel("z (m)")
     ax.set_title("Base height over the terrain profile")
@@ -287,6 +326,8 @@ def plot_timing(tr: TrialData) -> str | None:
         ax = fig.add_subplot(1, len(panels), k + 1)
         _hist(ax, values, f"C{k}")
         ax.set_xlabel(name, fontsize=8)
+        if k == 0:
+            ax.set_ylabel("periods", fontsize=8)
     fig.suptitle("Loop timing", fontsize=9)
     return _png(fig)
 
@@ -295,12 +336,22 @@ def plot_depth(tr: TrialData) -> str | None:
     if not tr.depth_inputs:
         return None
     n = len(tr.depth_inputs)
-    fig = _figure(1.6 * n, 1.6)
+    fig = _figure(1.6 * n + 1.2, 1.9)
+    lo = min(float(np.nanmin(img)) for _, img in tr.depth_inputs)
+    hi = max(float(np.nanmax(img)) for _, img in tr.depth_inputs)
+    image = None
     for i, (t, img) in enumerate(tr.depth_inputs):
         ax = fig.add_subplot(1, n, i + 1)
-        ax.imshow(img, cmap="viridis")
+        image = ax.imshow(img, cmap="viridis", vmin=lo, vmax=max(hi, lo + 1e-6))
         ax.set_title(f"{t:.1f} s", fontsize=7)
-        ax.axis("off")
+        ax.tick_params(labelsize=5)  # pixel scale: column and row of the network input
+        if i == 0:
+            ax.set_ylabel("row (px)", fontsize=6)
+        ax.set_xlabel("column (px)", fontsize=6)
+    bar = fig.colorbar(image, ax=fig.axes, fraction=0.02, pad=0.02)
+    bar.set_label("network depth input (card units)", fontsize=6)
+    bar.ax.tick_params(labelsize=5)
+    fig.suptitle("Depth the policy saw", fontsize=8)
     return _png(fig)
 
 
@@ -308,6 +359,12 @@ def plot_depth(tr: TrialData) -> str | None:
 
 _CSS = (
     "body{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}"
+    ".verdict{padding:0.7em 1em;border-radius:6px;font-size:1.3em;font-weight:bold;margin:0.5em 0 1em}"
+    ".verdict.pass{background:#e3f6e3;color:#064;border:2px solid #2a2}"
+    ".verdict.fail{background:#fbe4e4;color:#900;border:2px solid #c22}"
+    ".verdict.mixed{background:#fff3d6;color:#850;border:2px solid #d90}"
+    ".verdict small{display:block;font-weight:normal;font-size:0.7em;margin-top:0.2em}"
+    "button.copy{font-size:11px;margin-left:0.5em}"
     "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}"
     "th{background:#eee}.ok{color:#070}.bad{color:#a00}img{max-width:100%}pre{background:#f6f6f6;padding:0.5em}"
 )
@@ -342,6 +399,36 @@ def _html_tables(t: ReportTables) -> str:
     return "".join(parts)
 
 
+def verdict(trials: list[TrialData]) -> tuple[str, str, str]:
+    """(css class, headline, detail): pass when every judged trial succeeded, fail when none did, else mixed."""
+    judged = [normalise_outcome(tr.outcome) for tr in trials]
+    judged = [o for o in judged if o]
+    ok = sum(o == SUCCESS for o in judged)
+    reasons: dict[str, int] = defaultdict(int)
+    for tr in trials:
+        if normalise_outcome(tr.outcome) == FAIL:
+            reasons[str(tr.info.get("reason") or "unknown")] += 1
+    ended = ", ".join(f"{r} {n}" for r, n in sorted(reasons.items(), key=lambda kv: -kv[1]))
+    detail = f"ended by {ended}" if ended else ""
+    if not judged:
+        return "mixed", f"NO VERDICT: none of the {len(trials)} bag(s) has an outcome", ""
+    if ok == len(judged):
+        return "pass", f"PASS: all {ok} trial(s) succeeded", detail
+    if ok == 0:
+        return "fail", f"FAIL: none of the {len(judged)} trial(s) succeeded", detail
+    return "mixed", f"PARTIAL: {ok} of {len(judged)} trials succeeded", detail
+
+
+def copy_button(text: str, label: str = "copy") -> str:
+    """A button that copies ``text`` (e.g. a replay id) to the clipboard; the text itself stays out of sight."""
+    value = html.escape(text, quote=True)
+    return (
+        f"<button class='copy' title='{value}' data-copy='{value}' "
+        "onclick='navigator.clipboard.writeText(this.dataset.copy);this.textContent=\"copied\"'>"
+        f"{html.escape(label)}</button>"
+    )
+
+
 def trial_section(tr: TrialData) -> str:
     info = tr.info
     outcome = normalise_outcome(tr.outcome)
@@ -357,6 +444,9 @@ def trial_section(tr: TrialData) -> str:
         "duration": f"{float(info.get('duration') or 0):.2f} s",
         "distance": f"{float(info.get('distance') or 0):.2f} m",
     }
+    trial_id = (info.get("extra") or {}).get("trial_id")
+    if trial_id:
+        facts["replay"] = "sim-check --replay ID " + copy_button(str(trial_id), "copy replay id")
     if tr.recovered:
         facts["note"] = "recovered from an unclosed recording"
     if tr.safety:
@@ -375,12 +465,14 @@ def write_html(trials: list[TrialData], out: str | Path, max_detailed: int = 20)
     """Write the HTML report; the first ``max_detailed`` trials get their own plots."""
     out = Path(out)
     t = tables(trials)
+    css, headline, detail = verdict(trials)
+    small = f"<small>{html.escape(detail)}</small>" if detail else ""
     body = [
         "<h1>pie-deploy trial report</h1>",
+        f"<div class='verdict {css}'>{html.escape(headline)}{small}</div>",
         f"<p>{len(trials)} bag(s).</p>",
         _html_tables(t),
         _img(plot_success(t)),
-        f"<pre>{html.escape(format_tables(t))}</pre>",
         "<h2>Trials</h2>",
     ]
     body += [trial_section(tr) for tr in trials[:max_detailed]]

@@ -23,6 +23,23 @@ from pie_deploy.simcheck.summary import SuiteSummary
 from pie_deploy.simcheck.trial.results import TrialResult
 from pie_deploy.simcheck.trial.tracking import COLUMNS, FIGURES
 
+#: Units of each camera error's value (hal.sim.camera.CameraErrors), for the plots' axes.
+CAMERA_ERROR_UNITS = {
+    "displacement_x": "m",
+    "position_noise": "m",
+    "pitch_noise_deg": "deg",
+    "depth_noise_std": "m",
+    "salt_pepper_prob": "probability",
+}
+
+
+def _level_key(level: Any) -> float:
+    """Levels sort as numbers whether they are ints or the strings a JSON round trip makes of them."""
+    try:
+        return float(level)
+    except (TypeError, ValueError):
+        return math.inf
+
 
 def _fmt(value: float, digits: int = 3) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
@@ -121,8 +138,14 @@ def _plots(summary: SuiteSummary) -> dict[str, bytes]:
 
     if summary.success_by_level:
         fig, ax = plt.subplots(figsize=(6, 3.5))
+        levels: set[float] = set()
         for terrain, by_level in summary.success_by_level.items():
-            ax.plot(list(by_level), list(by_level.values()), marker="o", label=terrain)
+            xs = sorted(by_level, key=_level_key)
+            levels |= {_level_key(x) for x in xs}
+            ax.plot([_level_key(x) for x in xs], [by_level[x] for x in xs], marker="o", label=terrain)
+        ticks = sorted(levels)
+        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        ax.set_xlim(ticks[0] - 0.5, ticks[-1] + 0.5)  # a single level sits mid-axis, on whole levels
         ax.set_xlabel("level")
         ax.set_ylabel("success rate")
         ax.set_ylim(-0.05, 1.05)
@@ -134,10 +157,11 @@ def _plots(summary: SuiteSummary) -> dict[str, bytes]:
         fig, axes = plt.subplots(1, len(kinds), figsize=(3 * len(kinds), 3), squeeze=False)
         for ax, kind in zip(axes[0], kinds):
             curve = summary.camera_error_curves[kind]
-            ax.plot(list(curve), list(curve.values()), marker="o")
+            xs = sorted(curve, key=_level_key)
+            ax.plot([float(x) for x in xs], [curve[x] for x in xs], marker="o")
             ax.set_title(kind, fontsize=9)
             ax.set_ylim(-0.05, 1.05)
-            ax.set_xlabel("error")
+            ax.set_xlabel(f"error ({CAMERA_ERROR_UNITS.get(kind, 'value')})", fontsize=8)
         axes[0][0].set_ylabel("success rate")
         save(fig, "camera_errors")
     if summary.estimates:
@@ -150,7 +174,9 @@ def _plots(summary: SuiteSummary) -> dict[str, bytes]:
             ax.bar([i - 0.2 for i in x], [r["rmse"] for _, r in rows], width=0.4, label="RMSE")
             ax.bar([i + 0.2 for i in x], [r["bias"] for _, r in rows], width=0.4, label="bias")
             ax.set_xticks(list(x), [g.split("=", 1)[1] for g, _ in rows], rotation=60, fontsize=7, ha="right")
-            ax.set_title(f"{name} ({'m/s' if name == 'v_hat' else 'm'})", fontsize=9)
+            unit = "m/s" if name == "v_hat" else "m"
+            ax.set_title(name, fontsize=9)
+            ax.set_ylabel(f"error ({unit})", fontsize=8)
             ax.axhline(0.0, color="black", linewidth=0.5)
         axes[0][0].legend(fontsize=7)
         save(fig, "estimates")
@@ -159,7 +185,9 @@ def _plots(summary: SuiteSummary) -> dict[str, bytes]:
         names = list(summary.mean_terminated_level)
         ax.bar(names, [summary.mean_terminated_level[n] for n in names])
         ax.set_ylim(0, 10.5)
+        ax.set_yticks(range(0, 11))
         ax.set_ylabel("mean terminated level")
+        ax.set_xlabel("terrain")
         save(fig, "terminated_level")
     return out
 
@@ -167,10 +195,32 @@ def _plots(summary: SuiteSummary) -> dict[str, bytes]:
 # ---- report file -----------------------------------------------------------------------------------------------
 
 
+def overall_verdict(contract: dict[str, Any] | None, summary: SuiteSummary | None) -> tuple[bool, str]:
+    """(passed, one line): the contract and the suite's thresholds, what failed named."""
+    failed = []
+    if contract is not None and not contract.get("passed", True):
+        failed += [f"contract {row['name']}" for row in contract["checks"] if not row["passed"] and not row.get("warn")]
+    if summary is not None:
+        failed += [f"threshold {c.name}" for c in summary.checks if not c.passed]
+    what = []
+    if contract is not None:
+        what.append("contract")
+    if summary is not None:
+        what.append(f"suite {summary.suite} ({summary.trials} trials, success rate {_fmt(summary.success_rate)})")
+    if failed:
+        return False, "FAILED: " + ", ".join(failed)
+    return True, "PASSED: " + " and ".join(what)
+
+
+#: Marks a replay id in the markdown text; the HTML page turns it into a copy button.
+_REPLAY = "replay:"
+
+
 def _markdown(
     contract: dict[str, Any] | None, summary: SuiteSummary | None, results: list[TrialResult], images: dict[str, str]
 ) -> str:
-    lines: list[str] = ["# sim-check report", ""]
+    _, line = overall_verdict(contract, summary)
+    lines: list[str] = ["# sim-check report", "", f"> **{line}**", ""]
     if contract is not None:
         lines += [f"## Contract: `{contract['policy']}`", "", "| check | result | detail |", "|---|---|---|"]
         for row in contract["checks"]:
@@ -196,7 +246,7 @@ def _markdown(
             )
         lines.append("")
         if summary.success_by_level:
-            levels = sorted({lv for d in summary.success_by_level.values() for lv in d})
+            levels = sorted({lv for d in summary.success_by_level.values() for lv in d}, key=_level_key)
             lines += ["### Success rate by level", "", "| terrain | " + " | ".join(f"L{lv}" for lv in levels) + " |"]
             lines.append("|---|" + "---|" * len(levels))
             for terrain, d in summary.success_by_level.items():
@@ -231,7 +281,7 @@ def _markdown(
             cells = " | ".join(_fmt(r.metrics.get(k, float("nan"))) for k in FIGURES)
             lines.append(
                 f"| {r.spec.name} | {r.outcome} | {r.reason} | {r.phase} | {r.sim_time_s:.2f} | "
-                f"{r.metrics.get('distance_m', float('nan')):.2f} | {level} | {cells} | `{r.trial_id}` |"
+                f"{r.metrics.get('distance_m', float('nan')):.2f} | {level} | {cells} | `{_REPLAY}{r.trial_id}` |"
             )
         lines.append("")
     return "\n".join(lines)
@@ -263,11 +313,11 @@ def write_report(
             png.write_bytes(data)
             written.append(png)
             refs[name] = png.name
-        text = _markdown(contract, summary, results, refs) + _models_markdown(models)
+        text = _markdown(contract, summary, results, refs).replace(f"`{_REPLAY}", "`") + _models_markdown(models)
     else:
         refs = {name: "data:image/png;base64," + base64.b64encode(data).decode() for name, data in pngs.items()}
         body = _markdown(contract, summary, results, {}) + _models_markdown(models)
-        text = _html(body, refs)
+        text = _html(body, refs, overall_verdict(contract, summary))
     path.write_text(text)
     written.insert(0, path)
     return written
@@ -281,12 +331,17 @@ def _models_markdown(models: list[Any] | None) -> str:
     return "\n" + "\n".join(markdown(models))
 
 
-def _html(markdown_text: str, images: dict[str, str]) -> str:
-    """A dependency-free HTML page: markdown tables become HTML tables, other lines paragraphs."""
+def _html(markdown_text: str, images: dict[str, str], banner: tuple[bool, str]) -> str:
+    """A dependency-free HTML page: a coloured verdict banner, markdown tables as HTML tables, other lines as
+    paragraphs, replay ids behind copy buttons."""
+    passed, line = banner
     out = [
         "<!doctype html><html><head><meta charset='utf-8'><title>sim-check report</title>",
         "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse}"
-        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:13px}code{font-size:11px;word-break:break-all}</style>",
+        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:13px}code{font-size:11px;word-break:break-all}"
+        ".verdict{padding:0.7em 1em;border-radius:6px;font-size:1.3em;font-weight:bold;margin:0.5em 0 1em}"
+        ".pass{background:#e3f6e3;color:#064;border:2px solid #2a2}.fail{background:#fbe4e4;color:#900;"
+        "border:2px solid #c22}button.copy{font-size:11px}</style>",
         "</head><body>",
     ]
     rows: list[list[str]] = []
@@ -302,6 +357,9 @@ def _html(markdown_text: str, images: dict[str, str]) -> str:
         rows.clear()
 
     for line in markdown_text.splitlines():
+        if line.startswith("> "):  # the verdict
+            out.append(f"<div class='verdict {'pass' if passed else 'fail'}'>{html.escape(line_text(line))}</div>")
+            continue
         if line.startswith("|"):
             cells = [c.strip() for c in line.strip("|").split("|")]
             if not all(set(c) <= {"-"} for c in cells):
@@ -317,15 +375,27 @@ def _html(markdown_text: str, images: dict[str, str]) -> str:
             out.append(f"<p>{_inline(line)}</p>")
     flush_table()
     for name, src in images.items():
-        out.append(f"<h3>{html.escape(name)}</h3><img alt='{html.escape(name)}' src='{src}'>")
+        title = name.replace("_", " ")
+        out.append(f"<h3>{html.escape(title)}</h3><img alt='{html.escape(title)}' src='{src}'>")
     out.append("</body></html>")
     return "\n".join(out)
+
+
+def line_text(line: str) -> str:
+    return line[2:].replace("**", "")
 
 
 def _inline(text: str) -> str:
     escaped = html.escape(text)
     parts = escaped.split("`")
     for i in range(1, len(parts), 2):
+        if parts[i].startswith(_REPLAY):  # a replay id: a copy button, the id folded away
+            rid = parts[i][len(_REPLAY) :]
+            parts[i] = (
+                f"<button class='copy' title='{rid}' data-copy='{rid}' onclick='navigator.clipboard.writeText("
+                "this.dataset.copy);this.textContent=\"copied\"'>copy replay id</button>"
+            )
+            continue
         parts[i] = f"<code>{parts[i]}</code>"
     escaped = "".join(parts)
     while "**" in escaped:

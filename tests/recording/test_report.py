@@ -171,3 +171,37 @@ def test_report_verb(trials: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPat
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "nope: no such file or directory" in err
+
+
+def test_the_report_reads_at_a_glance(trials: Path, tmp_path: Path) -> None:
+    """A coloured verdict first, each table once, and a replay id behind a copy button rather than printed."""
+    from pie_deploy.recording.report import verdict
+
+    data = [load_trial(p) for p in find_bags([trials])]
+    page = write_html(data, tmp_path / "report.html").read_text()
+    assert "<div class='verdict mixed'>PARTIAL: 7 of 10 trials succeeded<small>ended by fall_attitude 3" in page
+    assert page.index("class='verdict") < page.index("<table>")
+    assert page.count("Success per terrain and level") == 1 and "<pre>" not in page
+    good = [d for d in data if d.outcome == "success"]
+    assert verdict(good)[:2] == ("pass", f"PASS: all {len(good)} trial(s) succeeded")
+    assert verdict([d for d in data if d.outcome == "fail"])[0] == "fail"
+    bag = _trial(tmp_path / "replayable", "step", 3, "fail")
+    from pie_deploy.recording.trial import store_outcome
+
+    store_outcome(bag, "fail", "stuck", extra={"trial_id": "levels.step-L3.s0.XYZ"})
+    page = write_html([load_trial(bag)], tmp_path / "one.html").read_text()
+    assert "data-copy='levels.step-L3.s0.XYZ'" in page and ">copy replay id</button>" in page
+
+
+def test_the_whole_track_is_drawn_even_when_the_robot_fails_early(tmp_path: Path) -> None:
+    """The robot in this bag never gets past x = 0.24 m; the step of level 3 further on is drawn all the same."""
+    from hal.sim.terrain import build_track
+    from pie_deploy.recording.report import track_profile
+
+    d = load_trial(_trial(tmp_path / "early", "step", 3, "fail"))
+    assert float(d.true_pos.v[:, 0].max()) < 0.3
+    x, h = track_profile(d)
+    track = build_track("step", 3)
+    assert x[-1] >= track.finish_x and h.max() == pytest.approx(0.075 * 3)  # the step's top, beyond the robot
+    assert float(x[np.argmax(h > 0.1)]) > 0.3
+    assert track_profile(load_trial(_trial(tmp_path / "flat", "flat", 0, "fail"))) is None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -166,6 +167,12 @@ def test_report_markdown_and_html(tmp_path):
     (html_path,) = write_report(tmp_path / "r.html", contract, summary, results)
     text = html_path.read_text()
     assert text.startswith("<!doctype html>") and text.count("data:image/png;base64,") == 2 and "<table>" in text
+    # at a glance: the verdict first in colour, levels in numeric order, replay ids behind copy buttons
+    assert "<div class='verdict fail'>FAILED: threshold " in text and text.index("verdict") < text.index("<table>")
+    header = re.search(r"<th>terrain</th>((?:<th>L\d+</th>)+)", text).group(1)
+    assert re.findall(r"L(\d+)", header) == [str(lv) for lv in range(1, 11)]
+    assert text.count(">copy replay id</button>") == len(results)
+    assert all(text.count(r.trial_id) == 2 for r in results)  # in the button's title and data only
     with pytest.raises(UserError):
         write_report(tmp_path / "r.pdf", contract, summary, results)
 
