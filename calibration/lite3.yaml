@@ -81,6 +81,8 @@ camera:
     spatial: false
     temporal: false
     hole_filling: false
+  # `pie-deploy fake-robot` serves its simulated depth camera on this TCP port (`run --robot lite3 --camera fake`).
+  stream_port: 43899
 
 # Motion SDK network (vendor Motion SDK README): commands go to motion_host:command_port; the robot sends state
 # to the address/port in its ~/jy_exe/conf/network.toml (ip, target_port = 43897), which the SDK binds.

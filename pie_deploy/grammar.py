@@ -150,15 +150,33 @@ def rewrite_aliases(args: Sequence[str], aliases: Mapping[str, AliasTarget], tak
     return out
 
 
-def aliased(aliases: Mapping[str, AliasTarget]) -> type[TyperCommand]:
-    """A command class that accepts the hidden old spellings in ``aliases`` (old option -> new option)."""
+def fill_optional_values(args: Sequence[str], optional: Mapping[str, str]) -> list[str]:
+    """``args`` where each option of ``optional`` given without its value (last, or followed by another option)
+    gets its default value: options whose value may be left out, e.g. ``--foxglove [PORT]`` (typer itself cannot
+    parse an option with an optional value). After ``--`` nothing is touched."""
+    out: list[str] = []
+    for i, arg in enumerate(args):
+        if arg == "--":
+            out.extend(args[i:])
+            break
+        out.append(arg)
+        if arg in optional and (i + 1 >= len(args) or args[i + 1].startswith("-")):
+            out.append(optional[arg])
+    return out
+
+
+def aliased(aliases: Mapping[str, AliasTarget], optional: Mapping[str, str] | None = None) -> type[TyperCommand]:
+    """A command class that accepts the hidden old spellings in ``aliases`` (old option -> new option) and lets the
+    options in ``optional`` (option -> value when left out) be given without their value."""
     value_options = {old for old, target in aliases.items() if not isinstance(target, str)}
+    defaults = dict(optional or {})
 
     class AliasedCommand(TyperCommand):
         hidden_aliases = dict(aliases)
 
         def parse_args(self, ctx, args):  # type: ignore[no-untyped-def]
-            return super().parse_args(ctx, rewrite_aliases(args, aliases, value_options))
+            args = fill_optional_values(rewrite_aliases(args, aliases, value_options), defaults)
+            return super().parse_args(ctx, args)
 
     return AliasedCommand
 

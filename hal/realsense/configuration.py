@@ -75,8 +75,12 @@ class CameraConfig:
     max_range: float
     serial: str = ""
     filters: CameraFilters = field(default_factory=CameraFilters)
+    #: TCP port on which ``pie-deploy fake-robot`` serves its simulated depth camera (``run --camera fake``).
+    stream_port: int = 43899
 
     def __post_init__(self) -> None:
+        if not 0 < self.stream_port < 65536:
+            raise FieldError("stream_port", "must be a TCP port, 1-65535")
         if self.depth_scale <= 0:
             raise FieldError("depth_scale", "must be positive (metres per z16 unit)")
         if not 0 <= self.min_range < self.max_range:

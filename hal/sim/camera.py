@@ -135,12 +135,13 @@ class SimDepthCamera(DepthCamera):
 
     def capture(self) -> DepthFrame:
         """Render a frame now (ignoring the capture schedule), stamped with the current simulated time."""
-        with self.robot.lock:  # a consistent scene while a real-time thread steps physics
-            return self._capture()
+        with self.robot.lock:  # only the pose and the time: rays go against the terrain's own model, lock-free,
+            base_pos, base_rot = self.robot.base_pose()  # so a real-time physics thread is never held up
+            stamp = self.robot.clock.now()
+        return self._capture(base_pos, base_rot, stamp)
 
-    def _capture(self) -> DepthFrame:
+    def _capture(self, base_pos: np.ndarray, base_rot: np.ndarray, stamp: float) -> DepthFrame:
         err, rng = self.errors, self._rng
-        base_pos, base_rot = self.robot.base_pose()
         mount = self.mount
         if err.pitch_noise_deg:
             mount = CameraMount(
@@ -174,7 +175,7 @@ class SimDepthCamera(DepthCamera):
             z[flip & ~salt] = 0.0
         depth = np.rint(z / self.depth_scale).astype(np.uint16).reshape(self.intrinsics.height, self.intrinsics.width)
         frame = DepthFrame(
-            stamp=self.robot.clock.now(),
+            stamp=stamp,
             depth=depth,
             intrinsics=self.intrinsics,
             depth_scale=self.depth_scale,

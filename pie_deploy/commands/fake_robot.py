@@ -4,12 +4,18 @@ Point ``pie-deploy run --robot lite3 --host 127.0.0.1`` (or any Motion SDK clien
 on ``--host:--command-port``, sends 0x0906 state to ``--state-host:--state-port`` at ``--rate-hz``, ignores joint
 commands until 0x0114, drops to damping when commands stop for ``--timeout-ms``, and injects the link faults given
 (on both directions unless ``--faults`` says one). Runs until Ctrl-C or ``--duration``.
+
+With the MuJoCo physics it also renders its depth camera (the simulated camera at the profile's mount, z16 at
+``--camera-size`` and ``--camera-rate-hz``: by default the reference PIE card's source, 106x60 at 10 Hz) and serves
+whole frames on ``--host:--camera-port`` (TCP), for ``pie-deploy run --robot lite3 --camera fake``.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -54,9 +60,18 @@ def fake_robot_command(
     seed: int = typer.Option(0, "--seed", help="Seed for faults and simulation."),
     duration: float = typer.Option(0.0, "--duration", help="Seconds to run (0: until Ctrl-C)."),
     profile: list[Path] = profile_option(),
+    camera: bool = typer.Option(True, "--camera/--no-camera", help="mujoco: serve the simulated depth camera."),
+    camera_port: int | None = typer.Option(
+        None, "--camera-port", help="TCP port of the depth stream (default from the profile, 43899); 0 = any."
+    ),
+    camera_size: str = typer.Option("106x60", "--camera-size", help="Depth image WIDTHxHEIGHT (the card's source)."),
+    camera_rate_hz: float = typer.Option(10.0, "--camera-rate-hz", help="Depth frames per second."),
 ) -> None:
-    """Run a fake Lite3 (MuJoCo) that speaks the Motion SDK protocol on UDP."""
+    """Run a fake Lite3 (MuJoCo) that speaks the Motion SDK protocol on UDP and streams its depth camera."""
     prof = load_profile(*profile)
+    size = _camera_size(camera_size)
+    if not (math.isfinite(camera_rate_hz) and 0 < camera_rate_hz <= 90):
+        raise UserError(f"--camera-rate-hz {camera_rate_hz:g}: must be within (0, 90]")
     physics, spawn, faults = Physics(physics).value, FakeSpawn(spawn).value, FaultDirection(faults).value
     if rate_hz <= 0 or timeout_ms <= 0:
         raise UserError("--rate-hz and --timeout-ms must be positive")
@@ -85,12 +100,22 @@ def fake_robot_command(
         fake.bind()
     except OSError as exc:
         raise UserError(f"cannot listen for commands on {host}:{fake.command_port}: {exc.strerror}") from None
+    server = None
+    if camera and physics == "mujoco":
+        server = _camera_server(fake, host, prof.camera.stream_port if camera_port is None else camera_port, *size,
+                                camera_rate_hz)  # fmt: skip
     fake.start()
+    if server is not None:
+        server.start()
     typer.echo(
         f"fake Lite3 listening on {host}:{fake.command_port} (commands), sending state to "
         f"{state_host}:{fake.state_addr[1]} at {rate_hz:g} Hz; Ctrl-C to stop",
         err=False,
     )
+    if server is not None:
+        typer.echo(
+            f"depth camera: {size[0]}x{size[1]} z16 at {camera_rate_hz:g} Hz on {host}:{server.address[1]} (TCP)"
+        )
     end = time.monotonic() + duration if duration > 0 else float("inf")
     try:
         while time.monotonic() < end:
@@ -98,6 +123,8 @@ def fake_robot_command(
     except KeyboardInterrupt:
         pass
     finally:
+        if server is not None:
+            server.stop()
         fake.stop()
     c = fake.counters
     typer.echo(
@@ -105,6 +132,31 @@ def fake_robot_command(
         f"{c.malformed} malformed, {c.states_sent} states sent, {c.control_losses} command timeouts, "
         f"{c.overruns} overruns; last mode {fake.mode}"
     )
+
+
+def _camera_size(text: str) -> tuple[int, int]:
+    width, _, height = text.lower().partition("x")
+    try:
+        w, h = int(width), int(height)
+    except ValueError:
+        raise UserError(f"--camera-size {text!r}: expected WIDTHxHEIGHT, e.g. 106x60") from None
+    if not (0 < w <= 1280 and 0 < h <= 720):
+        raise UserError(f"--camera-size {text!r}: width 1-1280 and height 1-720 pixels")
+    return w, h
+
+
+def _camera_server(fake: FakeLite3, host: str, port: int, width: int, height: int, rate_hz: float) -> Any:
+    """The simulated RealSense on the fake robot's body, served whole-frame over TCP (bound now: a taken port is
+    one line before anything starts)."""
+    from hal.realsense.stream import DepthFrameServer
+    from hal.sim.camera import SimDepthCamera
+
+    robot = fake.physics.robot  # type: ignore[attr-defined]  # the MuJoCo physics
+    camera = SimDepthCamera(robot, width=width, height=height, rate_hz=rate_hz)
+    try:
+        return DepthFrameServer(camera, rate_hz, host=host, port=port)
+    except OSError as exc:
+        raise UserError(f"--camera-port {port}: cannot serve the depth camera on {host} ({exc.strerror})") from None
 
 
 def register(app: typer.Typer) -> None:

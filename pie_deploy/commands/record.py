@@ -151,9 +151,10 @@ def _lite3_trial(
     try:
         run_command(
             robot="lite3", policy=policy, card=card, host=host, cmd=cmd, cmd_profile=None, dry_run=dry_run,
+            allow_sim_only=False,
             duration=duration, video=None, profile_files=profile_files, auto=False, spawn="lying", terrain=None,
             level=None, realtime=None, record=bag, rt_priority=None, cpu=[], quiet=False, as_json=False,
-            allow_sim_only=False,
+            camera_source="real", foxglove=None, foxglove_host="127.0.0.1", gamepad=None, gamepad_map=None,
         )  # fmt: skip
     except KeyboardInterrupt:
         interrupted = True

@@ -21,6 +21,7 @@ from pie_deploy.grammar import (
     TERRAIN_HELP,
     Robot,
     Spawn,
+    aliased,
     card_option,
     check_level,
     host_option,
@@ -34,6 +35,8 @@ from pie_deploy.grammar import (
 
 EXAMPLE = "Example: pie-deploy run --robot sim --duration 10 --terrain step --level 3 --cmd 0.5,0,0"
 log = logging.getLogger("pie_deploy.commands.run")
+#: The Foxglove WebSocket server's usual port (``--foxglove`` without a port).
+LIVE_PORT = 8765
 
 
 def format_transition(t: Any, t0: float) -> str:
@@ -234,16 +237,32 @@ def run_command(
     as_json: bool = json_option(
         "At the end print one JSON object on stdout: summary, loop timing, end reason, exit status."
     ),
+    camera_source: str = typer.Option(
+        "real", "--camera", metavar="real|fake[:HOST:PORT]",
+        help="lite3: depth from the RealSense (real) or the frames `pie-deploy fake-robot` serves (fake), fed through "
+        "a librealsense software device into the same driver.",
+    ),
+    foxglove: int | None = typer.Option(
+        None, "--foxglove", metavar="[PORT]", help=f"Serve the run live to Foxglove (WebSocket; port {LIVE_PORT})."
+    ),
+    foxglove_host: str = typer.Option("127.0.0.1", "--foxglove-host", help="--foxglove: the address to bind."),
+    gamepad: str | None = typer.Option(
+        None, "--gamepad", metavar="[DEVICE]", help="Drive with a gamepad (evdev; default: the first one found)."
+    ),
+    gamepad_map: Path | None = typer.Option(
+        None, "--gamepad-map", help="--gamepad: YAML mapping of sticks and buttons (default: an XInput pad)."
+    ),
 ) -> None:
     """Stand the robot up and run the policy: CONNECT, WAIT_STATE, STAND_UP, POLICY, DAMP, RELEASE.
 
     Keys (on a terminal): g start policy, space stop (damping), x emergency stop, r reset, Q quit;
-    w/s a/d q/e change vx/vy/wz, 0 zero.
+    w/s a/d q/e change vx/vy/wz, 0 zero. Gamepad (XInput): left stick vx/vy, right stick wz, A start, B stop,
+    RB emergency stop, X reset, Back quit.
     """
     from hal.clock import MonotonicClock
     from pie_deploy.config.profile import load_profile
     from pie_deploy.control.controller import Controller
-    from pie_deploy.control.inputs.operator import KEY_HELP, KeyboardOperator, TerminalKeys
+    from pie_deploy.control.inputs.operator import KEY_HELP, AnyOperator, KeyboardOperator, TerminalKeys
     from pie_deploy.control.inputs.velocity import KeyboardCommand
     from pie_deploy.policy.runner import PolicyRunner
 
@@ -260,6 +279,13 @@ def run_command(
                 raise UserError(f"{name} works only with --robot sim")
     elif host is not None:
         raise UserError("--host is for --robot lite3")
+    fake_camera = _fake_camera(camera_source)
+    if fake_camera is not None and robot != "lite3":
+        raise UserError("--camera fake is for --robot lite3 (the simulation renders its own camera)")
+    if foxglove is not None and not 0 <= foxglove < 65536:
+        raise UserError(f"--foxglove {foxglove}: a TCP port is 0-65535")
+    if gamepad_map is not None and gamepad is None:
+        raise UserError("--gamepad-map is for --gamepad")
     profile = load_profile(*profile_files)
     runner = PolicyRunner.load(policy, card_yaml=card, profile=profile)
     pcard = runner.card
@@ -275,10 +301,12 @@ def run_command(
     keys = TerminalKeys()
     interactive = keys.is_tty
     auto_mode = auto if auto is not None else robot == "sim"
-    if not auto_mode and not interactive:
+    pad = _gamepad(gamepad, gamepad_map, pcard.command_ranges) if gamepad is not None else None
+    if not auto_mode and not interactive and pad is None:
         raise UserError("--manual needs a terminal for the operator keys (g to start the policy); use --auto")
-    teleop = KeyboardCommand(pcard.command_ranges) if interactive and cmd is None and cmd_profile is None else None
-    source = _command_source(cmd, cmd_profile, teleop)
+    by_hand = cmd is None and cmd_profile is None
+    teleop = KeyboardCommand(pcard.command_ranges) if interactive and by_hand and pad is None else None
+    source = pad if pad is not None and by_hand else _command_source(cmd, cmd_profile, teleop)
     if video is not None and video.suffix.lower() not in (".mp4", ".avi"):
         raise UserError(f"--video {video}: use a .mp4 or .avi file name")
 
@@ -303,12 +331,22 @@ def run_command(
 
         clock = MonotonicClock()
         bus = Lite3UdpBus(profile, host=host, policy_dt=period, clock=clock)
-        if pcard.depth is not None:
+        if pcard.depth is not None and fake_camera is not None:
+            from hal.realsense.stream import StreamedRealSense
+
+            d = pcard.depth
+            camera_host = fake_camera[0] or (host or "127.0.0.1")
+            camera = StreamedRealSense(
+                profile.camera, camera_host, fake_camera[1] or profile.camera.stream_port, width=d.source_width,
+                height=d.source_height, fps=round(d.rate_hz), clock=clock,
+            )  # fmt: skip
+        elif pcard.depth is not None:
             from hal.realsense.camera import RealSenseCamera
 
             camera = RealSenseCamera(profile.camera, clock=clock)
 
-    operator = KeyboardOperator(keys, teleop) if interactive else None
+    operators = [op for op in (KeyboardOperator(keys, teleop) if interactive else None, pad) if op is not None]
+    operator = operators[0] if len(operators) == 1 else (AnyOperator(*operators) if operators else None)
     controller = Controller(
         bus,
         camera,
@@ -350,6 +388,20 @@ def run_command(
                 height_map=pcard.height_map,
             ).open()
             controller.observers.append(recording.observe)
+        if pad is not None:
+            closers.append(pad.close)
+        if foxglove is not None:
+            from pie_deploy.recording.live import LiveView
+            from pie_deploy.ros.urdf import robot_frames
+
+            frames = robot_frames(profile.joints, profile.camera.mount)
+            live = LiveView(
+                frames.joint_names, host=foxglove_host, port=foxglove, frames=frames, clock=clock,
+                terrain_heights=getattr(bus, "terrain_heights", None), height_map=pcard.height_map,
+            ).open()  # fmt: skip
+            closers.append(live.close)
+            controller.observers.append(live.observe)
+            typer.echo(f"live view: ws://{foxglove_host}:{live.port} (open it in Foxglove)", err=True)
         if video is not None:
             from pie_deploy.recording.video import SimVideo
 
@@ -395,5 +447,34 @@ def run_command(
         raise typer.Exit(status)
 
 
+def _fake_camera(text: str) -> tuple[str, int] | None:
+    """``--camera``: None for the real RealSense; (host or "", port or 0) for ``fake[:HOST:PORT]``."""
+    if text == "real":
+        return None
+    kind, _, where = text.partition(":")
+    if kind != "fake":
+        raise UserError(f"--camera {text!r}: choose real, fake or fake:HOST:PORT")
+    if not where:
+        return "", 0
+    host, sep, port = where.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UserError(f"--camera {text!r}: expected fake:HOST:PORT, e.g. fake:127.0.0.1:43899")
+    return host, int(port)
+
+
+def _gamepad(device: str, mapping_file: Path | None, ranges: Any) -> Any:
+    """The gamepad, open and read on its own thread (one line when there is none or the mapping is bad)."""
+    from pie_deploy.control.inputs.gamepad import Gamepad, GamepadMapping, find_gamepad
+
+    mapping = GamepadMapping.load(mapping_file) if mapping_file is not None else GamepadMapping()
+    return Gamepad(find_gamepad(None if device == GAMEPAD_ANY else device), mapping, ranges).open()
+
+
+#: ``--gamepad`` given without a device: the first gamepad found.
+GAMEPAD_ANY = "any"
+#: Options whose value may be left out, and the value they then take.
+OPTIONAL_VALUES = {"--foxglove": str(LIVE_PORT), "--gamepad": GAMEPAD_ANY}
+
+
 def register(app: typer.Typer) -> None:
-    app.command("run", epilog=EXAMPLE)(run_command)
+    app.command("run", cls=aliased({}, OPTIONAL_VALUES), epilog=EXAMPLE)(run_command)

@@ -134,3 +134,13 @@ class KeyboardOperator:
 
     def poll(self, t: float) -> list[OperatorEvent]:
         return self.feed(self.keys.read())
+
+
+class AnyOperator:
+    """Several operator inputs at once (the terminal keys and a gamepad): every event from each, in order."""
+
+    def __init__(self, *inputs: OperatorInput) -> None:
+        self.inputs = inputs
+
+    def poll(self, t: float) -> list[OperatorEvent]:
+        return [event for source in self.inputs for event in source.poll(t)]

@@ -1,0 +1,107 @@
+"""The whole stack on one machine, as an operator would rehearse: a PIE policy over UDP against ``pie-deploy
+fake-robot`` with its depth camera streamed into librealsense, and ``run --foxglove`` watched by a real WebSocket
+client. Both drive the real CLI in processes of their own."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.support.fake_robot import UDP_RT_PRIORITY, UDP_STALE_PERIODS, fast_profile_data
+from tests.support.paths import PIE_POLICY
+
+pytest.importorskip("pyrealsense2")
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "pie_deploy", *args]
+
+
+def _realtime(command: list[str]) -> list[str]:
+    """``command`` at SCHED_FIFO where permitted (see tests/support/fake_robot.py, UDP_RT_PRIORITY): the fake
+    robot's 1 kHz state stream must not stall behind the other tests on this machine's two cores."""
+    chrt = ["chrt", "-f", str(UDP_RT_PRIORITY)]
+    try:
+        ok = subprocess.run([*chrt, "true"], capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        ok = False
+    return [*chrt, *command] if ok else command
+
+
+def test_a_pie_policy_rehearses_over_udp_with_the_fake_robots_depth_camera(tmp_path: Path) -> None:
+    command_port, state_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)
+    camera_port = _free_port(socket.SOCK_STREAM)
+    data = fast_profile_data()
+    override = {
+        "stand": {k: data["stand"][k] for k in ("crouch_duration_s", "rise_duration_s")},
+        "damping": {"release_wait_s": data["damping"]["release_wait_s"]},
+        "safety": {"state_stale_periods": UDP_STALE_PERIODS},
+        "network": {"command_port": command_port, "state_port": state_port, "state_bind_host": "127.0.0.1"},
+        "camera": {"stream_port": camera_port},
+    }
+    profile = tmp_path / "rehearsal.yaml"
+    profile.write_text(yaml.safe_dump(override))
+    card = tmp_path / "trained.yaml"
+    card.write_text("trained: true\n")  # the reference is untrained: this rehearsal's card says otherwise
+    fake = subprocess.Popen(
+        _realtime(_cli("fake-robot", "--profile", str(profile), "--duration", "60")),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        banner = [fake.stdout.readline(), fake.stdout.readline()]  # up and serving before the run starts
+        assert f"on 127.0.0.1:{camera_port} (TCP)" in banner[1] and "106x60 z16 at 10 Hz" in banner[1], banner
+        run = subprocess.run(
+            _cli("run", "--robot", "lite3", "--host", "127.0.0.1", "--policy", str(PIE_POLICY), "--card", str(card),
+                 "--allow-sim-only", "--camera", "fake", "--auto", "--duration", "4", "--profile", str(profile),
+                 "--quiet", "--rt-priority", str(UDP_RT_PRIORITY)),
+            capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+    finally:
+        fake.terminate()
+        fake.wait(30)
+    out = run.stdout + run.stderr
+    assert run.returncode == 0, out
+    assert "WAIT_STATE -> STAND_UP: state valid" in out
+    assert "STAND_UP -> POLICY: stand-up complete" in out
+    assert "DAMP -> RELEASE" in out
+    assert "depth" not in out.lower().replace("depth camera", "")  # no stale-depth fault, no depth fallback
+
+
+def test_run_foxglove_serves_the_run_to_a_websocket_client() -> None:
+    pytest.importorskip("foxglove")
+    pytest.importorskip("websockets")
+    from tests.support.foxglove import FoxgloveClient
+
+    port = _free_port(socket.SOCK_STREAM)
+    run = subprocess.Popen(
+        _cli("run", "--robot", "sim", "--foxglove", str(port), "--duration", "20", "--realtime", "--quiet",
+             "--spawn", "standing"),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    client = None
+    try:
+        client = FoxgloveClient(port, ["/joint_states", "/robot_description", "/tf"], timeout_s=90)
+        client.read(lambda c: len(c.messages["/joint_states"]) >= 10 and c.messages["/tf"], timeout_s=60)
+        assert client.server_info["name"] == "pie-deploy"
+        assert client.channels["/joint_states"]["schemaName"] == "sensor_msgs/msg/JointState"
+        names = list(client.messages["/joint_states"][-1][1].name)
+        assert names[0] == "FL_HipX_joint" and len(names) == 12
+        stamps = [t for t, _ in client.messages["/joint_states"]]
+        assert stamps == sorted(stamps) and stamps[0] > time.time_ns() - 600 * 10**9  # ROS time, this run
+    finally:
+        if client is not None:
+            client.close()
+        run.terminate()
+        run.wait(30)
