@@ -10,6 +10,7 @@ import typer
 from pie_deploy.errors import CheckFailed, UserError
 from pie_deploy.grammar import (
     Executor,
+    aliased,
     card_option,
     json_option,
     one_of,
@@ -86,6 +87,10 @@ def sim_check(
     profile_files: list[Path] = typer.Option(
         [], "--profile", help="Profile override file(s) for the trials (for example what sysid wrote)."
     ),
+    foxglove: int | None = typer.Option(
+        None, "--foxglove", metavar="[PORT]", help="Serve a single trial live to Foxglove, paced to the wall clock."
+    ),
+    foxglove_host: str = typer.Option("127.0.0.1", "--foxglove-host", help="--foxglove: the address to bind."),
 ) -> None:
     """Check a policy in simulation before it touches the robot: contract, then the suite's trials."""
     from rich.console import Console
@@ -139,6 +144,10 @@ def sim_check(
             load_suite(suite), robots=robots, variants=columns, seed=seed, terrains=terrains, levels=levels
         )
         specs = [s.with_policy(policy, card) for s in expand(the_suite)]
+    if foxglove is not None and len(specs) != 1:
+        raise UserError(f"--foxglove shows one trial; this selection has {len(specs)} (give --replay TRIAL_ID)")
+    if foxglove is not None and models:
+        raise UserError("--foxglove shows one trial on the project's model; leave out --model")
     if record is not None:
         make_dir(record, "--record")
     if out is not None:
@@ -158,45 +167,49 @@ def sim_check(
     summary = None
     if not skip_trials:
         columns_ = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
-        held = 0 if store is None else len(specs) - len(store.missing())
-        sample = 0 if the_suite is None else the_suite.estimate_sample
-        try:
-            with Progress(*columns_, console=console, transient=as_json, disable=not console.is_terminal) as bar:
-                label = "trials" if the_suite is None else f"suite {the_suite.name}"
-                task = bar.add_task(f"{label} ({the_executor.name})", total=len(specs), completed=held)
-                stage = run_stage(
-                    specs,
-                    the_executor,
-                    store=store,  # each result appended as its trial ends: an interrupted suite keeps its results
-                    record_dir=record,
-                    progress=lambda i, r: bar.advance(task),
-                    sample=sample,
-                    estimate_only=estimate,
-                    note=lambda line: console.print(line, markup=False, soft_wrap=True),
-                    profile_files=list(profile_files),
-                )
-        except KeyboardInterrupt:
-            if store is not None:
-                kept = len(specs) - len(store.missing())
-                console.print(
-                    f"interrupted: {kept} of {len(specs)} trials in {store.path}; continue with --resume {store.path}",
-                    soft_wrap=True,
-                    markup=False,
-                )
-            else:
-                console.print("interrupted")
-            raise typer.Exit(130) from None
-        finally:
-            stop = getattr(the_executor, "stop", None)
-            if stop is not None:
-                stop()
-        results = stage.results
-        if stage.estimate is not None:
-            document["estimate"] = stage.estimate.to_dict()
-        if not stage.complete:
-            if as_json:
-                print_json(document)
-            return
+        if foxglove is not None:  # one trial in this process, served live
+            results = [_live_trial(specs[0], profile, record, foxglove_host, foxglove, console)]
+        else:
+            held = 0 if store is None else len(specs) - len(store.missing())
+            sample = 0 if the_suite is None else the_suite.estimate_sample
+            try:
+                with Progress(*columns_, console=console, transient=as_json, disable=not console.is_terminal) as bar:
+                    label = "trials" if the_suite is None else f"suite {the_suite.name}"
+                    task = bar.add_task(f"{label} ({the_executor.name})", total=len(specs), completed=held)
+                    stage = run_stage(
+                        specs,
+                        the_executor,
+                        store=store,  # each result appended as its trial ends: an interrupted suite keeps its results
+                        record_dir=record,
+                        progress=lambda i, r: bar.advance(task),
+                        sample=sample,
+                        estimate_only=estimate,
+                        note=lambda line: console.print(line, markup=False, soft_wrap=True),
+                        profile_files=list(profile_files),
+                    )
+            except KeyboardInterrupt:
+                if store is not None:
+                    kept = len(specs) - len(store.missing())
+                    console.print(
+                        f"interrupted: {kept} of {len(specs)} trials in {store.path}; "
+                        f"continue with --resume {store.path}",
+                        soft_wrap=True,
+                        markup=False,
+                    )
+                else:
+                    console.print("interrupted")
+                raise typer.Exit(130) from None
+            finally:
+                stop = getattr(the_executor, "stop", None)
+                if stop is not None:
+                    stop()
+            results = stage.results
+            if stage.estimate is not None:
+                document["estimate"] = stage.estimate.to_dict()
+            if not stage.complete:
+                if as_json:
+                    print_json(document)
+                return
         if the_suite is not None:
             summary = summarise(the_suite, results)
             print_summary(console, summary, results)
@@ -228,6 +241,31 @@ def sim_check(
         print_json(document)
     if failures:
         raise CheckFailed("; ".join(failures))
+
+
+def _live_trial(spec: Any, profile: Any, record: Path | None, host: str, port: int, console: Any) -> Any:
+    """One trial in this process, paced to the wall clock, served live (``--foxglove``)."""
+    import time
+
+    from pie_deploy.recording.live import LiveView
+    from pie_deploy.recording.recorder import SimulatedStart
+    from pie_deploy.ros.urdf import robot_frames
+    from pie_deploy.simcheck.trial.run import run_trial
+
+    frames = robot_frames(profile.joints, profile.camera.mount)
+    live = LiveView(frames.joint_names, host=host, port=port, frames=frames, clock=SimulatedStart()).open()
+    console.print(f"live view: ws://{host}:{live.port} (open it in Foxglove)")
+    wall0 = time.monotonic()
+
+    def pace(record: Any) -> None:  # lockstep runs faster than real time: wait for the wall clock to catch up
+        ahead = wall0 + float(record.stamp) - time.monotonic()
+        if ahead > 0:
+            time.sleep(ahead)
+
+    try:
+        return run_trial(spec, observers=(live.observe, pace), record_dir=record, profile=profile)
+    finally:
+        live.close()
 
 
 _LEGS = ("FL", "FR", "HL", "HR")
@@ -276,4 +314,4 @@ def _run_models(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("sim-check", epilog=EXAMPLE)(sim_check)
+    app.command("sim-check", cls=aliased({}, {"--foxglove": "8765"}), epilog=EXAMPLE)(sim_check)

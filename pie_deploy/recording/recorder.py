@@ -53,6 +53,14 @@ class StepLike(Protocol):
     stamp: float
 
 
+class SimulatedStart:
+    """The run clock of a simulated run that starts when the recorder opens: it reads 0 then, so the bag (or live
+    view) starts at the wall-clock time of the run plus simulated time."""
+
+    def now(self) -> float:
+        return 0.0
+
+
 class Recorder:
     """Background ROS 2 bag writer. Use as a context manager, or call :meth:`open` and :meth:`close`.
 

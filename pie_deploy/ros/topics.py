@@ -2,29 +2,26 @@
 
 Topics (standard message types where ROS has one, SDK joint order):
 
-================================  ==============================  ==================================================
-``/joint_states``                 sensor_msgs/JointState          q (rad), dq (rad/s), tau (Nm), with joint names
-``/imu``                          sensor_msgs/Imu                 orientation from rpy, gyro (rad/s), acc (m/s^2)
-``/camera/depth/image_raw``       sensor_msgs/Image 16UC1         raw z16 (units of ``depth_scale`` m, 0 = none)
-``/camera/depth/camera_info``     sensor_msgs/CameraInfo          pinhole intrinsics of that image
-``/pie/depth_input``              sensor_msgs/Image 32FC1         newest frame of the network's depth input
-``/cmd_vel``                      geometry_msgs/Twist             velocity command vx, vy (m/s), wz (rad/s)
-``/pie/joint_command``            pie_msgs/JointCommand           targets q, dq, tau_ff, kp, kd actually sent
-``/pie/policy_step``              pie_msgs/PolicyStep             action (policy order), v_hat, foot clearance,
-                                                                  height map, latency (s), depth frame age (s)
-``/pie/controller_mode``          pie_msgs/ControllerMode         state-machine transitions with the reason
-``/pie/safety_event``             pie_msgs/SafetyEvent            what the safety guard did and why
-``/pie/loop_timing``              pie_msgs/LoopTiming             time per part of each period, period error (s)
-``/pie/state_clock``              pie_msgs/StateClock             each state's process time and the robot's tick
-``/ground_truth/odom``            nav_msgs/Odometry               simulation only: base pose (world), twist (body)
-``/pie/ground_truth``             pie_msgs/GroundTruth            simulation only: pose, velocities, true foot
-                                                                  clearance and height map, terrain height, contact
-``/pie/trial_info``               pie_msgs/TrialInfo              trial metadata; first at the start (outcome
-                                                                  empty), again at the end with the outcome
-``/robot_description``            std_msgs/String                 the URDF (:mod:`pie_deploy.ros.urdf`), once
-``/tf_static``                    tf2_msgs/TFMessage              IMU and camera mounts, feet, once
-``/tf``                           tf2_msgs/TFMessage              leg joints (50 Hz); world -> TORSO in simulation
-================================  ==============================  ==================================================
+| topic | type | content |
+|---|---|---|
+| ``/joint_states`` | sensor_msgs/JointState | q (rad), dq (rad/s), tau (Nm), with joint names |
+| ``/imu`` | sensor_msgs/Imu | orientation from rpy, gyro (rad/s), acc (m/s^2) |
+| ``/camera/depth/image_raw`` | sensor_msgs/Image 16UC1 | raw z16 (units of ``depth_scale`` m, 0 = none) |
+| ``/camera/depth/camera_info`` | sensor_msgs/CameraInfo | pinhole intrinsics of that image |
+| ``/pie/depth_input`` | sensor_msgs/Image 32FC1 | newest frame of the network's depth input |
+| ``/cmd_vel`` | geometry_msgs/Twist | velocity command vx, vy (m/s), wz (rad/s) |
+| ``/pie/joint_command`` | pie_msgs/JointCommand | targets q, dq, tau_ff, kp, kd actually sent |
+| ``/pie/policy_step`` | pie_msgs/PolicyStep | raw action (policy order), estimates, latency (s), depth age (s) |
+| ``/pie/controller_mode`` | pie_msgs/ControllerMode | state-machine transitions with the reason |
+| ``/pie/safety_event`` | pie_msgs/SafetyEvent | what the safety guard did and why |
+| ``/pie/loop_timing`` | pie_msgs/LoopTiming | time per part of each period, period error (s) |
+| ``/pie/state_clock`` | pie_msgs/StateClock | each state's process time and the robot's tick |
+| ``/ground_truth/odom`` | nav_msgs/Odometry | simulation only: base pose (world), twist (body) |
+| ``/pie/ground_truth`` | pie_msgs/GroundTruth | simulation only: pose, velocities, true estimates, contact |
+| ``/pie/trial_info`` | pie_msgs/TrialInfo | what ran; at the start (no outcome) and at the end (outcome) |
+| ``/robot_description`` | std_msgs/String | the URDF (`pie_deploy.ros.urdf`), once |
+| ``/tf_static`` | tf2_msgs/TFMessage | IMU and camera mounts, feet, once |
+| ``/tf`` | tf2_msgs/TFMessage | leg joints (50 Hz); world -> TORSO in simulation |
 
 Stamps are ROS time: UNIX epoch nanoseconds, the run's clock mapped once per run onto the wall clock (on the robot
 the monotonic clock; in simulation the run's wall-clock start plus simulated time). The run's own clock and the

@@ -105,3 +105,38 @@ def test_run_foxglove_serves_the_run_to_a_websocket_client() -> None:
             client.close()
         run.terminate()
         run.wait(30)
+
+
+def test_sim_check_foxglove_serves_one_trial_paced_to_the_wall_clock() -> None:
+    pytest.importorskip("foxglove")
+    from tests.support.foxglove import FoxgloveClient
+    from tests.support.paths import BLIND_POLICY
+
+    port = _free_port(socket.SOCK_STREAM)
+    check = subprocess.Popen(
+        _cli("sim-check", "--policy", str(BLIND_POLICY), "--suite", "smoke", "--skip-contract", "--foxglove",
+             str(port)),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    client = None
+    try:
+        client = FoxgloveClient(port, ["/joint_states", "/pie/ground_truth"], timeout_s=90)
+        t0 = time.monotonic()
+        client.read(lambda c: len(c.messages["/joint_states"]) >= 50, timeout_s=60)
+        assert time.monotonic() - t0 > 0.5  # 50 periods of 20 ms: paced, not flat out
+        assert client.messages["/pie/ground_truth"]
+    finally:
+        if client is not None:
+            client.close()
+        check.terminate()
+        check.wait(30)
+
+
+def test_sim_check_foxglove_refuses_more_than_one_trial() -> None:
+    from tests.support.paths import BLIND_POLICY
+
+    run = subprocess.run(
+        _cli("sim-check", "--policy", str(BLIND_POLICY), "--suite", "levels", "--foxglove"),
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 2 and "--foxglove shows one trial" in run.stderr and run.stderr.count("\n") == 1
