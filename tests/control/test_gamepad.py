@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -130,3 +132,31 @@ def test_a_bad_mapping_file_is_one_line(tmp_path, text: str, message: str) -> No
     with pytest.raises(ConfigError, match=message) as exc:
         GamepadMapping.load(f)
     assert "\n" not in str(exc.value)
+
+
+@pytest.mark.skipif(not os.access("/dev/uinput", os.W_OK), reason="no /dev/uinput on this machine")
+def test_a_virtual_pad_through_the_kernel() -> None:
+    """Where /dev/uinput exists: a virtual XInput pad, found and read through evdev like a real one."""
+    import time
+
+    evdev = pytest.importorskip("evdev")
+    from pie_deploy.control.inputs.gamepad import find_gamepad
+
+    axis = evdev.AbsInfo(value=0, min=-32768, max=32767, fuzz=16, flat=128, resolution=0)
+    caps = {
+        EV_KEY: [CODES[b] for b in ("BTN_SOUTH", "BTN_EAST", "BTN_X", "BTN_TR", "BTN_SELECT")],
+        EV_ABS: [(CODES["ABS_X"], axis), (CODES["ABS_Y"], axis), (CODES["ABS_RX"], axis)],
+    }
+    with evdev.UInput(caps, name="pie-deploy virtual pad") as ui:
+        time.sleep(0.2)
+        pad = Gamepad(find_gamepad(ui.device.path), GamepadMapping(), RANGES).open()
+        try:
+            ui.write(EV_ABS, CODES["ABS_Y"], -32768)
+            ui.write(EV_KEY, CODES["BTN_SOUTH"], 1)
+            ui.syn()
+            deadline = time.monotonic() + 2.0
+            while pad.command(0.0)[0] < 1.4 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert pad.command(0.0)[0] == pytest.approx(1.5) and pad.poll(0.0) == [OperatorEvent.START_POLICY]
+        finally:
+            pad.close()
