@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -62,10 +63,11 @@ def test_a_pie_policy_rehearses_over_udp_with_the_fake_robots_depth_camera(tmp_p
     try:
         banner = [fake.stdout.readline(), fake.stdout.readline()]  # up and serving before the run starts
         assert f"on 127.0.0.1:{camera_port} (TCP)" in banner[1] and "106x60 z16 at 10 Hz" in banner[1], banner
+        bag = tmp_path / "rehearsal_bag"
         run = subprocess.run(
             _cli("run", "--robot", "lite3", "--host", "127.0.0.1", "--policy", str(PIE_POLICY), "--card", str(card),
                  "--allow-sim-only", "--camera", "fake", "--auto", "--duration", "4", "--profile", str(profile),
-                 "--quiet", "--rt-priority", str(UDP_RT_PRIORITY)),
+                 "--quiet", "--rt-priority", str(UDP_RT_PRIORITY), "--record", str(bag)),
             capture_output=True, text=True, timeout=180,
         )  # fmt: skip
     finally:
@@ -76,7 +78,18 @@ def test_a_pie_policy_rehearses_over_udp_with_the_fake_robots_depth_camera(tmp_p
     assert "WAIT_STATE -> STAND_UP: state valid" in out
     assert "STAND_UP -> POLICY: stand-up complete" in out
     assert "DAMP -> RELEASE" in out
-    assert "depth" not in out.lower().replace("depth camera", "")  # no stale-depth fault, no depth fallback
+    assert "depth" not in out.lower()  # no stale-depth fault, no depth fallback
+    # the depth the policy saw: frames from the fake robot's camera, each step's newest frame younger than the card's
+    # limit (0.35 s), and the network fed at the card's 10 Hz
+    from tests.support.bags import read_mcap
+
+    topics = read_mcap(bag)
+    images = topics["/camera/depth/image_raw"]
+    assert (images[0][1].width, images[0][1].height, images[0][1].encoding) == (106, 60, "16UC1")
+    steps = [m for _, m in topics["/pie/policy_step"]]
+    assert len(steps) > 50 and max(m.depth_age for m in steps) < 0.35
+    assert sum(m.depth_changed for m in steps) >= len(steps) / 5 - 2  # a new frame every 5 policy steps
+    assert any(int(np.count_nonzero(m.data)) for _, m in images)  # the ground in view, not an empty image
 
 
 def test_run_foxglove_serves_the_run_to_a_websocket_client() -> None:
