@@ -153,3 +153,22 @@ def test_sim_check_foxglove_refuses_more_than_one_trial() -> None:
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert run.returncode == 2 and "--foxglove shows one trial" in run.stderr and run.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "--camera", "fake"], "--camera fake is for --robot lite3"),
+        (["run", "--camera", "usb"], "--camera 'usb': choose real, fake or fake:HOST:PORT"),
+        (["run", "--camera", "fake:127.0.0.1:99999", "--robot", "lite3", "--policy", "x.onnx"], "fake:HOST:PORT"),
+        (["run", "--foxglove", "70000"], "--foxglove 70000: a TCP port is 0-65535"),
+        (["run", "--gamepad-map", "pad.yaml"], "--gamepad-map is for --gamepad"),
+        (["run", "--gamepad", "/dev/input/event99"], "--gamepad /dev/input/event99: cannot open"),
+        (["fake-robot", "--camera-size", "10x"], "--camera-size '10x': expected WIDTHxHEIGHT"),
+        (["fake-robot", "--camera-rate-hz", "0"], "--camera-rate-hz 0: must be within (0, 90]"),
+    ],
+)
+def test_bad_camera_live_view_and_gamepad_options_are_one_line(args: list[str], message: str) -> None:
+    run = subprocess.run(_cli(*args, "--duration", "1"), capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert message in run.stderr and run.stderr.count("\n") == 1, run.stderr
