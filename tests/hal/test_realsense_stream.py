@@ -25,7 +25,7 @@ class CountingCamera(DepthCamera):
 
     def __init__(self, period: float = 0.1) -> None:
         self.period = period
-        self.t0 = 0.0
+        self.t0 = time.monotonic()
 
     def connect(self) -> None:
         self.t0 = time.monotonic()
