@@ -133,6 +133,21 @@ safety:
   # The robot not following (it left SDK control and damps on its own): commanded PD torque above
   # follow_min_torque_nm while the measured torque is more than follow_torque_deviation of it away from it,
   # on half of those joints, not_following_periods periods in a row.
+  # A raw policy output beyond max_abs_action is a broken policy (fault), not a request to clip.
+  max_abs_action: 100.0
+  # Body angular rate (rad/s, any gyro axis) that faults: the robot is tumbling.
+  max_angular_rate: 12.0
+  # With the card's hold_last depth fallback, the held frame may be at most this old (s); older faults.
+  depth_hold_max_age_s: 1.0
+  # Joint speed: over the limit for joint_speed_samples consecutive samples, or beyond joint_speed_hard_factor
+  # times the limit in one, faults (one noisy velocity sample does not).
+  joint_speed_samples: 2
+  joint_speed_hard_factor: 2.0
+  # Motor temperature (the Motion SDK reports it per joint, deg C): above motor_temp_warn_c the torque limit falls
+  # linearly to zero at motor_temp_max_c; above motor_temp_max_c is a fault. (Placeholder values: J60 drives
+  # report over-temperature as a status bit; measure the real robot's operating range.)
+  motor_temp_warn_c: 70.0
+  motor_temp_max_c: 90.0
   follow_min_torque_nm: 3.0
   follow_torque_deviation: 0.5
   not_following_periods: 3

@@ -12,7 +12,8 @@ robot does. It behaves as the robot's firmware does towards the SDK:
   drops to damping and loses SDK control (:attr:`FakeLite3.control_losses`); 0x0114 again regains it.
 
 Faults on both directions (:class:`LinkFaults`): loss, fixed delay, uniform jitter, duplication and reordering,
-plus timed blackouts (:meth:`FakeLite3.blackout`). Every command datagram it received is kept in
+plus blackouts now (:meth:`FakeLite3.blackout`) or scheduled relative to the first joint command
+(:class:`Blackout`, ``blackouts=``). Every command datagram it received is kept in
 :attr:`FakeLite3.received` so tests can check limits on the robot's side.
 
 Physics sits behind the small :class:`FakePhysics` interface: :class:`SimRobotPhysics` (MuJoCo, ``hal.sim.robot``)
@@ -148,6 +149,36 @@ class LinkFaults:
                 raise ValueError(f"{name} must be >= 0")
 
 
+@dataclass(frozen=True)
+class Blackout:
+    """Drop every datagram on ``direction`` for ``seconds``, starting ``at`` seconds after the first joint
+    command arrived (what ``pie-deploy fake-robot --blackout DIRECTION:SECONDS@AT`` schedules)."""
+
+    direction: Literal["to_robot", "to_client", "both"]
+    seconds: float
+    at: float
+
+    def __post_init__(self) -> None:
+        if self.direction not in ("to_robot", "to_client", "both"):
+            raise ValueError(f"blackout direction {self.direction!r}: to_robot, to_client or both")
+        if not (0 < self.seconds <= 3600 and 0 <= self.at <= 86400):
+            raise ValueError("blackout seconds must be in (0, 3600] and at in [0, 86400]")
+
+    @classmethod
+    def parse(cls, text: str) -> Blackout:
+        """``DIRECTION:SECONDS@AT``, DIRECTION one of to-robot, from-robot, both (``ValueError`` otherwise)."""
+        names = {"to-robot": "to_robot", "from-robot": "to_client", "both": "both"}
+        try:
+            direction, rest = text.split(":", 1)
+            seconds, at = rest.split("@", 1)
+            return cls(names[direction.strip()], float(seconds), float(at))  # type: ignore[arg-type]
+        except (KeyError, ValueError):
+            raise ValueError(
+                f"{text!r}: expected DIRECTION:SECONDS@AT with DIRECTION to-robot, from-robot or both, "
+                "SECONDS in (0, 3600] and AT >= 0 (seconds after the first joint command)"
+            ) from None
+
+
 @dataclass
 class LinkCounters:
     offered: int = 0
@@ -257,6 +288,8 @@ class FakeLite3:
         seed: int = 0,
         spawn: str = "lying",
         max_recorded: int = 200_000,
+        blackouts: tuple[Blackout, ...] = (),
+        temperature: float | None = None,
     ) -> None:
         self.profile = profile
         if physics == "mujoco":
@@ -294,6 +327,10 @@ class FakeLite3:
         self.lock = threading.Lock()
         self._sim_time = 0.0
         self._tick_ms = 0
+        self._pending_blackouts = sorted(blackouts, key=lambda b: b.at)
+        self._first_command: float | None = None
+        #: Motor temperature (deg C) reported on every joint instead of the physics' (None: the physics').
+        self.temperature = temperature
 
     # -------------------------------------------------------------------------------------------------- life
     @property
@@ -345,12 +382,20 @@ class FakeLite3:
 
     def blackout(self, direction: Literal["to_robot", "to_client", "both"], duration_s: float) -> None:
         """Drop every datagram offered on that direction for the next ``duration_s`` seconds."""
-        until = time.monotonic() + duration_s
         with self.lock:
-            if direction in ("to_robot", "both"):
-                self.inbound.blackout_until = until
-            if direction in ("to_client", "both"):
-                self.outbound.blackout_until = until
+            self._start_blackout(direction, time.monotonic() + duration_s)
+
+    def _start_blackout(self, direction: str, until: float) -> None:
+        if direction in ("to_robot", "both"):
+            self.inbound.blackout_until = until
+        if direction in ("to_client", "both"):
+            self.outbound.blackout_until = until
+
+    def _due_blackouts(self, now: float) -> None:
+        first = self._first_command
+        while self._pending_blackouts and first is not None and now >= first + self._pending_blackouts[0].at:
+            b = self._pending_blackouts.pop(0)
+            self._start_blackout(b.direction, now + b.seconds)
 
     # ------------------------------------------------------------------------------------------------ queries
     @property
@@ -397,6 +442,8 @@ class FakeLite3:
                 self._set_mode("zero", now)
         elif code == sdk.CODE_JOINT_COMMAND:
             self.counters.joint_commands += 1
+            if self._first_command is None:
+                self._first_command = now
             if self.mode == "sdk":
                 self._target, self._last_command_time, applied = command, now, True
             else:
@@ -412,6 +459,8 @@ class FakeLite3:
 
     def _send_state(self, now: float) -> None:
         state = self.physics.state()
+        if self.temperature is not None:
+            state.temperature = np.full(NUM_JOINTS, float(self.temperature))
         # The robot's tick is its own millisecond clock: real time, strictly increasing (several states sent at
         # once while catching up get consecutive ticks), not simulated time, which lags when this process starves.
         self._tick_ms = max(self._tick_ms + 1, int((now - self._t_start) * 1000.0))
@@ -443,6 +492,7 @@ class FakeLite3:
                     self.inbound.push(data, now)
                 for data in self.inbound.pop_due(now):
                     self._handle(data, now)
+                self._due_blackouts(now)
                 if self.mode == "sdk" and now - self._last_command_time > self.command_timeout_s:
                     self.counters.control_losses += 1
                     self._target = None

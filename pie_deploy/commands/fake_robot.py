@@ -19,7 +19,7 @@ from typing import Any
 
 import typer
 
-from hal.sim.fake_lite3 import FakeLite3, LinkFaults
+from hal.sim.fake_lite3 import Blackout, FakeLite3, LinkFaults
 from pie_deploy.config.profile import load_profile
 from pie_deploy.errors import UserError
 from pie_deploy.grammar import FakeSpawn, FaultDirection, Physics, aliased, profile_option
@@ -34,9 +34,9 @@ def _probability(name: str, value: float) -> float:
     return value
 
 
-def _non_negative(name: str, value: float) -> float:
-    if value < 0:
-        raise UserError(f"--{name} {value:g}: must be >= 0")
+def _non_negative(name: str, value: float, most: float = 10_000.0) -> float:
+    if not 0 <= value <= most:
+        raise UserError(f"--{name} {value:g}: must be between 0 and {most:g}")
     return value
 
 
@@ -48,7 +48,9 @@ def fake_robot_command(
     state_host: str = typer.Option("127.0.0.1", "--state-host", help="Where state goes (network.toml ip)."),
     state_port: int | None = typer.Option(None, "--state-port", help="State port (default from the profile, 43897)."),
     rate_hz: float = typer.Option(1000.0, "--rate-hz", help="State rate."),
-    timeout_ms: float = typer.Option(50.0, "--timeout-ms", help="Command timeout in SDK mode."),
+    timeout_ms: float | None = typer.Option(
+        None, "--timeout-ms", help="Command timeout in SDK mode (default: the profile's robot_command_timeout_s)."
+    ),
     physics: Physics = typer.Option(Physics.mujoco, "--physics", help="The simulated Lite3 or PD joints alone."),
     spawn: FakeSpawn = typer.Option(FakeSpawn.lying, "--spawn", help="Start pose (mujoco)."),
     loss: float = typer.Option(0.0, "--loss", help="Probability a datagram is lost."),
@@ -66,6 +68,14 @@ def fake_robot_command(
     ),
     camera_size: str = typer.Option("106x60", "--camera-size", help="Depth image WIDTHxHEIGHT (the card's source)."),
     camera_rate_hz: float = typer.Option(10.0, "--camera-rate-hz", help="Depth frames per second."),
+    blackout: list[str] = typer.Option(
+        [], "--blackout", metavar="DIRECTION:SECONDS@AT",
+        help="Drop everything on DIRECTION (to-robot, from-robot, both) for SECONDS, AT s after the first joint "
+        "command (repeatable), e.g. to-robot:0.3@2.",
+    ),
+    temperature: float | None = typer.Option(
+        None, "--temperature", help="Report this motor temperature (deg C) on every joint."
+    ),
 ) -> None:
     """Run a fake Lite3 (MuJoCo) that speaks the Motion SDK protocol on UDP and streams its depth camera."""
     prof = load_profile(*profile)
@@ -73,8 +83,18 @@ def fake_robot_command(
     if not (math.isfinite(camera_rate_hz) and 0 < camera_rate_hz <= 90):
         raise UserError(f"--camera-rate-hz {camera_rate_hz:g}: must be within (0, 90]")
     physics, spawn, faults = Physics(physics).value, FakeSpawn(spawn).value, FaultDirection(faults).value
-    if rate_hz <= 0 or timeout_ms <= 0:
-        raise UserError("--rate-hz and --timeout-ms must be positive")
+    try:
+        blackouts = tuple(Blackout.parse(b) for b in blackout)
+    except ValueError as exc:
+        raise UserError(f"--blackout {exc}") from None
+    if temperature is not None and not -40.0 <= temperature <= 200.0:
+        raise UserError(f"--temperature {temperature:g}: must be between -40 and 200 deg C")
+    if not (math.isfinite(duration) and 0 <= duration <= 86400):
+        raise UserError(f"--duration {duration:g}: must be between 0 and 86400 s")
+    if timeout_ms is None:
+        timeout_ms = prof.network.robot_command_timeout_s * 1000.0
+    if not (1.0 <= rate_hz <= 10_000.0 and 1.0 <= timeout_ms <= 5000.0):
+        raise UserError("--rate-hz must be 1-10000 and --timeout-ms 1-5000")
     link = LinkFaults(
         loss=_probability("loss", loss),
         delay_s=_non_negative("delay-ms", delay_ms) / 1000.0,
@@ -95,6 +115,8 @@ def fake_robot_command(
         to_client=link if faults in ("both", "to-client") else None,
         seed=seed,
         spawn=spawn,
+        blackouts=blackouts,
+        temperature=temperature,
     )
     try:
         fake.bind()
@@ -163,5 +185,5 @@ def register(app: typer.Typer) -> None:
     app.command(
         "fake-robot",
         cls=aliased(FAKE_ROBOT_ALIASES),
-        epilog="Example: pie-deploy fake-robot --loss 0.2 --jitter-ms 5 --duration 60",
+        epilog="Example: pie-deploy fake-robot --loss 0.2 --jitter-ms 5 --blackout to-robot:0.3@4 --duration 60",
     )(fake_robot_command)

@@ -52,6 +52,20 @@ class SafetyConfig:
     #: "Robot not following": joints whose commanded PD torque exceeds ``follow_min_torque_nm`` while the
     #: measured torque is further than ``follow_torque_deviation`` of it from it, on half of such joints,
     #: ``not_following_periods`` periods in a row (the robot has left SDK control and damps on its own).
+    #: A raw network output beyond this magnitude is a broken policy (fault), not a request to clip.
+    max_abs_action: float = 100.0
+    #: rad/s: body angular rate (any axis, gyro) that faults: the robot is tumbling.
+    max_angular_rate: float = 12.0
+    #: s: with the card's ``hold_last`` depth fallback, the held frame may be at most this old; older faults.
+    depth_hold_max_age_s: float = 1.0
+    #: A joint over its speed limit faults after ``joint_speed_samples`` consecutive samples (one noisy sample
+    #: does not), or at once beyond ``joint_speed_hard_factor`` times the limit (a real overspeed).
+    joint_speed_samples: int = 2
+    joint_speed_hard_factor: float = 2.0
+    #: deg C: above ``motor_temp_warn_c`` a joint's torque limit falls linearly to zero at ``motor_temp_max_c``;
+    #: above ``motor_temp_max_c`` is a fault.
+    motor_temp_warn_c: float = 70.0
+    motor_temp_max_c: float = 90.0
     follow_min_torque_nm: float = 3.0
     follow_torque_deviation: float = 0.5
     not_following_periods: int = 3
@@ -72,10 +86,19 @@ class SafetyConfig:
             "follow_min_torque_nm": (0.1, 100.0),
             "follow_torque_deviation": (0.1, 0.95),
             "not_following_periods": (1, 50),
+            "max_abs_action": (1.0, 1e4),
+            "max_angular_rate": (1.0, 100.0),
+            "depth_hold_max_age_s": (0.01, 10.0),
+            "joint_speed_samples": (1, 10),
+            "joint_speed_hard_factor": (1.0, 10.0),
+            "motor_temp_warn_c": (20.0, 150.0),
+            "motor_temp_max_c": (20.0, 150.0),
         }
         for name, (lo, hi) in ranges.items():
             if not lo <= getattr(self, name) <= hi:
                 raise FieldError(name, f"must be between {lo:g} and {hi:g}")
+        if not self.motor_temp_warn_c < self.motor_temp_max_c:
+            raise FieldError("motor_temp_warn_c", "must be below motor_temp_max_c")
         if self.wait_joint_tolerance > self.joint_range_tolerance:
             raise FieldError("wait_joint_tolerance", "must not exceed joint_range_tolerance")
 

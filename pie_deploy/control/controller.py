@@ -57,9 +57,11 @@ from pie_deploy.control.safety import (
     GuardLimits,
     GuardResult,
     SafetyLatch,
+    check_action,
     check_faults,
     damping_command,
     guard,
+    overspeed_counts,
 )
 from pie_deploy.control.standup import StandUp
 from pie_deploy.control.supervision import LinkSupervisor
@@ -180,6 +182,7 @@ class Controller:
         self.round_trip_s: float | None = None
         self._supervisor = LinkSupervisor(profile.safety, self.limits.torque)
         self._in_force: JointCommand | None = None  # the command the robot should be executing now
+        self._overspeed: np.ndarray | None = None  # consecutive over-speed samples per joint
         #: Every loss of control during the run (reasons); each ends the run after the safety hold.
         self.control_losses: list[str] = []
         self._end_at: float | None = None
@@ -386,17 +389,24 @@ class Controller:
             timings.observation_s -= record.latency_s if math.isfinite(record.latency_s) else 0.0
             timings.policy_s = record.latency_s if math.isfinite(record.latency_s) else 0.0
             if din is not None:
-                depth_status = DepthStatus(din.age_s, self._depth_spec.max_age_s, self._depth_spec.stale_fallback)
+                spec = self._depth_spec
+                hold_s = self.profile.safety.depth_hold_max_age_s
+                depth_status = DepthStatus(din.age_s, spec.max_age_s, spec.stale_fallback, hold_s)
         elif self.mode == Mode.STAND_UP:
             q_req, kp, kd = self._stand_request(state, now, events), self.profile.stand.kp, self.profile.stand.kd
             record.mode, record.mode_reason = self.mode, self.mode_reason
         else:
             q_req = None
 
+        self._overspeed = overspeed_counts(self.limits, state.dq, self._overspeed)
+        if q_req is not None and record.action is not None:
+            bad, why = check_action(record.action, self.profile.safety.max_abs_action)
+            if bad is not None:
+                self._fault(bad, why, now, record.safety_events)
+                record.mode, record.mode_reason, q_req = self.mode, self.mode_reason, None
         if q_req is not None:
-            result = guard(
-                self.limits, state, now, q_req, kp, kd, self._prev_target, depth=depth_status, dry_run=self.dry_run
-            )
+            result = guard(self.limits, state, now, q_req, kp, kd, self._prev_target, depth=depth_status,
+                           dry_run=self.dry_run, overspeed=self._overspeed)  # fmt: skip
             if result.fault is not None:
                 self.latch.trip(result.fault, result.reason)
                 self._set_mode(Mode.DAMP, f"safety: {result.reason}", now)
@@ -417,6 +427,12 @@ class Controller:
             reason = "dry run" if self.dry_run else self.mode_reason
             result = GuardResult(damping_command(self.limits, state, now), self.latch.fault, reason, True)
         self._prev_target = None if result.damping else result.command.q
+        moved = result.clipped_limit or result.clipped_step or result.clipped_torque
+        if self.mode == Mode.POLICY and not result.damping and moved:
+            # The next observation's last action is what was sent, not what was asked: where the guard moved a
+            # target (step, soft or torque limit) the policy sees the action that target stands for.
+            sent = self._joint_map.to_policy(result.command.q)
+            self._last_action[:] = (sent - self._stand_pol) / self._scale_pol
         t, timings.guard_s = _lap(t)
 
         self.bus.send(result.command)

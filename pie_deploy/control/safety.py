@@ -45,6 +45,9 @@ class Fault(StrEnum):
     JOINT_RANGE = "joint_range"
     STALE_DEPTH = "stale_depth"
     OPERATOR_ESTOP = "operator_estop"
+    ABSURD_ACTION = "absurd_action"  # a finite network output far beyond anything a working policy produces
+    ANGULAR_RATE = "angular_rate"
+    MOTOR_TEMPERATURE = "motor_temperature"
     CONTROL_LOST = "control_lost"  # the robot left SDK control (link gap, robot not following)
     LATENCY = "latency"  # round trip above the bound, or the state's delay grew
 
@@ -65,6 +68,11 @@ class GuardLimits:
     state_max_age_s: float
     damping_kd: float
     joint_range_tolerance: float  # rad outside the hard range that counts as an encoder/state error
+    max_angular_rate: float = math.inf  # rad/s
+    joint_speed_samples: int = 1  # consecutive over-limit samples that fault
+    joint_speed_hard_factor: float = 1.0  # one sample beyond this times the limit faults at once
+    temp_warn_c: float = math.inf  # torque derating starts here
+    temp_max_c: float = math.inf  # fault above
 
     @classmethod
     def from_profile(cls, profile: RobotProfile, period_s: float) -> GuardLimits:
@@ -82,6 +90,11 @@ class GuardLimits:
             state_max_age_s=s.state_stale_periods * period_s,
             damping_kd=profile.damping.kd,
             joint_range_tolerance=s.joint_range_tolerance,
+            max_angular_rate=s.max_angular_rate,
+            joint_speed_samples=s.joint_speed_samples,
+            joint_speed_hard_factor=s.joint_speed_hard_factor,
+            temp_warn_c=s.motor_temp_warn_c,
+            temp_max_c=s.motor_temp_max_c,
         )
 
 
@@ -92,6 +105,7 @@ class DepthStatus:
     age_s: float
     max_age_s: float
     fallback: Literal["damp", "hold_last"] = "damp"
+    hold_max_age_s: float = math.inf  # with hold_last: the held depth may be this old at most
 
 
 @dataclass(frozen=True)
@@ -110,11 +124,44 @@ class GuardResult:
         return self.fault is None
 
 
+def overspeed_counts(limits: GuardLimits, dq: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+    """Per joint, how many consecutive samples (this one included) were over the speed limit."""
+    fast = ~(np.abs(dq) <= limits.velocity)  # NaN counts as fast (the non-finite fault comes first anyway)
+    prev = np.zeros(NUM_JOINTS, dtype=np.int64) if previous is None else previous
+    return np.where(fast, prev + 1, 0)
+
+
+def derated_torque(limits: GuardLimits, temperature: np.ndarray) -> np.ndarray:
+    """The torque limit at these motor temperatures (deg C): full up to ``temp_warn_c``, falling linearly to zero
+    at ``temp_max_c``. Non-finite readings leave the limit as it is (a missing sensor is not a hot motor)."""
+    with np.errstate(all="ignore"):
+        span = limits.temp_max_c - limits.temp_warn_c
+        hot = (np.asarray(temperature, dtype=np.float64) - limits.temp_warn_c) / span
+        factor = np.where(np.isfinite(hot), 1.0 - np.clip(hot, 0.0, 1.0), 1.0)
+    return limits.torque * factor
+
+
+def check_action(action: np.ndarray, max_abs: float) -> tuple[Fault | None, str]:
+    """A finite but absurd network output (beyond ``max_abs``) is a broken policy: a fault, never a clip."""
+    a = np.asarray(action, dtype=np.float64)
+    if not np.isfinite(a).all():
+        return Fault.NONFINITE_REQUEST, "the policy's action contains NaN or inf"
+    worst = float(np.max(np.abs(a))) if a.size else 0.0
+    if worst > max_abs:
+        return Fault.ABSURD_ACTION, f"the policy's action reaches {worst:.3g} (limit {max_abs:g})"
+    return None, "ok"
+
+
 def check_faults(
-    limits: GuardLimits, state: RobotState, now: float, depth: DepthStatus | None = None
+    limits: GuardLimits,
+    state: RobotState,
+    now: float,
+    depth: DepthStatus | None = None,
+    overspeed: np.ndarray | None = None,
 ) -> tuple[Fault | None, str, bool]:
     """The first fault in ``state`` at time ``now`` as ``(fault, reason, depth_fallback)``; ``(None, "ok", ...)``
-    when there is none."""
+    when there is none. ``overspeed`` is :func:`overspeed_counts` including this state (None: this sample
+    alone)."""
     if not (
         math.isfinite(state.stamp)
         and np.isfinite(state.q).all()
@@ -139,10 +186,21 @@ def check_faults(
             f"pitch {math.degrees(pitch):.1f} deg beyond {math.degrees(limits.max_pitch):.0f}",
             False,
         )
-    fast = np.abs(state.dq) > limits.velocity
+    rate = float(np.max(np.abs(state.imu.gyro)))
+    if rate > limits.max_angular_rate:
+        return Fault.ANGULAR_RATE, f"body turning at {rate:.1f} rad/s (limit {limits.max_angular_rate:g})", False
+    counts = overspeed_counts(limits, state.dq, None) if overspeed is None else overspeed
+    # One noisy velocity sample is not an overspeed; a run of them, or one far beyond the limit, is.
+    hard = np.abs(state.dq) > limits.joint_speed_hard_factor * limits.velocity
+    fast = (counts >= limits.joint_speed_samples) | hard
     if fast.any():
         i = int(np.argmax(fast))
         return Fault.JOINT_SPEED, f"joint {i} at {state.dq[i]:.1f} rad/s beyond {limits.velocity[i]:.1f}", False
+    temp = np.asarray(state.temperature, dtype=np.float64)
+    hot = temp > limits.temp_max_c
+    if hot.any():
+        i = int(np.argmax(hot))
+        return Fault.MOTOR_TEMPERATURE, f"joint {i} motor at {temp[i]:.0f} C (limit {limits.temp_max_c:g})", False
     slack = limits.joint_range_tolerance
     out = (state.q < limits.hard_lower - slack) | (state.q > limits.hard_upper + slack)
     if out.any():
@@ -152,6 +210,8 @@ def check_faults(
         what = "no depth yet" if math.isinf(depth.age_s) else f"depth is {depth.age_s * 1e3:.0f} ms old"
         if depth.fallback == "damp":
             return Fault.STALE_DEPTH, f"{what} (limit {depth.max_age_s * 1e3:.0f} ms)", False
+        if not depth.age_s <= depth.hold_max_age_s:
+            return Fault.STALE_DEPTH, f"{what}: too old to hold (limit {depth.hold_max_age_s * 1e3:.0f} ms)", False
         return None, f"{what}: holding the last depth", True
     return None, "ok", False
 
@@ -197,11 +257,13 @@ def clip_targets(
     q: np.ndarray,
     dq: np.ndarray,
     prev_target: np.ndarray | None,
+    torque: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int, int]]:
     """Apply, in order: the per-step limit around ``prev_target``, the torque-feasibility interval, the soft
     limits; then lower kp wherever the soft limits left the PD torque over the limit. Inputs must be finite
-    (the guard checks first). Returns ``(q_target, kp, kd, (n_step, n_torque, n_limit))``."""
-    tau = limits.torque * (1 - TORQUE_MARGIN)
+    (the guard checks first). ``torque`` overrides the limits' torque (temperature derating). Returns
+    ``(q_target, kp, kd, (n_step, n_torque, n_limit))``."""
+    tau = (limits.torque if torque is None else torque) * (1 - TORQUE_MARGIN)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         kd = np.minimum(np.maximum(kd, 0.0), tau / np.abs(dq))  # dq 0 -> no cap; |kd dq| <= tau
         kp = np.maximum(kp, 0.0)
@@ -259,13 +321,15 @@ def guard(
     prev_target: np.ndarray | None = None,
     depth: DepthStatus | None = None,
     dry_run: bool = False,
+    overspeed: np.ndarray | None = None,
 ) -> GuardResult:
     """Turn a requested PD target into a command that is safe to send (see the module docstring).
 
     ``prev_target`` is the target sent in the previous period (None after damping: the step limit then applies
     around the measured position). ``dry_run`` checks everything and returns damping with the check's reason.
+    ``overspeed``: :func:`overspeed_counts` for this state (None: judge this sample alone).
     """
-    fault, reason, depth_fallback = check_faults(limits, state, now, depth)
+    fault, reason, depth_fallback = check_faults(limits, state, now, depth, overspeed)
     kp_arr, kd_arr = _per_joint(kp), _per_joint(kd)
     q_req = np.asarray(q_target, dtype=np.float64)
     if fault is None and not (
@@ -282,7 +346,7 @@ def guard(
     prev = state.q if prev_target is None else prev_target
     prev = _clip(prev, limits.q_lower, limits.q_upper)
     target, kp_out, kd_out, (n_step, n_torque, n_limit) = clip_targets(
-        limits, q_req, kp_arr, kd_arr, state.q, state.dq, prev
+        limits, q_req, kp_arr, kd_arr, state.q, state.dq, prev, derated_torque(limits, state.temperature)
     )
     if dry_run:
         return GuardResult(

@@ -16,9 +16,12 @@ from pie_deploy.control.safety import (
     Fault,
     GuardLimits,
     SafetyLatch,
+    check_action,
     check_faults,
     command_within_limits,
+    derated_torque,
     guard,
+    overspeed_counts,
     pd_torque,
 )
 
@@ -42,12 +45,14 @@ dq_vec = st.lists(st.one_of(plausible_dq, big_float), min_size=12, max_size=12).
 gain = st.one_of(st.floats(min_value=0.0, max_value=500.0), big_float)
 
 
-def make_state(q=None, dq=None, rpy=(0.0, 0.0, 0.0), stamp=1.0) -> RobotState:
+def make_state(q=None, dq=None, rpy=(0.0, 0.0, 0.0), stamp=1.0, gyro=(0.0, 0.0, 0.0), temperature=None) -> RobotState:
     return RobotState(
         stamp=stamp,
-        imu=ImuReading(stamp=stamp, rpy=np.asarray(rpy, float), acc=np.array([0, 0, 9.81])),
+        imu=ImuReading(stamp=stamp, rpy=np.asarray(rpy, float), gyro=np.asarray(gyro, float),
+                       acc=np.array([0, 0, 9.81])),
         q=STAND.copy() if q is None else np.asarray(q, float),
         dq=np.zeros(12) if dq is None else np.asarray(dq, float),
+        temperature=np.full(12, 30.0) if temperature is None else np.asarray(temperature, float),
     )
 
 
@@ -139,7 +144,9 @@ def test_step_limit_binds():
         ({"rpy": (math.radians(31), 0, 0)}, 1.0, Fault.ATTITUDE),
         ({"rpy": (0, math.radians(-46), 0)}, 1.0, Fault.ATTITUDE),
         ({}, 1.0 + 2 * PERIOD, Fault.STALE_STATE),
-        ({"dq": [0.0] * 11 + [20.0]}, 1.0, Fault.JOINT_SPEED),
+        ({"dq": [0.0] * 11 + [40.0]}, 1.0, Fault.JOINT_SPEED),  # beyond twice the knee's 17.3 rad/s: at once
+        ({"gyro": (0.0, 13.0, 0.0)}, 1.0, Fault.ANGULAR_RATE),
+        ({"temperature": [30.0] * 11 + [95.0]}, 1.0, Fault.MOTOR_TEMPERATURE),
         ({"q": [0.0, -0.8, 1.6] * 3 + [0.0, -0.8, 3.5]}, 1.0, Fault.JOINT_RANGE),
         ({"q": [math.nan] + [0.0] * 11}, 1.0, Fault.NONFINITE_STATE),
     ],
@@ -200,3 +207,56 @@ def test_latch_holds_first_fault_until_reset():
 
 def test_check_faults_reports_ok():
     assert check_faults(LIMITS, make_state(), 1.0) == (None, "ok", False)
+
+
+# ---- the guard's gaps: absurd actions, joint-speed noise, temperature, held depth -----------------------------
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(min_value=PROFILE.safety.max_abs_action * 1.0001, max_value=1e300), st.integers(0, 11))
+def test_a_finite_but_absurd_action_is_a_fault_not_a_clip(value, i):
+    action = np.zeros(12)
+    action[i] = value
+    fault, why = check_action(action, PROFILE.safety.max_abs_action)
+    assert fault is Fault.ABSURD_ACTION and "limit" in why
+    assert check_action(np.full(12, PROFILE.safety.max_abs_action), PROFILE.safety.max_abs_action)[0] is None
+    assert check_action(np.full(12, np.nan), PROFILE.safety.max_abs_action)[0] is Fault.NONFINITE_REQUEST
+
+
+def test_one_noisy_speed_sample_is_tolerated_but_not_a_run_of_them():
+    """The documented rule: over the limit for ``joint_speed_samples`` consecutive samples, or beyond
+    ``joint_speed_hard_factor`` times it once."""
+    dq = np.zeros(12)
+    dq[11] = 20.0  # over the knee's 17.3 rad/s, under twice it
+    noisy = make_state(dq=dq)
+    counts = overspeed_counts(LIMITS, noisy.dq, None)
+    assert guard(LIMITS, noisy, 1.0, STAND, 30.0, 1.0, overspeed=counts).ok
+    quiet = overspeed_counts(LIMITS, np.zeros(12), counts)
+    assert guard(LIMITS, make_state(), 1.0, STAND, 30.0, 1.0, overspeed=quiet).ok and not quiet.any()
+    again = overspeed_counts(LIMITS, noisy.dq, counts)
+    assert guard(LIMITS, noisy, 1.0, STAND, 30.0, 1.0, overspeed=again).fault is Fault.JOINT_SPEED
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-20.0, 150.0), min_size=12, max_size=12), st.lists(st.floats(-0.5, 0.5), min_size=12,
+       max_size=12), st.floats(1.0, 100.0))  # fmt: skip
+def test_hot_motors_derate_the_torque_limit_and_the_command_respects_it(temps, err, kp):
+    state = make_state(temperature=temps)
+    limit = derated_torque(LIMITS, state.temperature)
+    assert np.all(limit <= LIMITS.torque) and np.all(limit >= 0)
+    warm = np.asarray(temps) <= LIMITS.temp_warn_c
+    assert np.all(limit[warm] == LIMITS.torque[warm])
+    result = guard(LIMITS, state, 1.0, STAND + np.asarray(err), kp, 1.0)
+    if np.any(np.asarray(temps) > LIMITS.temp_max_c):
+        assert result.fault is Fault.MOTOR_TEMPERATURE and result.damping
+    elif not result.damping:
+        assert np.all(np.abs(pd_torque(result.command, state.q, state.dq)) <= limit + 1e-9)
+
+
+def test_held_depth_has_a_maximum_age():
+    state = make_state()
+    held = DepthStatus(age_s=0.5, max_age_s=0.35, fallback="hold_last", hold_max_age_s=1.0)
+    assert guard(LIMITS, state, 1.0, STAND, 30.0, 1.0, depth=held).depth_fallback
+    too_old = DepthStatus(age_s=1.2, max_age_s=0.35, fallback="hold_last", hold_max_age_s=1.0)
+    result = guard(LIMITS, state, 1.0, STAND, 30.0, 1.0, depth=too_old)
+    assert result.fault is Fault.STALE_DEPTH and "too old to hold" in result.reason

@@ -198,6 +198,53 @@ def case_huge_values():
     assert out.summary.failure.startswith("fault: joint_speed")
 
 
+def case_command_blackout_from_the_command_line(tmp_path):
+    """The same outage scheduled with ``fake-robot --blackout``, both verbs as real processes: exit 1, the reason on
+    the last line."""
+    import os
+    import subprocess
+    import sys
+
+    import yaml
+
+    from tests.support.fake_robot import realtime_if_permitted
+
+    state = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    state.bind(("127.0.0.1", 0))
+    state_port = state.getsockname()[1]
+    state.close()
+    data = _profile_data()
+    override = tmp_path / "robot.yaml"
+    override.write_text(yaml.safe_dump({k: data[k] for k in ("stand", "damping")} | {"network": {
+        "command_port": 0, "state_port": state_port, "state_bind_host": "127.0.0.1"}}))  # fmt: skip
+    card = tmp_path / "card.yaml"
+    card.write_text("trained: true\n")  # the reference is untrained: a real robot would only get --dry-run
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    fake = subprocess.Popen(
+        [sys.executable, "-m", "pie_deploy", "fake-robot", "--state-port", str(state_port), "--command-port", "0",
+         "--blackout", "to-robot:0.3@2.5", "--duration-s", "30"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=realtime_if_permitted,
+    )  # fmt: skip
+    try:
+        line = fake.stdout.readline()
+        assert line.startswith("fake Lite3 listening on 127.0.0.1:"), line + fake.stderr.read()
+        command_port = int(line.split("127.0.0.1:")[1].split()[0])
+        override.write_text(override.read_text().replace("command_port: 0", f"command_port: {command_port}"))
+        run = subprocess.run(
+            [sys.executable, "-m", "pie_deploy", "run", "--robot", "lite3", "--host", "127.0.0.1", "--policy",
+             str(BLIND_POLICY), "--card", str(card), "--auto", "--duration", "6", "--profile", str(override),
+             "--quiet", "--rt-priority", str(UDP_RT_PRIORITY)],
+            capture_output=True, text=True, timeout=120, env=env,
+        )  # fmt: skip
+    finally:
+        fake.terminate()
+        fake.communicate(timeout=30)
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert "Traceback" not in run.stderr
+    last = run.stdout.strip().splitlines()[-1]
+    assert last.startswith("fault: control_lost: lost control:"), run.stdout
+
+
 #: One row per case; later work adds rows. Each runs the fake robot in a fresh process.
 MATRIX = {
     "nominal": case_nominal,
@@ -209,9 +256,11 @@ MATRIX = {
     "spoofed_sender": case_spoofed_sender,
     "malformed_flood": case_malformed_flood,
     "huge_values": case_huge_values,
+    "command_blackout_from_the_command_line": case_command_blackout_from_the_command_line,
 }
 
 
 @pytest.mark.parametrize("name", list(MATRIX))
-def test_udp_fault_matrix(name):
-    MATRIX[name]()
+def test_udp_fault_matrix(name, tmp_path):
+    case = MATRIX[name]
+    case(tmp_path) if case.__code__.co_argcount else case()

@@ -319,3 +319,41 @@ def test_long_commands_stop_robot_sinks_in_damping():
             time.sleep(0.02)
         assert float(fake.snapshot()[1].base_pos[2]) < standing - 0.05
         assert fake._drive_command().is_damping()
+
+
+# ----------------------------------------------------------------------------------------- scheduled faults
+def test_blackout_spec_parses_and_refuses_in_one_line():
+    from hal.sim.fake_lite3 import Blackout
+
+    assert Blackout.parse("to-robot:0.3@2") == Blackout("to_robot", 0.3, 2.0)
+    assert Blackout.parse("from-robot:1@0") == Blackout("to_client", 1.0, 0.0)
+    assert Blackout.parse("both:0.05@1.5") == Blackout("both", 0.05, 1.5)
+    for bad in ("sideways:1@2", "to-robot:0@2", "to-robot:nan@2", "to-robot:1@-1", "to-robot:1", "1@2", ""):
+        with pytest.raises(ValueError, match="DIRECTION:SECONDS@AT") as exc:
+            Blackout.parse(bad)
+        assert "\n" not in str(exc.value)
+
+
+def test_scheduled_blackouts_start_after_the_first_joint_command_and_temperature_is_injected():
+    from hal.sim.fake_lite3 import Blackout
+
+    schedule = (Blackout("to_robot", 0.1, 0.2), Blackout("to_client", 0.1, 0.5))
+    kwargs = {"blackouts": schedule, "temperature": 81.5}
+    with loopback_pair(PROFILE, bus_kwargs={"release_wait_s": 0.05}, **kwargs) as (bus, fake):
+        bus.connect()
+        time.sleep(0.3)  # damping streams from connect: the first joint command starts the schedule
+        assert bus.read_state().temperature.tolist() == [81.5] * 12
+        time.sleep(0.6)
+        assert fake.inbound.counters.blacked_out > 20  # ~0.1 s of 500 Hz commands
+        assert fake.outbound.counters.blacked_out > 50  # ~0.1 s of 1 kHz state
+
+
+def test_fake_robot_verb_refuses_a_bad_blackout_in_one_line():
+    import subprocess
+    import sys
+
+    args = ["fake-robot", "--physics", "joints", "--blackout", "sideways:1@2", "--duration-s", "1"]
+    proc = subprocess.run([sys.executable, "-m", "pie_deploy", *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--blackout" in lines[0] and "DIRECTION:SECONDS@AT" in lines[0]
