@@ -20,6 +20,15 @@ class FieldError(ValueError):
         self.problem = problem
 
 
+def check_range(name: str, value: float, low: float, high: float, unit: str = "") -> None:
+    """Raise :class:`FieldError` unless ``low <= value <= high`` (NaN is never inside; each element of a list)."""
+    values = value if isinstance(value, (list, tuple)) else [value]
+    for v in values:
+        if not low <= v <= high:
+            u = f" {unit}" if unit else ""
+            raise FieldError(name, f"{v!r} is outside {low:g}..{high:g}{u}")
+
+
 def check_len(name: str, values: list, n: int) -> None:
     """Raise :class:`FieldError` unless ``values`` has ``n`` entries."""
     if len(values) != n:

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hal.errors import FieldError, check_len
+from hal.errors import FieldError, check_len, check_range
 from hal.geometry import SHANK_LENGTH, THIGH_LENGTH
 
 NUM_JOINTS = 12
@@ -36,8 +36,13 @@ class JointLimits:
             if not 0 <= self.soft_limit_margin < (hi - lo) / 2:
                 raise FieldError("soft_limit_margin", "must be >= 0 and smaller than half of every joint range")
         for name in ("torque_limit", "velocity_limit"):
-            if any(v <= 0 for v in getattr(self, name)):
+            if any(not v > 0 for v in getattr(self, name)):
                 raise FieldError(name, "every limit must be positive")
+        check_range("lower", self.lower, -6.3, 6.3, "rad")
+        check_range("upper", self.upper, -6.3, 6.3, "rad")
+        check_range("torque_limit", self.torque_limit, 0.01, 500.0, "Nm")
+        check_range("velocity_limit", self.velocity_limit, 0.01, 200.0, "rad/s")
+        check_range("position_offset", self.position_offset, -0.5, 0.5, "rad")
 
     @property
     def lower_array(self) -> np.ndarray:
@@ -96,6 +101,8 @@ class StandConfig:
         check_len("pose", self.pose, NUM_JOINTS)
         if not (self.kp >= 0 and self.kd >= 0):
             raise FieldError("kp", "gains must be >= 0")
+        check_range("kp", self.kp, 0.0, 500.0, "Nm/rad")
+        check_range("kd", self.kd, 0.0, 50.0, "Nm s/rad")
         for name in ("crouch_duration_s", "rise_duration_s"):
             if not 0 < getattr(self, name) <= 60:
                 raise FieldError(name, "must be a duration in (0, 60] s")
@@ -118,5 +125,9 @@ class DampingConfig:
     safety_hold_s: float
 
     def __post_init__(self) -> None:
-        if self.kd <= 0 or self.release_kd <= 0:
+        if not (self.kd > 0 and self.release_kd > 0):
             raise FieldError("kd", "damping gains must be positive")
+        check_range("kd", self.kd, 0.01, 50.0, "Nm s/rad")
+        check_range("release_kd", self.release_kd, 0.01, 50.0, "Nm s/rad")
+        check_range("release_wait_s", self.release_wait_s, 0.0, 30.0, "s")
+        check_range("safety_hold_s", self.safety_hold_s, 0.0, 60.0, "s")

@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-from hal.errors import FieldError, check_len
+from hal.errors import FieldError, check_len, check_range
 
 
 @dataclass(frozen=True)
@@ -19,6 +19,7 @@ class ImuConfig:
 
     def __post_init__(self) -> None:
         check_len("gyro_bias", self.gyro_bias, 3)
+        check_range("gyro_bias", self.gyro_bias, -1.0, 1.0, "rad/s")
 
     @property
     def gyro_to_rad_s(self) -> float:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from hal.errors import FieldError, check_len
+from hal.errors import FieldError, check_len, check_range
 
 
 @dataclass(frozen=True)
@@ -20,6 +20,9 @@ class CameraMount:
 
     def __post_init__(self) -> None:
         check_len("position", self.position, 3)
+        check_range("position", self.position, -1.0, 1.0, "m")
+        check_range("roll_deg", self.roll_deg, -180.0, 180.0, "deg")
+        check_range("yaw_deg", self.yaw_deg, -180.0, 180.0, "deg")
         if not -90 < self.pitch_deg < 90:
             raise FieldError("pitch_deg", "must be within (-90, 90) degrees")
 
@@ -38,8 +41,13 @@ class Intrinsics:
     def __post_init__(self) -> None:
         if self.width <= 0 or self.height <= 0:
             raise FieldError("width", "image size must be positive")
+        check_range("width", self.width, 1, 10_000, "px")
+        check_range("height", self.height, 1, 10_000, "px")
         if self.fx <= 0 or self.fy <= 0:
             raise FieldError("fx", "focal lengths must be positive")
+        check_range("fx", [self.fx, self.fy], 1e-3, 1e6, "px")
+        check_range("cx", self.cx, 0.0, float(self.width), "px")
+        check_range("cy", self.cy, 0.0, float(self.height), "px")
 
     def scaled(self, width: int, height: int) -> Intrinsics:
         """The same camera at another resolution (focal lengths and principal point scale with the image)."""
@@ -83,5 +91,9 @@ class CameraConfig:
             raise FieldError("stream_port", "must be a TCP port, 1-65535")
         if self.depth_scale <= 0:
             raise FieldError("depth_scale", "must be positive (metres per z16 unit)")
+        check_range("depth_scale", self.depth_scale, 1e-6, 0.1, "m per unit")
+        check_range("fps", self.fps, 1, 300, "Hz")
+        check_range("max_range", self.max_range, 0.01, 100.0, "m")
+        check_range("filters.decimation", self.filters.decimation, 1, 8)
         if not 0 <= self.min_range < self.max_range:
             raise FieldError("min_range", "must be >= 0 and below max_range")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hal.errors import FieldError
+from hal.errors import FieldError, check_range
 from hal.types import NUM_JOINTS
 
 
@@ -33,6 +33,10 @@ class SimConfig:
     def __post_init__(self) -> None:
         if not 0 < self.physics_dt <= 0.001:
             raise FieldError("physics_dt", "must be in (0, 0.001] s: the drive runs at 1 kHz or faster")
+        for name in ("gyro_noise_std", "joint_position_noise_std", "joint_velocity_noise_std"):
+            check_range(name, getattr(self, name), 0.0, 1.0)
+        check_range("state_latency_s", self.state_latency_s, 0.0, 0.5, "s")
+        check_range("foot_friction", self.foot_friction, 0.01, 5.0)
         for name in ("joint_armature", "joint_damping", "joint_frictionloss"):
             values = getattr(self, name)
             if values is None:

@@ -148,6 +148,7 @@ def _lite3_trial(
     bag = out / name
     preflight(bag, expected_bag_bytes(duration or 600.0, 848 * 480, state_hz=1000.0))
     interrupted = False
+    failed: typer.Exit | None = None
     try:
         run_command(
             robot="lite3", policy=policy, card=card, host=host, cmd=cmd, cmd_profile=None, dry_run=dry_run,
@@ -155,12 +156,17 @@ def _lite3_trial(
             duration=duration, video=None, profile_files=profile_files, auto=False, spawn="lying", terrain=None,
             level=None, realtime=None, record=bag, rt_priority=None, cpu=[], quiet=False, as_json=False,
             camera_source="real", foxglove=None, foxglove_host="127.0.0.1", gamepad=None, gamepad_map=None,
+            unsafe_limits=False,
         )  # fmt: skip
     except KeyboardInterrupt:
         interrupted = True
+    except typer.Exit as exc:  # the run ended in a fault or lost control: still judged and stored, then exit 1
+        failed = exc
     outcome, reason = ask_outcome(interrupted)
     store_outcome(bag, outcome, reason, scenario=scenario_name("record", name), terrain=ref.kind, level=ref.level)
     typer.echo(f"{name}: {outcome} ({reason})\nbag: {bag}")
+    if failed is not None:
+        raise failed
 
 
 def ask_outcome(interrupted: bool = False) -> tuple[str, str]:

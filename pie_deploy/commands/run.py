@@ -234,6 +234,9 @@ def run_command(
     rt_priority: int | None = typer.Option(None, "--rt-priority", help="SCHED_FIFO priority, where permitted."),
     cpu: list[int] = typer.Option([], "--cpu", help="Pin the control loop to this CPU (repeatable)."),
     quiet: bool = typer.Option(False, "--quiet", help="No status line."),
+    unsafe_limits: bool = typer.Option(
+        False, "--unsafe-limits", help="Accept profile safety values that switch a check off (max roll 1000 deg ...)."
+    ),
     as_json: bool = json_option(
         "At the end print one JSON object on stdout: summary, loop timing, end reason, exit status."
     ),
@@ -286,7 +289,7 @@ def run_command(
         raise UserError(f"--foxglove {foxglove}: a TCP port is 0-65535")
     if gamepad_map is not None and gamepad is None:
         raise UserError("--gamepad-map is for --gamepad")
-    profile = load_profile(*profile_files)
+    profile = load_profile(*profile_files, unsafe_limits=unsafe_limits)
     runner = PolicyRunner.load(policy, card_yaml=card, profile=profile)
     pcard = runner.card
     if robot == "lite3" and not pcard.trained and not dry_run:

@@ -18,6 +18,7 @@ from hal.description import RobotDescription
 from hal.errors import FieldError
 from pie_deploy.config.resources import base_profile_path
 from pie_deploy.config.schema import build, deep_merge, read_yaml
+from pie_deploy.errors import ConfigError
 
 #: The built-in profile shipped with the package.
 DEFAULT_PROFILE_PATH = base_profile_path()
@@ -94,6 +95,14 @@ class SafetyConfig:
             "motor_temp_warn_c": (20.0, 150.0),
             "motor_temp_max_c": (20.0, 150.0),
         }
+        ranges |= {
+            "max_roll_deg": (0.1, 1e4),
+            "max_pitch_deg": (0.1, 1e4),
+            "state_stale_periods": (0.5, 1e4),
+            "max_target_step": (1e-4, 1e4),
+            "velocity_limit_factor": (0.05, 1e4),
+            "wait_state_timeout_s": (0.05, 60.0),
+        }
         for name, (lo, hi) in ranges.items():
             if not lo <= getattr(self, name) <= hi:
                 raise FieldError(name, f"must be between {lo:g} and {hi:g}")
@@ -119,8 +128,53 @@ class RobotProfile(RobotDescription):
         super().__post_init__()
 
 
-def load_profile(*overrides: str | Path, base: str | Path | None = None) -> RobotProfile:
-    """Load the base profile (the built-in Lite3 unless ``base`` is given) with override files on top."""
+#: Safety values beyond these switch a check off in effect (a 1000 deg roll cutoff never trips, a 100 rad step
+#: limit never binds): refused unless the user says ``--unsafe-limits``. (field: (bound, "max" or "min")).
+UNSAFE_BEYOND: dict[str, tuple[float, str]] = {
+    "max_roll_deg": (60.0, "max"),
+    "max_pitch_deg": (60.0, "max"),
+    "state_stale_periods": (5.0, "max"),
+    "max_target_step": (0.5, "max"),
+    "velocity_limit_factor": (1.5, "max"),
+    "max_abs_action": (1000.0, "max"),
+    "max_angular_rate": (30.0, "max"),
+    "max_round_trip_s": (0.2, "max"),
+    "max_latency_increase_s": (0.2, "max"),
+    "depth_hold_max_age_s": (2.0, "max"),
+    "joint_speed_samples": (5, "max"),
+    "joint_speed_hard_factor": (3.0, "max"),
+    "motor_temp_max_c": (110.0, "max"),
+    "not_following_periods": (10, "max"),
+}
+
+
+def unsafe_values(safety: SafetyConfig) -> list[tuple[str, float, float]]:
+    """``(field, value, bound)`` for every safety value that would in effect switch its check off."""
+    out = []
+    for name, (bound, kind) in UNSAFE_BEYOND.items():
+        value = getattr(safety, name)
+        if (kind == "max" and value > bound) or (kind == "min" and value < bound):
+            out.append((name, value, bound))
+    return out
+
+
+def check_safe(profile: RobotProfile, unsafe_limits: bool = False) -> RobotProfile:
+    """Refuse (one-line :class:`ConfigError`) a profile whose safety values switch a check off, unless
+    ``unsafe_limits`` (the user's explicit ``--unsafe-limits``)."""
+    bad = unsafe_values(profile.safety)
+    if bad and not unsafe_limits:
+        name, value, bound = bad[0]
+        source = profile.sources[-1] if profile.sources else "<profile>"
+        raise ConfigError(source, f"safety.{name}", f"{value:g} would switch the check off (at most {bound:g}); "
+                          "give --unsafe-limits to run anyway")  # fmt: skip
+    return profile
+
+
+def load_profile(
+    *overrides: str | Path, base: str | Path | None = None, unsafe_limits: bool = False
+) -> RobotProfile:
+    """Load the base profile (the built-in Lite3 unless ``base`` is given) with override files on top. Safety
+    values that would switch a check off are refused unless ``unsafe_limits`` (:func:`check_safe`)."""
     base_path = Path(base) if base is not None else DEFAULT_PROFILE_PATH
     data = read_yaml(base_path)
     profile = build(RobotProfile, data, str(base_path))
@@ -128,7 +182,7 @@ def load_profile(*overrides: str | Path, base: str | Path | None = None) -> Robo
         data = deep_merge(data, read_yaml(path))
         profile = build(RobotProfile, data, str(path))
     sources = (str(base_path), *map(str, overrides))
-    return _replace_sources(profile, sources)
+    return check_safe(_replace_sources(profile, sources), unsafe_limits)
 
 
 def profile_from_dict(data: dict[str, Any], source: str = "<profile>") -> RobotProfile:

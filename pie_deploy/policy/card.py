@@ -25,7 +25,7 @@ import numpy as np
 from hal.errors import FieldError
 from pie_deploy.config.schema import build, deep_merge, read_yaml, to_dict
 
-#: Version 2 added ``provenance``; version-1 cards (no provenance) still load.
+#: Version 2 added ``provenance`` and ``weights_sha256``; version-1 cards (neither) still load.
 CARD_VERSION = 2
 SUPPORTED_CARD_VERSIONS = (1, 2)
 #: The provenance keys a version-2 card's ``provenance`` block must carry (values free-form).
@@ -333,6 +333,9 @@ class PolicyCard:
     #: Where a trained policy came from (card version 2): the ``PROVENANCE_KEYS``; ``validation`` says whether it
     #: ever ran on hardware (the trainer writes "trained in simulation only; never validated on hardware").
     provenance: dict[str, Any] | None = None
+    #: SHA-256 of the graph's weights (card version 2; :func:`pie_deploy.policy.runner.weights_sha256`): the runner
+    #: refuses a file whose weights no longer match. Written by the exporter.
+    weights_sha256: str | None = None
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -345,6 +348,11 @@ class PolicyCard:
             missing = [k for k in PROVENANCE_KEYS if k not in self.provenance]
             if missing:
                 raise FieldError("provenance", f"missing {', '.join(missing)}")
+        if self.weights_sha256 is not None:
+            if self.card_version < 2:
+                raise FieldError("weights_sha256", "needs card_version 2")
+            if len(self.weights_sha256) != 64 or any(c not in "0123456789abcdef" for c in self.weights_sha256):
+                raise FieldError("weights_sha256", "expected 64 lower-case hex digits (a SHA-256)")
         if len(self.joint_names) != NUM_ACTIONS or len(set(self.joint_names)) != NUM_ACTIONS:
             raise FieldError("joint_names", f"expected {NUM_ACTIONS} unique joint names")
         if self.kind == "pie" and self.depth is None:

@@ -9,6 +9,7 @@ The recurrent state is an explicit input/output (``h_in``/``h_out``, shape ``[1,
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import logging
 import warnings
@@ -302,6 +303,10 @@ def _finish(proto: onnx.ModelProto, card: PolicyCard) -> onnx.ModelProto:
     for value in (*proto.graph.value_info, *proto.graph.input, *proto.graph.output, *proto.graph.initializer):
         del value.metadata_props[:]
     proto.producer_name = "pie-deploy"
+    if card.card_version >= 2:  # the weights' hash travels in the card; the runner checks it at load
+        from pie_deploy.policy.runner import weights_sha256
+
+        card = dataclasses.replace(card, weights_sha256=weights_sha256(proto))
     del proto.metadata_props[:]
     entry = proto.metadata_props.add()
     entry.key = METADATA_KEY

@@ -59,6 +59,30 @@ def read_onnx(path: str | Path) -> onnx.ModelProto:
     return model
 
 
+def weights_sha256(model: onnx.ModelProto) -> str:
+    """SHA-256 over the graph's weights: every initializer, sorted by name (name, element type, shape, bytes).
+    Independent of the metadata (the card itself) and of how the file was serialised."""
+    import hashlib
+
+    from onnx import numpy_helper
+
+    digest = hashlib.sha256()
+    for init in sorted(model.graph.initializer, key=lambda t: t.name):
+        array = numpy_helper.to_array(init)
+        digest.update(f"{init.name}|{init.data_type}|{list(array.shape)}|".encode())
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()
+
+
+def check_weights(model: onnx.ModelProto, card: PolicyCard, path: str | Path) -> None:
+    """Refuse, in one line, a file whose weights are not the ones its card names (``weights_sha256``)."""
+    if card.weights_sha256 is not None and weights_sha256(model) != card.weights_sha256:
+        raise UserError(
+            f"{path}: the graph's weights do not match the card's weights_sha256 (the file was modified after "
+            "export, or the card belongs to another file)"
+        )
+
+
 def embedded_card_json(model: onnx.ModelProto) -> str | None:
     for entry in model.metadata_props:
         if entry.key == METADATA_KEY:
@@ -164,6 +188,7 @@ class PolicyRunner:
         """Load ``path`` with its embedded card (or ``card_yaml`` over / instead of it); refuse what does not fit."""
         model = read_onnx(path)
         card, source = resolve_card(model, path, card_yaml)
+        check_weights(model, card, path)
         return cls(
             model,
             card,

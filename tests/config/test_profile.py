@@ -85,3 +85,46 @@ def test_cli_version_and_help():
     assert out.returncode == 0 and out.stdout.startswith("pie-deploy ")
     out = subprocess.run([sys.executable, "-m", "pie_deploy", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "Usage" in out.stdout
+
+
+#: Bad numbers in a profile override: every one refused in one line naming the file and the field.
+BAD_NUMBERS = [
+    ("network:\n  watchdog_periods: 0\n", "network.watchdog_periods"),
+    ("network:\n  command_port: 0\n", "network.command_port"),
+    ("network:\n  state_port: 70000\n", "network.state_port"),
+    ("network:\n  robot_command_timeout_s: 0\n", "network.robot_command_timeout_s"),
+    ("network:\n  command_rate_hz: .nan\n", "network.command_rate_hz"),
+    ("network:\n  connect_timeout_s: -1\n", "network.connect_timeout_s"),
+    ("stand:\n  crouch_duration_s: 0\n", "stand.crouch_duration_s"),
+    ("stand:\n  rise_duration_s: .inf\n", "stand.rise_duration_s"),
+    ("stand:\n  kp: 1e6\n", "stand.kp"),
+    ("damping:\n  release_wait_s: -2\n", "damping.release_wait_s"),
+    ("safety:\n  state_stale_periods: 0\n", "safety.state_stale_periods"),
+    ("safety:\n  max_target_step: -0.1\n", "safety.max_target_step"),
+    ("safety:\n  motor_temp_warn_c: 95\n", "safety.motor_temp_warn_c"),
+    ("safety:\n  not_following_periods: 0\n", "safety.not_following_periods"),
+    ("camera:\n  fps: 0\n", "camera.fps"),
+    ("camera:\n  intrinsics:\n    width: 0\n", "camera.intrinsics.width"),
+    ("sim:\n  state_latency_s: 5\n", "sim.state_latency_s"),
+    ("j60:\n  bitrate: 0\n", "j60.bitrate"),
+    ("imu:\n  gyro_bias: [0, 0, 50]\n", "imu.gyro_bias"),
+]
+
+
+@pytest.mark.parametrize(("override", "field"), BAD_NUMBERS, ids=[f for _, f in BAD_NUMBERS])
+def test_bad_numbers_are_refused_naming_the_field(tmp_path: Path, override: str, field: str):
+    path = tmp_path / "bad.yaml"
+    path.write_text(override)
+    with pytest.raises(ConfigError) as exc:
+        load_profile(path)
+    assert str(exc.value).startswith(f"{path}: {field}") and "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("override", ["safety:\n  max_roll_deg: 1000\n", "safety:\n  max_target_step: 100\n"])
+def test_values_that_switch_a_check_off_need_unsafe_limits(tmp_path: Path, override: str):
+    path = tmp_path / "off.yaml"
+    path.write_text(override)
+    with pytest.raises(ConfigError, match=r"would switch the check off.*--unsafe-limits") as exc:
+        load_profile(path)
+    assert "\n" not in str(exc.value)
+    assert load_profile(path, unsafe_limits=True).sources[-1] == str(path)

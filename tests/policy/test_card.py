@@ -35,6 +35,7 @@ BAD_FIELDS: list[tuple[str, str, str, Any]] = [
     ("joint_names", "mlp", "joint_names", ["FL_HipX"] * 12),
     ("card_version", "mlp", "card_version", 3),
     ("provenance", "mlp", "provenance", {"trainer": "x"}),
+    ("weights_sha256", "mlp", "weights_sha256", "not-a-sha256"),
     ("description", "mlp", "description", 3),
     ("trained", "mlp", "trained", "yes"),
     ("depth", "pie", "depth", None),

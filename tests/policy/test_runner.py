@@ -376,3 +376,30 @@ def test_runner_and_inspect_do_not_need_torch():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert result.returncode == 0, result.stderr
+
+
+def test_a_flipped_weight_bit_is_refused_in_one_line(tmp_path):
+    from pie_deploy.policy.runner import weights_sha256
+
+    src = ROOT / "policies" / "blind_reference.onnx"
+    model = read_onnx(src)
+    card = PolicyRunner.load(src).card
+    assert card.card_version == 2 and card.weights_sha256 == weights_sha256(model)
+    init = max(model.graph.initializer, key=lambda t: len(t.raw_data) or numpy_helper.to_array(t).size)
+    array = numpy_helper.to_array(init).copy()
+    array.view(np.uint32).flat[0] ^= 1 << 3  # one bit of one weight
+    init.CopyFrom(numpy_helper.from_array(array, init.name))
+    bad = tmp_path / "flipped.onnx"
+    onnx.save(model, bad)
+    with pytest.raises(UserError, match="weights do not match the card's weights_sha256") as exc:
+        PolicyRunner.load(bad)
+    assert "\n" not in str(exc.value) and str(bad) in str(exc.value)
+
+
+def test_weights_sha256_needs_card_version_2_and_hex():
+    data = vendor_blind_card_dict()
+    with pytest.raises(ConfigError, match="weights_sha256"):
+        card_from_dict({**data, "card_version": 1, "weights_sha256": "0" * 64})
+    with pytest.raises(ConfigError, match="weights_sha256"):
+        card_from_dict({**data, "card_version": 2, "weights_sha256": "xyz"})
+    assert card_from_dict({**data, "card_version": 2, "weights_sha256": "a" * 64}).weights_sha256 == "a" * 64
