@@ -9,6 +9,8 @@ never shows in ``--help``.
 from __future__ import annotations
 
 import logging
+import math
+import os
 from collections.abc import Callable, Mapping, Sequence
 from enum import StrEnum
 from pathlib import Path
@@ -266,3 +268,38 @@ def setup_logging(verbose: int, log_file: Path | None) -> None:
         handler._pie_deploy = True  # type: ignore[attr-defined]
         root.addHandler(handler)
     root.setLevel(min(h.level for h in handlers))
+
+
+# ------------------------------------------------------------------------------------------ values at the door
+def check_number(option: str, value: float | int | None, low: float, high: float) -> None:
+    """Refuse (one line, exit 2) an option's number outside ``low..high``; NaN and inf never pass. None: not given."""
+    if value is None:
+        return
+    if not (math.isfinite(value) and low <= value <= high):
+        raise UserError(f"{option} {value:g}: must be a number between {low:g} and {high:g}")
+
+
+def check_seed(option: str, value: int | None) -> None:
+    check_number(option, value, 0, 2**32 - 1)
+
+
+def check_port(option: str, value: int | None, allow_any: bool = False) -> None:
+    """A UDP port 1..65535 (0, "any free port", only where ``allow_any``)."""
+    check_number(option, value, 0 if allow_any else 1, 65535)
+
+
+def check_output(option: str, path: Path | None, *, directory: bool = False) -> None:
+    """Refuse an output path that cannot be written before any work: its parent must be (or become) a writable
+    directory and the path itself must not be a directory (unless ``directory``) or a file (when ``directory``)."""
+    if path is None:
+        return
+    path = Path(path)
+    if path.is_dir() and not directory:
+        raise UserError(f"{option} {path}: is a directory, expected a file name")
+    if directory and path.exists() and not path.is_dir():
+        raise UserError(f"{option} {path}: is a file, expected a directory")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise UserError(f"{option} {path}: cannot be created ({parent} is not a writable directory)")

@@ -31,6 +31,8 @@ from pie_deploy.errors import CheckFailed, UserError
 from pie_deploy.grammar import (
     CONTEXT_SETTINGS,
     Robot,
+    check_number,
+    check_output,
     host_option,
     json_option,
     jsonable,
@@ -162,6 +164,15 @@ def camera_command(
     roll on the base from the floor and the leg kinematics, compare with the profile and the policy's trained
     range, and write camera.mount."""
     robot = _check_robot(robot)
+    for option, value, low, high in (("--sim-pitch-error", sim_pitch_error, -30.0, 30.0),
+                                     ("--sim-roll-error", sim_roll_error, -30.0, 30.0),
+                                     ("--sim-height-error", sim_height_error, -0.2, 0.2),
+                                     ("--sim-depth-scale", sim_depth_scale, 0.1, 10.0)):  # fmt: skip
+        check_number(option, value, low, high)
+    width, _, height = sim_size.partition("x")
+    if not (width.isdigit() and height.isdigit() and 16 <= int(width) <= 1920 and 16 <= int(height) <= 1080):
+        raise UserError(f"--sim-size {sim_size}: expected WxH, each 16..1920 x 16..1080 pixels")
+    check_output("--out", out)
     output = _Output(as_json, "camera", robot)
     prof = _profile(profile_files)
     depth_spec, card_source = _card_depth(policy, card)
@@ -312,6 +323,9 @@ def imu_command(
     """At rest, gravity against the reported roll/pitch and the gyro bias; then a guided rotation whose integrated
     gyro, against the reported orientation, settles the gyro's unit and frame. Writes imu.gyro_unit/frame/bias."""
     robot = _check_robot(robot)
+    check_number("--rest-s", rest_s, 0.2, 600.0)
+    check_number("--rotation-s", rotation_s, 2.0, 600.0)
+    check_output("--out", out)
     output = _Output(as_json, "imu", robot)
     prof = _profile(profile_files)
     raw = raw_profile(prof)
@@ -411,6 +425,8 @@ def joints_command(
     then, after confirmation, a small low-gain motion on one joint at a time must move that joint, by name, in
     the expected direction. Writes joints.position_offset."""
     robot = _check_robot(robot)
+    check_number("--tolerance", tolerance, 1e-4, 0.5)
+    check_output("--out", out)
     output = _Output(as_json, "joints", robot)
     prof = _profile(profile_files)
     expected, pose_name = parse_pose(pose, prof)
@@ -481,6 +497,12 @@ def _sim_joints(raw, prof, pose_name, offsets, swap, signs, expected):
     off = np.zeros(len(prof.joints.names))
     for item in offsets:
         name, _, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if number is not None:
+            check_number("--sim-offset", number, -0.5, 0.5)
         try:
             off[_joint_index(name, prof, "--sim-offset")] = float(value)
         except ValueError:

@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from pie_deploy.errors import UserError
-from pie_deploy.grammar import PolicyKind, aliased
+from pie_deploy.grammar import PolicyKind, aliased, check_number, check_output, check_seed
 
 #: Old spellings of ``export``, accepted for one release.
 EXPORT_ALIASES = {"-o": "--out", "--output": "--out"}
@@ -30,6 +30,11 @@ def export_command(
     steps: int = typer.Option(200, "--steps", help="Steps per parity sequence (torch vs onnxruntime)."),
 ) -> None:
     """Export a policy to ONNX with its card embedded, then check torch against onnxruntime."""
+    check_number("--steps", steps, 1, 100_000)
+    check_seed("--seed", seed)
+    check_output("--out", out)
+    if key_map is not None and checkpoint is None:
+        raise UserError("--key-map renames a checkpoint's keys: give the checkpoint too (nothing to rename)")
     try:
         from pie_deploy.policy.export import PARITY_TOLERANCE, run_export
     except ImportError as exc:

@@ -22,7 +22,15 @@ import typer
 from hal.sim.fake_lite3 import Blackout, FakeLite3, LinkFaults
 from pie_deploy.config.profile import load_profile
 from pie_deploy.errors import UserError
-from pie_deploy.grammar import FakeSpawn, FaultDirection, Physics, aliased, profile_option
+from pie_deploy.grammar import (
+    FakeSpawn,
+    FaultDirection,
+    Physics,
+    aliased,
+    check_port,
+    check_seed,
+    profile_option,
+)
 
 #: Old spellings of ``fake-robot``, accepted for one release.
 FAKE_ROBOT_ALIASES = {"--duration-s": "--duration"}
@@ -83,6 +91,9 @@ def fake_robot_command(
     if not (math.isfinite(camera_rate_hz) and 0 < camera_rate_hz <= 90):
         raise UserError(f"--camera-rate-hz {camera_rate_hz:g}: must be within (0, 90]")
     physics, spawn, faults = Physics(physics).value, FakeSpawn(spawn).value, FaultDirection(faults).value
+    check_port("--command-port", command_port, allow_any=True)
+    check_port("--state-port", state_port)
+    check_seed("--seed", seed)
     try:
         blackouts = tuple(Blackout.parse(b) for b in blackout)
     except ValueError as exc:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -9,7 +10,7 @@ import numpy as np
 import typer
 
 from pie_deploy.errors import UserError
-from pie_deploy.grammar import card_option, json_option, one_of, policy_option, print_json
+from pie_deploy.grammar import card_option, check_number, json_option, one_of, policy_option, print_json
 from pie_deploy.policy.runner import PolicyRunner
 
 
@@ -54,6 +55,8 @@ def inspect_command(
 ) -> None:
     """Show a policy's card, inputs and outputs, parameter count and latency (p50, p99)."""
     policy = one_of(policy, policy_arg, "--policy", "the positional POLICY")
+    check_number("--runs", runs, 1, 1_000_000)
+    check_number("--threads", threads, 1, os.cpu_count() or 1)
     if policy is None:
         raise UserError("inspect needs --policy PATH (the ONNX policy to describe)")
     runner = PolicyRunner.load(policy, card_yaml=card, threads=threads)

@@ -57,8 +57,17 @@ def report_command(
     bags = find_bags(list(paths))
     if not bags:
         raise UserError(f"no bags found under {', '.join(map(str, paths))}")
-    trials = [load_trial(b) for b in bags]
+    trials, unreadable = [], []
+    for b in bags:
+        try:
+            trials.append(load_trial(b))
+        except Exception as exc:  # a truncated or foreign file may fail anywhere in the reader
+            unreadable.append(f"{b} ({' '.join(str(exc).split())[:120] or type(exc).__name__})")
     out = sys.stderr if as_json else sys.stdout
+    if unreadable:  # one bad file does not hide the others: named, skipped
+        typer.echo(f"skipped {len(unreadable)} unreadable bag(s): {'; '.join(unreadable)}", err=True)
+    if not trials:
+        raise UserError(f"no readable bags under {', '.join(map(str, paths))}")
     recovered = [str(t.path) for t in trials if t.recovered]
     typer.echo(
         f"{len(trials)} bag(s)" + (f", {len(recovered)} recovered from unclosed recordings" if recovered else ""),

@@ -289,6 +289,9 @@ def run_command(
         raise UserError(f"--foxglove {foxglove}: a TCP port is 0-65535")
     if gamepad_map is not None and gamepad is None:
         raise UserError("--gamepad-map is for --gamepad")
+    _check_scheduling(rt_priority, cpu)
+    if robot == "lite3":
+        _check_host(host)
     profile = load_profile(*profile_files, unsafe_limits=unsafe_limits)
     runner = PolicyRunner.load(policy, card_yaml=card, profile=profile)
     pcard = runner.card
@@ -477,6 +480,30 @@ def _gamepad(device: str, mapping_file: Path | None, ranges: Any) -> Any:
 GAMEPAD_ANY = "any"
 #: Options whose value may be left out, and the value they then take.
 OPTIONAL_VALUES = {"--foxglove": str(LIVE_PORT), "--gamepad": GAMEPAD_ANY}
+def _check_scheduling(rt_priority: int | None, cpus: list[int]) -> None:
+    """``--rt-priority`` inside the OS's SCHED_FIFO range and ``--cpu`` among this machine's CPUs."""
+    import os
+
+    if rt_priority is not None:
+        low, high = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+        if not low <= rt_priority <= high:
+            raise UserError(f"--rt-priority {rt_priority}: SCHED_FIFO priorities are {low}..{high} on this system")
+    allowed = sorted(os.sched_getaffinity(0))
+    for c in cpus:
+        if c not in allowed:
+            raise UserError(f"--cpu {c}: this process may run on CPUs {', '.join(map(str, allowed))}")
+
+
+def _check_host(host: str | None) -> None:
+    """The robot's address must resolve (one line before anything is opened)."""
+    import socket
+
+    if host is None:
+        return
+    try:
+        socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError):
+        raise UserError(f"--host {host!r}: cannot resolve the robot's address") from None
 
 
 def register(app: typer.Typer) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,9 @@ from pie_deploy.grammar import (
     Executor,
     aliased,
     card_option,
+    check_number,
+    check_output,
+    check_seed,
     json_option,
     one_of,
     policy_option,
@@ -113,8 +117,15 @@ def sim_check(
         raise UserError(f"{policy}: policy file not found")
     if card is not None and not card.is_file():
         raise UserError(f"{card}: card file not found")
-    if target_slowdown <= 0:
-        raise UserError(f"--target-slowdown must be positive, got {target_slowdown}")
+    check_number("--target-slowdown", target_slowdown, 0.01, 1000.0)
+    check_number("--budget-ms", budget_ms, 0.001, 10_000.0)
+    check_number("--workers", workers, 1, 4 * (os.cpu_count() or 1))
+    check_seed("--seed", seed)
+    check_output("--report", report)
+    check_output("--out", out, directory=True)
+    check_output("--record", record, directory=True)
+    if skip_contract and skip_trials:
+        raise UserError("--skip-contract and --skip-trials together leave nothing to check: give at most one")
     if report is not None and report.suffix not in (".md", ".html", ".htm"):
         raise UserError(f"{report}: the report is markdown (.md) or HTML (.html)")
     from pie_deploy.config.profile import load_profile

@@ -29,6 +29,10 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         text = Path(path).read_text()
     except FileNotFoundError:
         raise ConfigError(source, "", "file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(source, "", "is a directory, expected a YAML file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(source, "", "not UTF-8 text (a binary file, or saved in another encoding?)") from None
     except OSError as exc:
         raise ConfigError(source, "", f"cannot read ({exc.strerror})") from None
     try:

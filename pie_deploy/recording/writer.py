@@ -206,6 +206,12 @@ class BagWriter:
             except OSError as exc:
                 self.error = f"{self.path}: writing the recording failed: {exc.strerror or exc}"
                 continue
+            if mcap and item[0] == TRIAL:
+                # What the trial is goes to disk at once, not with the next chunk: a recording killed in its
+                # first moments still says what ran.
+                self._safe(self.flush)
+                chunk_first_ns, last_flush = None, time.monotonic()
+                continue
             if mcap:
                 ns = item[1]
                 if chunk_first_ns is None:

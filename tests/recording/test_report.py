@@ -205,3 +205,22 @@ def test_the_whole_track_is_drawn_even_when_the_robot_fails_early(tmp_path: Path
     assert x[-1] >= track.finish_x and h.max() == pytest.approx(0.075 * 3)  # the step's top, beyond the robot
     assert float(x[np.argmax(h > 0.1)]) > 0.3
     assert track_profile(load_trial(_trial(tmp_path / "flat", "flat", 0, "fail"))) is None
+
+
+def test_an_unreadable_bag_is_named_and_skipped_not_fatal(tmp_path: Path) -> None:
+    import shutil
+
+    from pie_deploy.cli import app
+
+    folder = tmp_path / "bags"
+    folder.mkdir()
+    _trial(folder / "good", "gap", 1, "success")
+    (folder / "killed").mkdir()
+    (folder / "killed" / "killed_0.mcap").write_bytes(b"")  # a recording killed before its first write
+    shutil.copytree(folder / "good", folder / "truncated")
+    for f in (folder / "truncated").glob("*.mcap"):
+        f.write_bytes(f.read_bytes()[:40])
+    result = CliRunner().invoke(app, ["report", str(folder), "--no-html"])
+    assert result.exit_code == 0, result.output
+    assert "skipped 1 unreadable bag(s)" in result.stderr and "killed_0.mcap" in result.stderr
+    assert re.search(r"gap\s+1/\d", result.stdout)  # the good bag (and the truncated one, read as it is)

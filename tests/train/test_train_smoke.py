@@ -37,7 +37,8 @@ def test_ppo_iterations_raise_the_reward_and_export_a_valid_policy(tmp_path: Pat
     assert card.provenance["validation"] == SIM_ONLY
     assert card.provenance["steps"] == report.result.env_steps
     policy = PolicyRunner.load(report.onnx)
-    assert policy.card.to_dict() == card.to_dict()
+    assert policy.card.weights_sha256 is not None  # the exporter adds the weights' hash to the embedded card
+    assert {**policy.card.to_dict(), "weights_sha256": None} == card.to_dict()
     out = policy.step(np.zeros(card.proprio_input_shape, dtype=np.float32))
     assert out.action.shape == (12,) and np.all(np.isfinite(out.action))
 

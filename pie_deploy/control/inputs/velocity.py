@@ -125,6 +125,10 @@ class CommandProfile:
                 text = p.read_text()
             except FileNotFoundError:
                 raise ConfigError(source, "", "file not found") from None
+            except UnicodeDecodeError:
+                raise ConfigError(source, "", "not UTF-8 text") from None
+            except OSError as exc:
+                raise ConfigError(source, "", f"cannot read ({exc.strerror})") from None
             rows = []
             for n, row in enumerate(csv.reader(text.splitlines()), start=1):
                 if not row or all(not c.strip() for c in row):
