@@ -102,6 +102,7 @@ class Recorder:
         self._stop = False
         self._thread: Any = None
         self._bag: BagWriter | None = None
+        self._trials_put = 0
         self._proc: ProcessWriter | None = None
         self._last_mode = ""
         self._camera_info_sent: Any = None
@@ -297,6 +298,15 @@ class Recorder:
         """``/pie/trial_info`` and, at close, ``metadata.yaml`` custom data. Write at the start and at the end."""
         copy = TrialInfo(**{**asdict(info), "extra": dict(info.extra)})
         self._put((M.TRIAL, self._ns(stamp), copy))
+        if self._proc is not None:
+            self._proc.send_batch()
+        elif self._bag is not None and self.config.storage == "mcap":
+            # Written outside the loop (start and end): wait, briefly, until what ran is on disk, so a recording
+            # killed in its first moments still says it.
+            self._trials_put += 1
+            end = time.monotonic() + self.config.flush_period_s
+            while self._bag.trials_flushed < self._trials_put and time.monotonic() < end and self._bag.error is None:
+                time.sleep(0.001)
 
     def observe(self, record: StepLike) -> None:
         """Record one control period handed over by the runtime (see :class:`StepLike`); non-blocking."""

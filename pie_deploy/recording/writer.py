@@ -130,6 +130,8 @@ class BagWriter:
         self.typestore = make_typestore()
         self.error: str | None = None
         self.trial: Any = None
+        #: Trial-info messages written and flushed to disk so far (the recorder waits on it at the start).
+        self.trials_flushed = 0
         self._writer: Writer | None = None
         self._conns: dict[str, Any] = {}
 
@@ -210,6 +212,7 @@ class BagWriter:
                 # What the trial is goes to disk at once, not with the next chunk: a recording killed in its
                 # first moments still says what ran.
                 self._safe(self.flush)
+                self.trials_flushed += 1
                 chunk_first_ns, last_flush = None, time.monotonic()
                 continue
             if mcap:

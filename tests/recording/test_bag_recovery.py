@@ -208,3 +208,26 @@ def test_recover_verb(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -
     with pytest.raises(SystemExit) as exc:
         run()
     assert exc.value.code == 2 and "nothing to recover" in capsys.readouterr().err
+
+
+#: Ten evenly spaced moments of a 3 s recording, the first inside its first 100 ms.
+KILL_MOMENTS_S = [0.05 + 0.3 * k for k in range(10)]
+
+
+@pytest.mark.parametrize("kill_s", KILL_MOMENTS_S, ids=[f"{t:.2f}s" for t in KILL_MOMENTS_S])
+def test_sigkill_at_any_moment_leaves_a_recoverable_bag_that_says_what_ran(tmp_path: Path, kill_s: float) -> None:
+    child, bag, progress = _start(tmp_path)
+    try:
+        _wait_for_data(progress, kill_s)
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+    produced_s = struct.unpack("<d", progress.read_bytes())[0]
+    recovered = open_bag(bag)
+    topics = recovered.topics
+    assert topics["/pie/trial_info"].count == 1  # on disk before the first state, even when killed at once
+    last = recovered.last_stamp_ns()
+    last_s = last * 1e-9 if last is not None else 0.0
+    assert produced_s - last_s <= 1.0, (produced_s, last_s)
+    fixed = recover(bag)
+    assert not open_bag(fixed).recovered and find_bags([tmp_path]) == [fixed]
