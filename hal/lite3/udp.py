@@ -213,6 +213,7 @@ class Lite3UdpBus(JointBus):
         self._lock_sender = False
         self._last_tick: int | None = None
         self._control_lost: str | None = None
+        self._control_since = -math.inf  # when control was last (re)taken, on the bus clock
 
     # ----------------------------------------------------------------------------------------------- receiving
     @property
@@ -279,7 +280,9 @@ class Lite3UdpBus(JointBus):
             self.stats.old_tick += 1
             return False
         state = wire_to_state(rec, self.profile.imu, stamp, self.position_offset)
-        gap = None if self._last_rx is None else stamp - self._last_rx
+        # A gap counts only from the moment control was (re)taken: one that began before (this process busy
+        # while setting up, e.g. a garbage collection) cost the robot nothing.
+        gap = None if self._last_rx is None else stamp - max(self._last_rx, self._control_since)
         with self._lock:
             self._state = state
             self._last_rx = stamp
@@ -308,6 +311,7 @@ class Lite3UdpBus(JointBus):
             return
         with self._lock:
             self._sender, self._last_tick = None, None
+        self._control_since = self.clock.now()
         for _ in range(max(1, self.profile.network.take_control_repeats)):
             self._send_raw(sdk.pack_simple(sdk.CODE_TAKE_CONTROL))
             self.stats.control_requests += 1
