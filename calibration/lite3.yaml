@@ -128,6 +128,10 @@ safety:
   max_round_trip_s: 0.06
   round_trip_probe_step: 0.05
   round_trip_probe_timeout_s: 0.5
+  # The stand-up starts only from rest (a settling or carried robot would answer the probe by itself): every joint
+  # slower than rest_speed_rad_s for rest_periods periods in a row, else WAIT_STATE waits (and times out).
+  rest_speed_rad_s: 1.0
+  rest_periods: 5
   # A rise of the state's one-way delay (receive time minus the robot's tick, above its minimum so far) faults.
   max_latency_increase_s: 0.05
   # The robot not following (it left SDK control and damps on its own): commanded PD torque above

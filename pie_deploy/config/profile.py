@@ -48,6 +48,10 @@ class SafetyConfig:
     #: rad: the round-trip probe's step toward the crouch; s: how long the robot may take to answer it.
     round_trip_probe_step: float = 0.05
     round_trip_probe_timeout_s: float = 0.5
+    #: rad/s: the stand-up starts only from rest: every joint slower than this for ``rest_periods`` periods in a
+    #: row (a robot still settling, or being carried, would answer the round-trip probe by itself).
+    rest_speed_rad_s: float = 1.0
+    rest_periods: int = 5
     #: s: growth of the state's one-way delay (receive stamp minus robot tick, above its minimum) that faults.
     max_latency_increase_s: float = 0.05
     #: "Robot not following": joints whose commanded PD torque exceeds ``follow_min_torque_nm`` while the
@@ -83,6 +87,8 @@ class SafetyConfig:
             "max_round_trip_s": (0.001, 1.0),
             "round_trip_probe_step": (0.005, 0.2),
             "round_trip_probe_timeout_s": (0.01, 5.0),
+            "rest_speed_rad_s": (0.01, 5.0),
+            "rest_periods": (1, 500),
             "max_latency_increase_s": (0.001, 1.0),
             "follow_min_torque_nm": (0.1, 100.0),
             "follow_torque_deviation": (0.1, 0.95),

@@ -9,7 +9,8 @@ Modes::
 * ``CONNECT``: ``bus.connect()`` and ``camera.connect()`` (each blocks for its own timeout and raises
   :class:`~pie_deploy.errors.UserError` when nothing arrives). Nothing is sent.
 * ``WAIT_STATE``: until the state is fresh and finite, the IMU is not all zero, every joint reads inside its range
-  and the attitude is inside the cutoff (and, when stand-up is skipped, the policy's depth is fresh). Sends
+  and the attitude is inside the cutoff, and the robot is at rest (every joint slower than ``rest_speed_rad_s``
+  for ``rest_periods`` periods; when stand-up is skipped, instead, the policy's depth is fresh). Sends
   damping (kp 0), which moves nothing. Times out with a one-line :class:`UserError` naming what failed.
 * ``STAND_UP``: smooth spline from the measured pose to a crouch (leg IK at ``profile.stand.crouch_height``) over
   ``crouch_duration_s``, then to the policy's stand pose over ``rise_duration_s``, at the profile's stand gains;
@@ -61,6 +62,7 @@ from pie_deploy.control.safety import (
     check_faults,
     damping_command,
     guard,
+    not_at_rest,
     overspeed_counts,
 )
 from pie_deploy.control.standup import StandUp
@@ -189,6 +191,7 @@ class Controller:
         self._last_frame_index: int | None = None
         self._depth_stale = self._depth_spec is not None  # until the first frame arrives
         self._wait_problem = "no state yet"
+        self._rest_periods = 0  # consecutive WAIT_STATE periods with every joint at rest
         self._loop_entered = False
 
     # ---- lifecycle ----------------------------------------------------------------------------------------
@@ -203,6 +206,8 @@ class Controller:
             self._stand = StandUp(self.profile, self.limits, self._stand_sdk, probe=not self.dry_run)
         elif mode == Mode.POLICY:
             self._enter_policy(stamp)
+        elif mode == Mode.WAIT_STATE:
+            self._rest_periods = 0
 
     def connect(self) -> None:
         """CONNECT: open the bus and the camera (each raises a one-line UserError when nothing arrives)."""
@@ -521,8 +526,15 @@ class Controller:
         if out.any():
             i = int(np.argmax(out))
             return f"joint {self.profile.joints.names[i]} reads {state.q[i]:.3f} rad, outside its range"
-        if self.skip_stand_up and din is not None and din.stale:
-            return "no fresh depth frame yet"
+        if self.skip_stand_up:
+            return "no fresh depth frame yet" if din is not None and din.stale else None
+        # The stand-up's probe step measures the round trip by the robot's answer, so it must start from rest.
+        moving = not_at_rest(state.dq, self.profile.safety.rest_speed_rad_s, self.profile.joints.names)
+        self._rest_periods = 0 if moving else self._rest_periods + 1
+        if moving:
+            return moving
+        if self._rest_periods < self.profile.safety.rest_periods:
+            return f"robot settling ({self._rest_periods} of {self.profile.safety.rest_periods} periods at rest)"
         return None
 
     def _mode_logic(self, state: RobotState, now: float, din: DepthInput | None) -> None:

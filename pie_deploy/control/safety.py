@@ -386,6 +386,17 @@ def not_following(
     return False, "ok"
 
 
+def not_at_rest(dq: np.ndarray, rest_speed: float, names: tuple[str, ...] | list[str]) -> str | None:
+    """None when every joint speed in ``dq`` (rad/s) is finite and at most ``rest_speed``; otherwise which joint
+    moves and how fast (the stand-up's round-trip probe must start from rest: a settling robot answers it alone)."""
+    with np.errstate(all="ignore"):
+        fast = ~(np.abs(dq) <= rest_speed)
+    if not fast.any():
+        return None
+    i = int(np.argmax(fast))
+    return f"robot not at rest: joint {names[i]} moves at {float(dq[i]):.2f} rad/s (limit {rest_speed:g})"
+
+
 def probe_answered(
     state: RobotState, start_q: np.ndarray, target: np.ndarray, tau_before: np.ndarray, expected_tau: np.ndarray
 ) -> bool:

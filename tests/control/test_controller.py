@@ -147,12 +147,14 @@ def test_stand_up_from_lying_then_policy_then_release(blind):
     ctrl, bus = make(blind, spawn="lying")
     records = []
     ctrl.observers.append(records.append)
-    summary = ctrl.run(duration_s=4.0)
+    summary = ctrl.run(duration_s=4.5)
     assert modes(ctrl) == [Mode.WAIT_STATE, Mode.STAND_UP, Mode.POLICY, Mode.DAMP, Mode.RELEASE]
     assert all(t.reason for t in ctrl.transitions)
+    rest = next(t for t in ctrl.transitions if t.mode == Mode.STAND_UP)
+    assert 0.1 <= rest.stamp <= 0.5  # the stand-up starts once the lying robot has settled (at rest)
     stand = next(t for t in ctrl.transitions if t.mode == Mode.POLICY)
-    assert stand.stamp == pytest.approx(3.0, abs=0.05) and stand.reason == "stand-up complete"
-    assert summary.periods == 200 and summary.policy_steps > 40 and summary.fault is None
+    assert stand.stamp - rest.stamp == pytest.approx(3.0, abs=0.05) and stand.reason == "stand-up complete"
+    assert summary.periods == 225 and summary.policy_steps > 40 and summary.fault is None
     assert bus.connected == 1 and bus.disconnected == 1
     assert_all_safe(bus)
     # the stand-up really stood the robot up: base height close to the stand pose's at the end of STAND_UP
@@ -224,13 +226,14 @@ def test_operator_start_stop_reset_estop_quit(blind):
     fast = fast_profile()
     script = ScriptedOperator(
         [
+            # the robot spawns standing and sinks under WAIT_STATE's damping; the stand-up starts at rest (~0.6 s)
             (0.5, OperatorEvent.START_POLICY),  # ignored: stand-up not finished
-            (1.2, OperatorEvent.START_POLICY),
-            (1.6, OperatorEvent.STOP),
-            (1.8, OperatorEvent.RESET),  # DAMP -> WAIT_STATE -> STAND_UP
-            (3.2, OperatorEvent.ESTOP),
-            (3.4, OperatorEvent.START_POLICY),  # ignored in DAMP
-            (3.6, OperatorEvent.QUIT),
+            (1.8, OperatorEvent.START_POLICY),
+            (2.2, OperatorEvent.STOP),
+            (2.4, OperatorEvent.RESET),  # DAMP -> WAIT_STATE -> STAND_UP
+            (3.8, OperatorEvent.ESTOP),
+            (4.0, OperatorEvent.START_POLICY),  # ignored in DAMP
+            (4.2, OperatorEvent.QUIT),
         ]
     )
     ctrl, bus = make(blind, profile=fast, auto=False, operator=script)
@@ -248,7 +251,7 @@ def test_operator_start_stop_reset_estop_quit(blind):
     reasons = [t.reason for t in ctrl.transitions]
     assert "operator start" in reasons and "operator stop" in reasons and "operator emergency stop" in reasons
     assert summary.fault is Fault.OPERATOR_ESTOP
-    assert summary.periods < 200  # quit ended the run at 3.6 s, not the 10 s duration
+    assert summary.periods < 230  # quit ended the run at 4.2 s, not the 10 s duration
     assert_all_safe(bus)
 
 

@@ -30,7 +30,8 @@ def _fake_robot_process(conn, profile_data: dict, state_port: int, spawn: str, f
     """Child process: the fake Lite3 (own interpreter, as the real robot is another computer) until told to stop;
     sends back every joint command it received, as decoded on its side. Messages: ``("blackout", seconds[,
     direction])``, ``("faults", direction, LinkFaults kwargs)`` (replace a direction's faults now), ``("huge",)``
-    (from now on every joint speed it reports is 1e30 rad/s); each is answered with the child's monotonic time."""
+    (from now on every joint speed it reports is 1e30 rad/s); each is answered with the child's monotonic time;
+    ``("truth",)`` is answered with the dict of :meth:`FakeRobotProcess.truth`."""
     from dataclasses import replace
 
     from hal.sim.fake_lite3 import FakeLite3, LinkFaults
@@ -48,6 +49,17 @@ def _fake_robot_process(conn, profile_data: dict, state_port: int, spawn: str, f
                 link = fake.inbound if msg[1] == "to_robot" else fake.outbound
                 with fake.lock:
                     link.faults = replace(LinkFaults(), **msg[2])
+            elif msg[0] == "truth":
+                _, truth = fake.snapshot()
+                conn.send({
+                    "base_z": float(truth.base_pos[2]),
+                    "body_collision": bool(truth.body_collision),
+                    "mode": fake.mode,
+                    "control_losses": fake.counters.control_losses,
+                    "inbound_lost": fake.inbound.counters.lost,
+                    "outbound_lost": fake.outbound.counters.lost,
+                })
+                continue
             elif msg[0] == "huge":
                 sensed = fake.physics.state
 
@@ -103,6 +115,11 @@ class FakeRobotProcess:
     def set_faults(self, direction: str, **faults) -> float:
         """Replace the faults on ``direction`` (to_client or to_robot) with these :class:`LinkFaults` fields."""
         self.conn.send(("faults", direction, faults))
+        return self._reply(10.0)
+
+    def truth(self) -> dict:
+        """The robot's side now: base height (m), body collision, mode, control losses, datagrams lost per link."""
+        self.conn.send(("truth",))
         return self._reply(10.0)
 
     def huge_values(self) -> float:

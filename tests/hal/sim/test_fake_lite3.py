@@ -9,11 +9,12 @@ import time
 import numpy as np
 import pytest
 
+from hal.clock import MonotonicClock
 from hal.lite3 import sdk
 from hal.sim.fake_lite3 import FakeLite3, FaultyLink, JointPhysics, LinkFaults, loopback_pair
 from hal.types import JointCommand
 from pie_deploy.config.profile import load_profile
-from tests.support.fake_robot import realtime_threads
+from tests.support.fake_robot import fast_profile_data, realtime_threads, udp_pair
 
 PROFILE = load_profile()
 
@@ -179,10 +180,18 @@ def test_faulty_link_loss_duplicate_delay_reorder_blackout():
 
 
 # --------------------------------------------------------------------------------------------- end to end, MuJoCo
+# The fake runs in a process of its own (as the robot is another computer): in this process its 1 kHz physics
+# would share the GIL with the test's sender, and a starved sender really costs the robot its SDK control.
+def _hold_pair(**fake_kwargs):
+    data = fast_profile_data()
+    data["damping"]["release_wait_s"] = 0.3
+    return udp_pair(data, MonotonicClock(), **fake_kwargs)
+
+
 def _stand_up_hold_hand_back(bus, fake, hold_s: float = 5.0) -> list[float]:
     """Cosine spline from the current pose to the stand pose over 1.5 s at the stand gains, hold, release.
 
-    Returns the true base height sampled during the hold."""
+    Returns the true base height sampled (every fifth period) during the hold."""
     bus.connect()
     q0 = bus.read_state().q
     stand, kp, kd = PROFILE.stand.pose_array, PROFILE.stand.kp, PROFILE.stand.kd
@@ -190,46 +199,53 @@ def _stand_up_hold_hand_back(bus, fake, hold_s: float = 5.0) -> list[float]:
     heights = []
     t0 = time.monotonic()
     next_t = t0
+    period = 0
     while (t := time.monotonic() - t0) < rise_s + hold_s:
         w = 0.5 - 0.5 * np.cos(np.pi * min(t / rise_s, 1.0))
-        if bus.control_lost() is not None:
-            # This test thread shares the GIL with the fake's physics, so a starved sender can really cost
-            # control here. The controller would fault; this protocol test re-takes at once and goes on.
-            bus.retake_control()
         bus.send(JointCommand.hold(q0 + (stand - q0) * w, kp, kd))
-        if t > rise_s:
-            _, truth = fake.snapshot()
-            assert not truth.body_collision
-            heights.append(float(truth.base_pos[2]))
+        if t > rise_s and period % 5 == 0:
+            truth = fake.truth()
+            assert not truth["body_collision"]
+            heights.append(truth["base_z"])
+        period += 1
         next_t += 0.02
         time.sleep(max(0.0, next_t - time.monotonic()))
     bus.disconnect()
-    assert _wait(lambda: fake.mode == "passive")
+    assert _wait(lambda: fake.truth()["mode"] == "passive")
     return heights
 
 
 def test_stand_up_hold_5_s_and_hand_back_over_loopback():
-    with realtime_threads(), loopback_pair(PROFILE, "mujoco", bus_kwargs={"release_wait_s": 0.3}) as (bus, fake):
-        start_height = float(fake.snapshot()[1].base_pos[2])
+    with realtime_threads():
+        bus, fake = _hold_pair()
+    try:
+        start_height = fake.truth()["base_z"]
         heights = _stand_up_hold_hand_back(bus, fake)
         assert start_height < 0.15  # it starts lying on the ground
-        assert len(heights) > 200 and min(heights) > 0.27 and max(heights) - min(heights) < 0.02
-        assert fake.counters.control_losses == 0  # (the bus's watchdog may trip if this test thread is starved)
+        assert len(heights) > 40 and min(heights) > 0.27 and max(heights) - min(heights) < 0.02
+        assert fake.truth()["control_losses"] == 0
         assert bus.stats.malformed_total == 0 and bus.stats.valid_states > 5000
-        j = PROFILE.joints
-        for c in fake.joint_commands(applied_only=True):  # limits hold on the robot's side
-            assert np.all(c.q >= j.lower_array - 1e-6) and np.all(c.q <= j.upper_array + 1e-6)
-            assert np.all(np.abs(c.tau_ff) <= j.torque_array)
+    finally:
+        fake.stop()
+    j = PROFILE.joints
+    assert fake.received
+    for _, c in fake.received:  # every command as the robot decoded it is inside the limits
+        assert np.all(c.q >= j.lower_array - 1e-6) and np.all(c.q <= j.upper_array + 1e-6)
+        assert np.all(np.abs(c.tau_ff) <= j.torque_array)
 
 
 def test_keeps_standing_with_20_percent_loss_and_5_ms_jitter():
-    faults = LinkFaults(loss=0.2, jitter_s=0.005)
-    with realtime_threads(), loopback_pair(PROFILE, "mujoco", bus_kwargs={"release_wait_s": 0.3}, to_robot=faults,
-                                           to_client=faults, seed=3) as (bus, fake):  # fmt: skip
+    faults = dict(loss=0.2, jitter_s=0.005)
+    with realtime_threads():
+        bus, fake = _hold_pair(to_robot=LinkFaults(**faults), to_client=LinkFaults(**faults), seed=3)
+    try:
         heights = _stand_up_hold_hand_back(bus, fake)
-        assert len(heights) > 200 and min(heights) > 0.27
-        assert fake.counters.control_losses == 0
-        assert fake.inbound.counters.lost > 500 and fake.outbound.counters.lost > 1000
+        assert len(heights) > 40 and min(heights) > 0.27
+        truth = fake.truth()
+        assert truth["control_losses"] == 0
+        assert truth["inbound_lost"] > 500 and truth["outbound_lost"] > 1000
+    finally:
+        fake.stop()
 
 
 # -------------------------------------------------------------------------------------------------------- the verb
@@ -291,11 +307,14 @@ def test_fake_robot_verb_bad_input_is_one_line_exit_2():
     ],
 )
 def test_long_fault_sweep_keeps_standing(faults):
-    with loopback_pair(PROFILE, "mujoco", bus_kwargs={"release_wait_s": 0.3}, to_robot=faults, to_client=faults,
-                       seed=11) as (bus, fake):  # fmt: skip
+    with realtime_threads():
+        bus, fake = _hold_pair(to_robot=faults, to_client=faults, seed=11)
+    try:
         heights = _stand_up_hold_hand_back(bus, fake)
-        assert len(heights) > 200 and min(heights) > 0.27
-        assert fake.counters.control_losses == 0
+        assert len(heights) > 40 and min(heights) > 0.27
+        assert fake.truth()["control_losses"] == 0
+    finally:
+        fake.stop()
 
 
 @pytest.mark.long
