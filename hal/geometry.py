@@ -162,16 +162,19 @@ def rotation_vector(r: np.ndarray) -> np.ndarray:
 
 
 def foot_positions(q: np.ndarray) -> np.ndarray:
-    """Foot sphere centres (4, 3) in the base frame for joint angles ``q`` (12,) in SDK order."""
-    q = np.asarray(q, dtype=np.float64).reshape(4, 3)
+    """Foot sphere centres (..., 4, 3) in the base frame for joint angles ``q`` (..., 12) in SDK order."""
+    q = np.asarray(q, dtype=np.float64)
+    shape = q.shape[:-1]
+    legs = q.reshape(-1, 3)  # every leg of every robot, as rows
+    offsets = np.tile(HIP_OFFSETS, (len(legs) // 4, 1))
     # Axes (-1,0,0) and (0,-1,0): a rotation by +a about them is a rotation by -a about +x / +y.
-    r_hip = rot_x(-q[:, 0])
-    r_thigh = r_hip @ rot_y(-q[:, 1])
-    r_shank = r_hip @ rot_y(-(q[:, 1] + q[:, 2]))
-    thigh = np.zeros((4, 3))
-    thigh[:, 1] = THIGH_OFFSET_Y
-    knee = HIP_OFFSETS + np.einsum("lij,lj->li", r_hip, thigh) + r_thigh @ np.array([0.0, 0.0, -THIGH_LENGTH])
-    return knee + r_shank @ np.array([0.0, 0.0, -SHANK_LENGTH])
+    r_hip = rot_x(-legs[:, 0])
+    r_thigh = r_hip @ rot_y(-legs[:, 1])
+    r_shank = r_hip @ rot_y(-(legs[:, 1] + legs[:, 2]))
+    thigh = np.zeros((len(legs), 3))
+    thigh[:, 1] = np.tile(THIGH_OFFSET_Y, len(legs) // 4)
+    knee = offsets + np.einsum("lij,lj->li", r_hip, thigh) + r_thigh @ np.array([0.0, 0.0, -THIGH_LENGTH])
+    return (knee + r_shank @ np.array([0.0, 0.0, -SHANK_LENGTH])).reshape(*shape, 4, 3)
 
 
 def knee_positions(q: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -28,6 +29,7 @@ from hal.base import DepthCamera
 from hal.realsense.configuration import CameraMount
 from hal.sim.model import build_terrain_model, optical_rotation
 from hal.sim.robot import SimRobot
+from hal.sim.terrain import Terrain
 from hal.types import CameraIntrinsics, DepthFrame
 
 
@@ -64,32 +66,32 @@ def pixel_rays(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
     return dirs / norm[:, None], 1.0 / norm
 
 
-class SimDepthCamera(DepthCamera):
-    """Depth camera on ``robot``; ``width`` x ``height`` pixels with the profile's intrinsics scaled to that size."""
+class DepthRenderer:
+    """The ray caster behind :class:`SimDepthCamera`, for any pose: one z16 frame of ``terrain`` as seen from a base
+    pose through ``camera`` (the profile's camera group: intrinsics scaled to ``width`` x ``height``, mount, depth
+    scale and ranges), with ``errors`` drawn from ``seed``. The training environment renders each robot's terrain
+    with one of these, so the policy trains on the pixels the trials show it."""
 
     def __init__(
         self,
-        robot: SimRobot,
+        camera: Any,
+        terrain: Terrain | None,
         width: int = 106,
         height: int = 60,
         *,
-        rate_hz: float = 10.0,
         true_mount: CameraMount | None = None,
         errors: CameraErrors | None = None,
         seed: int = 0,
         min_range: float | None = None,
         max_range: float | None = None,
     ) -> None:
-        cam = robot.profile.camera
-        self.robot = robot
-        intr = cam.intrinsics.scaled(width, height)
+        intr = camera.intrinsics.scaled(width, height)
         self.intrinsics = CameraIntrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-        self.mount = true_mount or cam.mount
+        self.mount = true_mount or camera.mount
         self.errors = errors or CameraErrors()
-        self.depth_scale = cam.depth_scale
-        self.min_range = cam.min_range if min_range is None else min_range
-        self.max_range = cam.max_range if max_range is None else max_range
-        self.period = 1.0 / rate_hz
+        self.depth_scale = camera.depth_scale
+        self.min_range = camera.min_range if min_range is None else min_range
+        self.max_range = camera.max_range if max_range is None else max_range
         self._rng = np.random.default_rng(seed)
         self._rays_optical, self._cos = pixel_rays(self.intrinsics)
         n = self._rays_optical.shape[0]
@@ -97,50 +99,14 @@ class SimDepthCamera(DepthCamera):
         self._dist = np.empty(n)
         self._geomid = np.empty(n, dtype=np.int32)
         # Rays go against a terrain-only model (terrain is static): the robot's geoms are never seen nor tested.
-        self._ray_model = build_terrain_model(robot.terrain)
+        self._ray_model = build_terrain_model(terrain)
         self._ray_data = mujoco.MjData(self._ray_model)
         mujoco.mj_forward(self._ray_model, self._ray_data)
-        self._latest: DepthFrame | None = None
-        self._next_capture = 0.0
         self._index = 0
-        self._connected = False
 
-    # ------------------------------------------------------------------------------------------- DepthCamera
-    def connect(self) -> None:
-        """Captures the first frame at the current simulated time (never blocks)."""
-        self._connected = True
-        self._next_capture = self.robot.clock.now()
-        self.latest()
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    def latest(self) -> DepthFrame | None:
-        """The newest frame; renders one first if simulated time reached the next capture time."""
-        now = self.robot.clock.now()
-        if self._latest is not None and now < self._latest.stamp:  # the robot was reset: start the schedule over
-            self._next_capture = now
-        if now + 1e-9 >= self._next_capture:
-            self._latest = self.capture()
-            # keep the 10 Hz phase; skip captures that simulated time has already passed
-            missed = math.floor((now - self._next_capture) / self.period + 1e-9)
-            self._next_capture += (missed + 1) * self.period
-        return self._latest
-
-    # ------------------------------------------------------------------------------------------- rendering
-    def pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """(optical centre (3,), rotation (3, 3) with columns right, down, forward) in the world, without errors."""
-        base_pos, base_rot = self.robot.base_pose()
-        return base_pos + base_rot @ np.asarray(self.mount.position), base_rot @ optical_rotation(self.mount)
-
-    def capture(self) -> DepthFrame:
-        """Render a frame now (ignoring the capture schedule), stamped with the current simulated time."""
-        with self.robot.lock:  # only the pose and the time: rays go against the terrain's own model, lock-free,
-            base_pos, base_rot = self.robot.base_pose()  # so a real-time physics thread is never held up
-            stamp = self.robot.clock.now()
-        return self._capture(base_pos, base_rot, stamp)
-
-    def _capture(self, base_pos: np.ndarray, base_rot: np.ndarray, stamp: float) -> DepthFrame:
+    def render(self, base_pos: np.ndarray, base_rot: np.ndarray, stamp: float) -> DepthFrame:
+        """The frame seen from the torso at ``base_pos`` (m, world) with rotation ``base_rot`` (base to world),
+        stamped ``stamp`` (s); frame indices count up from 0."""
         err, rng = self.errors, self._rng
         mount = self.mount
         if err.pitch_noise_deg:
@@ -183,3 +149,68 @@ class SimDepthCamera(DepthCamera):
         )
         self._index += 1
         return frame
+
+
+class SimDepthCamera(DepthCamera):
+    """Depth camera on ``robot``; ``width`` x ``height`` pixels with the profile's intrinsics scaled to that size."""
+
+    def __init__(
+        self,
+        robot: SimRobot,
+        width: int = 106,
+        height: int = 60,
+        *,
+        rate_hz: float = 10.0,
+        true_mount: CameraMount | None = None,
+        errors: CameraErrors | None = None,
+        seed: int = 0,
+        min_range: float | None = None,
+        max_range: float | None = None,
+    ) -> None:
+        self.robot = robot
+        self.renderer = DepthRenderer(
+            robot.profile.camera, robot.terrain, width, height, true_mount=true_mount, errors=errors, seed=seed,
+            min_range=min_range, max_range=max_range,
+        )  # fmt: skip
+        r = self.renderer
+        self.intrinsics, self.mount, self.errors, self.depth_scale = r.intrinsics, r.mount, r.errors, r.depth_scale
+        self.min_range, self.max_range = r.min_range, r.max_range
+        self.period = 1.0 / rate_hz
+        self._latest: DepthFrame | None = None
+        self._next_capture = 0.0
+        self._connected = False
+
+    # ------------------------------------------------------------------------------------------- DepthCamera
+    def connect(self) -> None:
+        """Captures the first frame at the current simulated time (never blocks)."""
+        self._connected = True
+        self._next_capture = self.robot.clock.now()
+        self.latest()
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    def latest(self) -> DepthFrame | None:
+        """The newest frame; renders one first if simulated time reached the next capture time."""
+        now = self.robot.clock.now()
+        if self._latest is not None and now < self._latest.stamp:  # the robot was reset: start the schedule over
+            self._next_capture = now
+        if now + 1e-9 >= self._next_capture:
+            self._latest = self.capture()
+            # keep the 10 Hz phase; skip captures that simulated time has already passed
+            missed = math.floor((now - self._next_capture) / self.period + 1e-9)
+            self._next_capture += (missed + 1) * self.period
+        return self._latest
+
+    # ------------------------------------------------------------------------------------------- rendering
+    def pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """(optical centre (3,), rotation (3, 3) with columns right, down, forward) in the world, without errors."""
+        base_pos, base_rot = self.robot.base_pose()
+        return base_pos + base_rot @ np.asarray(self.mount.position), base_rot @ optical_rotation(self.mount)
+
+    def capture(self) -> DepthFrame:
+        """Render a frame now (ignoring the capture schedule), stamped with the current simulated time."""
+        with self.robot.lock:  # only the pose and the time: rays go against the terrain's own model, lock-free,
+            base_pos, base_rot = self.robot.base_pose()  # so a real-time physics thread is never held up
+            stamp = self.robot.clock.now()
+        return self.renderer.render(base_pos, base_rot, stamp)

@@ -227,6 +227,19 @@ class HeightMapSpec:
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
         return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
+    def world_points(self, base_xy: np.ndarray, yaw: np.ndarray | float) -> np.ndarray:
+        """The grid (..., N, 2) in world x, y (m) for bases at ``base_xy`` (..., 2) with heading ``yaw`` (..., rad)."""
+        g = self.points()
+        c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
+        x = g[:, 0] * c - g[:, 1] * s + base_xy[..., 0, None]
+        y = g[:, 0] * s + g[:, 1] * c + base_xy[..., 1, None]
+        return np.stack([x, y], axis=-1)
+
+    def metres(self, base_z: np.ndarray | float, terrain_z: np.ndarray) -> np.ndarray:
+        """Each point's value in metres, ``clip(base_z - offset - terrain_z, -clip, clip)`` (times ``scale`` is what
+        the network outputs); ``terrain_z`` (..., N) under :meth:`world_points`, ``base_z`` (...)."""
+        return np.clip(np.asarray(base_z)[..., None] - self.offset - terrain_z, -self.clip, self.clip)
+
     @property
     def size(self) -> int:
         xs, ys = self.axes()

@@ -189,6 +189,41 @@ class PpoConfig:
 
 
 @dataclass(frozen=True)
+class DaggerConfig:
+    """The PIE student by DAgger: the teacher labels every state the student visits; the student (the full PIE
+    network) learns the teacher's action and, on its estimator heads, the simulator's ground truth.
+
+    Rollouts: every robot of the environment for ``steps_per_iter`` policy steps per iteration, acting with the
+    teacher's action with probability beta (from 1 falling linearly to 0 over ``beta_iters`` iterations), else the
+    student's.
+    The student's actor may start as the teacher's (``init_actor_from_teacher``).
+    Learning: truncated back-propagation through time over ``seq_len``-step sequences drawn from the newest
+    ``buffer_iters`` iterations (DAgger's aggregate), ``updates_per_iter`` minibatches of ``batch_seqs`` sequences.
+    Loss: the weighted sum of mean squared errors (action against the teacher; ``v_hat``, ``foot_clearance``,
+    ``height_map`` against the truth; ``next_obs`` against the next noise-free o_t) plus ``kl`` times the VAE's
+    KL divergence of z."""
+
+    teacher: str = "policies/checkpoints/lite3_blind_sim.pt"
+    #: Start the student's actor as the teacher: its layers copied, the first layer's weights on the estimates
+    #: (v_hat, foot clearance, z_m, z) zero, so the student acts as the teacher before it has learnt anything.
+    init_actor_from_teacher: bool = True
+    steps_per_iter: int = 50
+    seq_len: int = 25
+    buffer_iters: int = 16
+    updates_per_iter: int = 4
+    batch_seqs: int = 16
+    learning_rate: float = 5e-4
+    max_grad_norm: float = 1.0
+    beta_iters: int = 20
+    w_action: float = 1.0
+    w_v_hat: float = 1.0
+    w_foot_clearance: float = 1.0
+    w_height_map: float = 0.1
+    w_next_obs: float = 0.1
+    kl: float = 1e-3
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """One run: what to train, how long, and how often to write checkpoints and curves."""
 
@@ -197,8 +232,25 @@ class TrainConfig:
     seed: int = 0
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
+    dagger: DaggerConfig = field(default_factory=DaggerConfig)
     checkpoint_every_s: float = 180.0
     log_every: int = 10  #: iterations between train.log lines
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def config_from_dict(data: dict) -> TrainConfig:
+    """A :class:`TrainConfig` back from its ``to_dict`` form (as stored in a checkpoint)."""
+    env = dict(data["env"])
+    env["ranges"] = RandomisationRanges(**{k: tuple(v) for k, v in env["ranges"].items()})
+    env["commands"] = CommandConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env["commands"].items()})
+    env["terrain"] = TerrainConfig(**env["terrain"])
+    env["noise"] = NoiseConfig(**env["noise"])
+    if "contact" in env:
+        env["contact"] = ContactRanges(**{k: tuple(v) for k, v in env["contact"].items()})
+    env["rewards"] = RewardScales(**env["rewards"])
+    ppo = {k: tuple(v) if isinstance(v, list) else v for k, v in data["ppo"].items()}
+    rest = {k: v for k, v in data.items() if k not in ("env", "ppo", "dagger")}
+    dagger = DaggerConfig(**data.get("dagger", {}))
+    return TrainConfig(env=EnvConfig(**env), ppo=PpoConfig(**ppo), dagger=dagger, **rest)

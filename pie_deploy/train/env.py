@@ -100,6 +100,8 @@ class LeggedEnv(VecEnv):
         self._torque_limit = np.zeros((n, 12))
         self._delay = np.zeros(n, dtype=np.int64)
         self._privileged_plant = np.zeros((n, 2))  # friction, payload kg
+        self.terrains: list = [None] * n  # each robot's Terrain (what its depth camera sees)
+        self.foot_radius = np.full(n, geometry.FOOT_RADIUS)  # m, each robot's foot sphere
         self.plants: list[Plant] = [self._new_plant(i) for i in range(n)]
         m0 = self.plants[0].model
         if mujoco.mj_stateSize(m0, mujoco.mjtState.mjSTATE_FULLPHYSICS) != 1 + m0.nq + m0.nv:
@@ -138,15 +140,18 @@ class LeggedEnv(VecEnv):
         seed = int(self._rng.integers(0, 2**31))
         self._rand[i] = draw(seed, cfg.ranges) if cfg.randomise else Randomisation()
         self._tops[i] = draw_tops(int(self.levels[i]), cfg.terrain, self._rng)
+        self.terrains[i] = patch_terrain(self._tops[i], cfg.terrain)
+        contact = self._foot_contact() if cfg.randomise else None
+        self.foot_radius[i] = geometry.FOOT_RADIUS if contact is None or contact.radius_m is None else contact.radius_m
         plant = build_plant(
             self.profile,
             self._kp_cmd,
             self._kd_cmd,
             self._rand[i],
-            patch_terrain(self._tops[i], cfg.terrain),
+            self.terrains[i],
             cfg.physics_dt,
             cfg.decimation,
-            self._foot_contact() if cfg.randomise else None,
+            contact,
         )
         self._kp[i], self._kd[i], self._torque_limit[i] = plant.kp, plant.kd, plant.torque_limit
         self._delay[i] = plant.delay_substeps
@@ -201,6 +206,20 @@ class LeggedEnv(VecEnv):
         self.commands[ids] = cmd
 
     # ------------------------------------------------------------------------------------------- state
+    @property
+    def kinematics(self) -> dict[str, np.ndarray]:
+        """The robots' state behind the current observations (see :meth:`_kinematic_state`; do not modify)."""
+        return self._kin
+
+    @property
+    def episode_time_s(self) -> np.ndarray:
+        """Each robot's simulated time since its episode began (s)."""
+        return self._ep_len * self.cfg.policy_dt
+
+    def terrain_height(self, xy: np.ndarray) -> np.ndarray:
+        """Terrain height (m) under world points ``xy`` (N, ..., 2), robot by robot."""
+        return patch_height(self._tops, xy, self.cfg.terrain)
+
     def _kinematic_state(self) -> dict[str, np.ndarray]:
         nq = self._nq
         qpos, qvel = self.state[:, 1 : 1 + nq], self.state[:, 1 + nq :]

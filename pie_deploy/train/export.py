@@ -22,7 +22,10 @@ from pie_deploy.policy.export import PARITY_TOLERANCE, build_model, export, load
 from pie_deploy.train.config import EnvConfig, TrainConfig
 
 SIM_ONLY = "trained in simulation only; never validated on hardware"
-TRAINER = "pie-deploy train (rsl-rl-lib PPO, MuJoCo rollout)"
+TRAINER = {
+    "blind": "pie-deploy train (rsl-rl-lib PPO, MuJoCo rollout)",
+    "pie": "pie-deploy train pie (DAgger from the blind walker's PPO checkpoint, MuJoCo rollout, ray-cast depth)",
+}
 
 
 def blind_card_dict(env: EnvConfig, hidden: tuple[int, ...]) -> dict[str, Any]:
@@ -55,7 +58,7 @@ def provenance(cfg: TrainConfig, env_steps: int, wall_s: float) -> dict[str, Any
     """The card's provenance block for a run of ``cfg`` that took ``env_steps`` and ``wall_s``."""
     e = cfg.env
     return {
-        "trainer": TRAINER,
+        "trainer": TRAINER[cfg.stage],
         "stage": cfg.stage,
         "steps": int(env_steps),
         "wall_time_s": round(float(wall_s), 1),
@@ -76,14 +79,15 @@ def actor_state_dict(alg: Any) -> dict[str, torch.Tensor]:
     return {"actor." + k[len("mlp.") :]: v.detach().clone() for k, v in state.items() if k.startswith("mlp.")}
 
 
-def export_policy(alg: Any, card_data: dict[str, Any], cfg: TrainConfig, env_steps: int, wall_s: float,
-                  path: Path) -> tuple[PolicyCard, float]:  # fmt: skip
-    """Export the actor to ``path`` with a ``trained: true`` card carrying provenance; returns (card, largest
-    torch-onnxruntime action difference). Nothing is written if the graph and card disagree or parity fails."""
+def export_policy(weights: dict[str, torch.Tensor], card_data: dict[str, Any], cfg: TrainConfig, env_steps: int,
+                  wall_s: float, path: Path) -> tuple[PolicyCard, float]:  # fmt: skip
+    """Export ``weights`` (the card's model's state dict) to ``path`` with a ``trained: true`` card carrying
+    provenance; returns (card, largest torch-onnxruntime action difference). Nothing is written if the graph and
+    card disagree or parity fails."""
     data = dict(card_data, trained=True, provenance=provenance(cfg, env_steps, wall_s))
     card = card_from_dict(data, "trained card")
     model = build_model(card, cfg.seed)
-    load_weights(model, actor_state_dict(alg), "trained actor")
+    load_weights(model, weights, "trained weights")
     proto = export(model, card)
     check_card_against_graph(card, proto, f"{path} (exported graph)")
     worst = parity_check(model, proto, card)

@@ -1,7 +1,9 @@
 """What ``pie-deploy train blind|pie`` runs: configure, train (or resume), export the policy with its card.
 
 Stage ``blind``: PPO on the blind walker's card (:func:`pie_deploy.train.export.blind_card_dict`), exported to
-``<out>/lite3_blind_sim.onnx``. Stage ``pie`` (privileged teacher, then the PIE student by DAgger) is not built yet.
+``<out>/lite3_blind_sim.onnx``. Stage ``pie``: the PIE network by DAgger from a teacher
+(:mod:`pie_deploy.train.dagger`; today the blind walker's checkpoint, a privileged height-map teacher being the next
+step), exported to ``<out>/pie_sim.onnx``.
 """
 
 from __future__ import annotations
@@ -12,12 +14,17 @@ from pathlib import Path
 from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import UserError
 from pie_deploy.policy.card import PolicyCard, card_from_dict
-from pie_deploy.train.config import EnvConfig, PpoConfig, TrainConfig
-from pie_deploy.train.export import blind_card_dict, export_policy
+from pie_deploy.train.config import DaggerConfig, TrainConfig, config_from_dict
+from pie_deploy.train.dagger import load_teacher, student_card_dict, train_student
+from pie_deploy.train.export import actor_state_dict, blind_card_dict, export_policy
 from pie_deploy.train.trainer import CHECKPOINT, TrainResult, checkpoint_path, load_checkpoint, train
 
 STAGES = ("blind", "pie")
 EXPORT_NAME = {"blind": "lite3_blind_sim.onnx", "pie": "pie_sim.onnx"}
+#: Default length of a PIE run (env steps): DAgger needs far fewer samples than PPO.
+PIE_STEPS = 2_000_000
+#: Robots of a PIE run: each renders its own depth, so fewer than PPO's.
+PIE_ENVS = 32
 
 
 @dataclass
@@ -26,24 +33,6 @@ class StageReport:
     onnx: Path
     card: PolicyCard
     parity_max_abs: float
-
-
-def config_from_dict(data: dict) -> TrainConfig:
-    """A :class:`TrainConfig` back from its ``to_dict`` form (as stored in a checkpoint)."""
-    from hal.sim.randomisation import RandomisationRanges
-    from pie_deploy.train import config as c
-
-    env = dict(data["env"])
-    env["ranges"] = RandomisationRanges(**{k: tuple(v) for k, v in env["ranges"].items()})
-    env["commands"] = c.CommandConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env["commands"].items()})
-    env["terrain"] = c.TerrainConfig(**env["terrain"])
-    env["noise"] = c.NoiseConfig(**env["noise"])
-    if "contact" in env:
-        env["contact"] = c.ContactRanges(**{k: tuple(v) for k, v in env["contact"].items()})
-    env["rewards"] = c.RewardScales(**env["rewards"])
-    ppo = {k: tuple(v) if isinstance(v, list) else v for k, v in data["ppo"].items()}
-    rest = {k: v for k, v in data.items() if k not in ("env", "ppo")}
-    return TrainConfig(env=EnvConfig(**env), ppo=PpoConfig(**ppo), **rest)
 
 
 def resolve_config(
@@ -59,6 +48,12 @@ def resolve_config(
         cfg = config_from_dict(load_checkpoint(path)["config"])
         if cfg.stage != stage:
             raise UserError(f"{resume}: the checkpoint is of stage {cfg.stage!r}, not {stage!r}")
+    elif stage == "pie":
+        # The student trains on the teacher's own environment (terrain, randomisation, noise), with fewer robots.
+        dagger = DaggerConfig()
+        teacher_cfg = config_from_dict(load_checkpoint(teacher_path(dagger))["config"])
+        cfg = TrainConfig(stage=stage, total_steps=PIE_STEPS, dagger=dagger,
+                          env=replace(teacher_cfg.env, num_envs=PIE_ENVS))  # fmt: skip
     else:
         cfg = TrainConfig(stage=stage)
     if steps is not None:
@@ -78,13 +73,30 @@ def run_stage(
     progress: bool = True,
 ) -> StageReport:
     """Train ``cfg`` into ``out`` (continuing ``resume``), then export the policy into ``out``."""
-    if cfg.stage == "pie":
-        raise UserError("train pie: the PIE stage (teacher by PPO, student by DAgger) is not implemented yet")
     profile = profile or load_profile()
-    card_data = blind_card_dict(cfg.env, cfg.ppo.actor_hidden)
-    card = card_from_dict(card_data, "training card")
-    result, alg, env = train(cfg, card, profile, out, resume=resume, progress=progress)
-    env.close()
     path = out / EXPORT_NAME[cfg.stage]
-    trained, worst = export_policy(alg, card_data, cfg, result.env_steps, result.wall_s, path)
+    if cfg.stage == "pie":
+        _, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
+        card_data = student_card_dict(teacher_cfg)
+        card = card_from_dict(card_data, "student card")
+        result, trainer = train_student(cfg, card, profile, out, resume=resume, progress=progress)
+        trainer.env.close()
+        weights = trainer.model.state_dict()
+    else:
+        card_data = blind_card_dict(cfg.env, cfg.ppo.actor_hidden)
+        card = card_from_dict(card_data, "training card")
+        result, alg, env = train(cfg, card, profile, out, resume=resume, progress=progress)
+        env.close()
+        weights = actor_state_dict(alg)
+    trained, worst = export_policy(weights, card_data, cfg, result.env_steps, result.wall_s, path)
     return StageReport(result, path, trained, worst)
+
+
+def teacher_path(dagger: DaggerConfig) -> Path:
+    """The teacher checkpoint: as given when it exists, else relative to the project's checkout."""
+    path = Path(dagger.teacher)
+    if not path.is_file() and not path.is_absolute():
+        path = Path(__file__).resolve().parents[2] / path
+    if not path.is_file():
+        raise UserError(f"train pie: no teacher checkpoint at {dagger.teacher} (train the blind walker first)")
+    return path

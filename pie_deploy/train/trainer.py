@@ -58,7 +58,7 @@ class TrainResult:
     iterations: int
     env_steps: int
     wall_s: float
-    history: History
+    history: Any  #: the stage's per-iteration figures (History for PPO)
     stopped: bool  #: True when a signal ended the run before ``total_steps``
 
 
@@ -92,9 +92,14 @@ def build_ppo(env: LeggedEnv, cfg: TrainConfig) -> Any:
 
 
 def save_checkpoint(path: Path, alg: Any, meta: dict[str, Any]) -> None:
+    """Write PPO's state and ``meta`` to ``path`` atomically (see :func:`save_checkpoint_dict`)."""
+    save_checkpoint_dict(path, {**alg.save(), **meta})
+
+
+def save_checkpoint_dict(path: Path, data: dict[str, Any]) -> None:
     """Write ``path`` atomically (a kill during the write leaves the previous checkpoint intact)."""
     tmp = path.with_suffix(".tmp")
-    torch.save({**alg.save(), **meta}, tmp)
+    torch.save(data, tmp)
     os.replace(tmp, path)
 
 

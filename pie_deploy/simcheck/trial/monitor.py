@@ -258,14 +258,9 @@ class TrialObserver:
 
     def true_height_map(self, truth: Any) -> Any:
         """The card's height-map grid around the base (yaw frame), in metres: clip(base_z - offset - h, +-clip)."""
-        import numpy as np
-
         hm = self.card.height_map
-        yaw = float(truth.rpy[2])
-        c, s = np.cos(yaw), np.sin(yaw)
-        pts = self.grid @ np.array([[c, s], [-s, c]]) + truth.base_pos[:2]
-        h = self.robot.terrain_heights(pts)
-        return np.clip(truth.base_pos[2] - hm.offset - h, -hm.clip, hm.clip)
+        pts = hm.world_points(truth.base_pos[:2], float(truth.rpy[2]))
+        return hm.metres(truth.base_pos[2], self.robot.terrain_heights(pts))
 
     def observe(self, record: Any) -> None:
         import math

@@ -1,0 +1,366 @@
+"""Stage ``pie``: the PIE network (:class:`~pie_deploy.policy.pie_net.PieModel`, the deployed graph) trained by
+DAgger from a teacher (see :class:`~pie_deploy.train.config.DaggerConfig` for every number).
+
+The teacher is the blind walker's PPO checkpoint (its actor, o_t -> action); both see the same o_t, built by the
+deployment's :class:`ObservationBuilder` under the student's card, whose control and observation are the teacher's.
+The student gets what the runner gives it on the robot (:class:`~pie_deploy.train.perception.StudentView`: H1
+history, rendered 10 Hz depth through the deployment's depth stack, its GRU state carried from step to step and
+zeroed at episode starts) and its visual tokens are recomputed only when a depth frame arrives, as the runner does.
+
+Files in the run directory: ``checkpoint.pt`` (student weights, optimiser state, iteration, env steps, wall time,
+config, history; atomic, every ``checkpoint_every_s`` and at every stop), ``train.log`` and ``curves.png``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from pie_deploy.config.profile import RobotProfile
+from pie_deploy.policy.card import PolicyCard
+from pie_deploy.policy.export import reference_pie_card_dict
+from pie_deploy.policy.net_config import PieConfig
+from pie_deploy.policy.pie_net import BlindMLP, PieModel
+from pie_deploy.train.config import TrainConfig, config_from_dict
+from pie_deploy.train.env import LeggedEnv
+from pie_deploy.train.export import blind_card_dict
+from pie_deploy.train.perception import StudentView
+from pie_deploy.train.trainer import (
+    CHECKPOINT,
+    CURVES,
+    TrainResult,
+    _log,
+    _Progress,
+    _StopFlag,
+    checkpoint_path,
+    load_checkpoint,
+    save_checkpoint_dict,
+)
+
+ESTIMATE_TARGETS = ("v_hat", "foot_clearance", "height_map")
+
+
+def load_teacher(path: Path) -> tuple[BlindMLP, TrainConfig]:
+    """The blind walker's actor (the mean action) and the config it was trained under, from its PPO checkpoint."""
+    ckpt = load_checkpoint(path)
+    cfg = config_from_dict(ckpt["config"])
+    model = BlindMLP(45, list(cfg.ppo.actor_hidden))
+    state = {"actor." + k[len("mlp.") :]: v for k, v in ckpt["actor_state_dict"].items() if k.startswith("mlp.")}
+    model.load_state_dict(state)
+    return model.eval(), cfg
+
+
+def student_card_dict(teacher: TrainConfig) -> dict[str, Any]:
+    """The PIE card (``policies/README.md``'s contract) with the teacher's control, observation terms and command
+    ranges, so that both read the same o_t and their actions mean the same joint targets."""
+    blind = blind_card_dict(teacher.env, teacher.ppo.actor_hidden)
+    data = reference_pie_card_dict()
+    data["name"] = "pie-sim"
+    data["description"] = (
+        "PIE network trained by pie-deploy in its own MuJoCo Lite3: actor by DAgger from the blind walker, "
+        "estimator heads on simulator ground truth, depth from the trials' ray-casting camera."
+    )
+    data["control"] = dict(blind["control"])
+    data["command_ranges"] = blind["command_ranges"]
+    data["observation"]["terms"] = [dict(t) for t in blind["observation"]["terms"]]
+    data["trained"] = False
+    return data
+
+
+@dataclass
+class DaggerHistory:
+    """One entry per iteration (curves and log)."""
+
+    env_steps: list[int] = field(default_factory=list)
+    action_loss: list[float] = field(default_factory=list)
+    v_hat_rmse: list[float] = field(default_factory=list)
+    tracking_error: list[float] = field(default_factory=list)
+    episode_length_s: list[float] = field(default_factory=list)
+    beta: list[float] = field(default_factory=list)
+    steps_per_s: list[float] = field(default_factory=list)
+
+
+@dataclass
+class Rollout:
+    """``T`` steps of ``N`` robots: the student's inputs, the labels, and where episodes ended."""
+
+    history: np.ndarray  # (T, N, H1, 45)
+    frames: np.ndarray  # (F, H2, H, W): every depth stack that entered, in order
+    frame_index: np.ndarray  # (T, N) into frames: the stack in force at each step
+    h_in: np.ndarray  # (T, N, G): the GRU state the student started each step with
+    action: np.ndarray  # (T, N, 12) the teacher's
+    targets: dict[str, np.ndarray]  # (T, N, k) ground truth
+    next_obs: np.ndarray  # (T, N, 45) the noise-free o_{t+1}
+    next_valid: np.ndarray  # (T, N) the episode went on after step t (next_obs is its own)
+    start: np.ndarray  # (T, N) step t begins an episode (the GRU state is zero)
+
+
+def build_student(card: PolicyCard, seed: int) -> PieModel:
+    torch.manual_seed(seed)
+    return PieModel(PieConfig.from_card(card))
+
+
+def init_actor_from_teacher(student: PieModel, teacher: BlindMLP) -> None:
+    """Copy the teacher's MLP into the student's actor, whose input is [o_t, estimates]: the first layer's o_t
+    columns get the teacher's weights and the estimate columns zero, so both compute the same action."""
+    src = [m for m in teacher.actor if isinstance(m, nn.Linear)]
+    dst = [m for m in student.actor if isinstance(m, nn.Linear)]
+    shapes_match = len(src) == len(dst) and all(a.weight.shape[0] == b.weight.shape[0] for a, b in zip(src, dst))
+    obs = src[0].weight.shape[1]
+    if not shapes_match or any(a.weight.shape[1:] != b.weight.shape[1:] for a, b in zip(src[1:], dst[1:])):
+        raise ValueError("the student's actor and the teacher's MLP have different layer sizes")
+    with torch.no_grad():
+        for k, (a, b) in enumerate(zip(src, dst)):
+            if k == 0:
+                b.weight.zero_()
+                b.weight[:, :obs] = a.weight
+            else:
+                b.weight.copy_(a.weight)
+            b.bias.copy_(a.bias)
+
+
+class DaggerTrainer:
+    """Rollouts with the teacher's labels and truncated-BPTT updates of the student (see the module docstring)."""
+
+    def __init__(self, cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, teacher: BlindMLP) -> None:
+        self.cfg, self.d = cfg, cfg.dagger
+        self.card = card
+        self.env = LeggedEnv(card, profile, cfg.env, seed=cfg.seed)
+        self.view = StudentView(self.env, card)
+        self.teacher = teacher
+        self.model = build_student(card, cfg.seed)
+        if self.d.init_actor_from_teacher:
+            init_actor_from_teacher(self.model, teacher)
+        self.optim = torch.optim.Adam(self.model.parameters(), lr=self.d.learning_rate)
+        self.buffer: deque[Rollout] = deque(maxlen=self.d.buffer_iters)
+        self.rng = np.random.default_rng(cfg.seed)
+        n, g = self.env.num_envs, self.model.cfg.gru_hidden
+        self.h = torch.zeros(1, n, g)
+        self.tokens: torch.Tensor | None = None
+        self.view.reset(np.arange(n))
+        self.start = np.ones(n, dtype=bool)
+        self.ep_track: deque[float] = deque(maxlen=200)
+        self.ep_len: deque[float] = deque(maxlen=200)
+
+    # ------------------------------------------------------------------------------------------- rollout
+    def rollout(self, beta: float) -> Rollout:
+        env, view, d = self.env, self.view, self.d
+        t_len, n = d.steps_per_iter, env.num_envs
+        hist = np.zeros((t_len, n, *view.history.shape[1:]), dtype=np.float32)
+        frames: list[np.ndarray] = []
+        index = np.zeros((t_len, n), dtype=np.int64)
+        h_in = np.zeros((t_len, n, self.h.shape[-1]), dtype=np.float32)
+        labels = np.zeros((t_len, n, 12), dtype=np.float32)
+        targets = {k: [] for k in ESTIMATE_TARGETS}
+        next_obs = np.zeros((t_len, n, 45), dtype=np.float32)
+        next_valid = np.zeros((t_len, n), dtype=bool)
+        start = np.zeros((t_len, n), dtype=bool)
+        current = np.zeros(n, dtype=np.int64)
+        obs = env.get_observations()
+        with torch.inference_mode():
+            for t in range(t_len):
+                o = obs["policy"].numpy()
+                view.observe(o)
+                new = np.flatnonzero(view.changed | (self.tokens is None))
+                if len(new):
+                    depth = torch.from_numpy(view.depth[new])
+                    tok = self.model.visual_tokens(depth)
+                    if self.tokens is None:
+                        self.tokens = torch.zeros(n, *tok.shape[1:])
+                    self.tokens[new] = tok
+                    current[new] = len(frames) + np.arange(len(new))
+                    frames.extend(view.depth[new])
+                index[t] = current
+                hist[t] = view.history
+                h_in[t] = self.h[0].numpy()
+                start[t] = self.start
+                for k, v in view.targets().items():
+                    targets[k].append(v)
+                teacher_action = self.teacher(obs["policy"])
+                labels[t] = teacher_action.numpy()
+                out = self.model.core(torch.from_numpy(view.history), self.tokens, self.h)
+                use_teacher = torch.from_numpy(self.rng.random(n) < beta)[:, None]
+                action = torch.where(use_teacher, teacher_action, out[0])
+                self.h = out[1]
+                obs, _, dones, _ = env.step(action)
+                done = dones.numpy()
+                next_obs[t] = obs["critic"][:, :45].numpy()
+                next_valid[t] = ~done
+                ids = np.flatnonzero(done)
+                self.start = done.copy()
+                if len(ids):
+                    view.reset(ids)
+                    self.h[:, ids] = 0.0
+        stats = env.pop_stats()
+        self.ep_track.extend(stats.tracking_error)
+        self.ep_len.extend(np.asarray(stats.lengths) * self.cfg.env.policy_dt)
+        return Rollout(hist, np.stack(frames), index, h_in, labels,
+                       {k: np.stack(v) for k, v in targets.items()}, next_obs, next_valid, start)  # fmt: skip
+
+    # ------------------------------------------------------------------------------------------- learning
+    def losses(self, batch: list[tuple[Rollout, int, int]]) -> dict[str, torch.Tensor]:
+        """Mean losses over ``batch``: (rollout, first step, robot) sequences of ``seq_len`` steps, run through the
+        GRU from the state the rollout had there. Each depth stack goes through the CNN once (it stays in force for
+        several steps, as on the robot)."""
+        length = self.d.seq_len
+
+        def seq(get) -> torch.Tensor:  # (L, B, ...) of one field
+            return torch.from_numpy(np.stack([get(r)[t0 : t0 + length, i] for r, t0, i in batch], axis=1))
+
+        keys: dict[tuple[int, int], int] = {}
+        frames: list[np.ndarray] = []
+        where = np.zeros((length, len(batch)), dtype=np.int64)
+        for b, (r, t0, i) in enumerate(batch):
+            for s, f in enumerate(r.frame_index[t0 : t0 + length, i]):
+                key = (id(r), int(f))
+                if key not in keys:
+                    keys[key] = len(frames)
+                    frames.append(r.frames[f])
+                where[s, b] = keys[key]
+        tokens = self.model.visual_tokens(torch.from_numpy(np.stack(frames)))
+        hist, start, label = seq(lambda r: r.history), seq(lambda r: r.start), seq(lambda r: r.action)
+        truth = {k: seq(lambda r, k=k: r.targets[k]) for k in ESTIMATE_TARGETS}
+        nxt, valid = seq(lambda r: r.next_obs), seq(lambda r: r.next_valid).float()
+        h = torch.from_numpy(np.stack([r.h_in[t0, i] for r, t0, i in batch]))[None]
+        sums: dict[str, torch.Tensor] = {}
+        for s in range(length):
+            h = torch.where(start[s][None, :, None], torch.zeros_like(h), h)
+            est = self.model.estimate(hist[s], tokens[torch.from_numpy(where[s])], h)
+            o_t = hist[s][:, -1]
+            action = self.model.actor(torch.cat([o_t, est["v_hat"], est["foot_clearance"], est["z_m"], est["z"]], 1))
+            h = est["h_out"]
+            terms = {"action": ((action - label[s]) ** 2).mean()}
+            for k in ESTIMATE_TARGETS:
+                terms[k] = ((est[k] - truth[k][s]) ** 2).mean()
+            err = ((est["next_obs"] - nxt[s]) ** 2).mean(1)
+            terms["next_obs"] = (err * valid[s]).sum() / valid[s].sum().clamp(min=1.0)
+            mu, logvar = est["z"], est["z_logvar"]
+            terms["kl"] = (0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(1)).mean()
+            for k, v in terms.items():
+                sums[k] = sums[k] + v if k in sums else v
+        return {k: v / length for k, v in sums.items()}
+
+    def update(self) -> dict[str, float]:
+        d = self.d
+        weights = {"action": d.w_action, "v_hat": d.w_v_hat, "foot_clearance": d.w_foot_clearance,
+                   "height_map": d.w_height_map, "next_obs": d.w_next_obs, "kl": d.kl}  # fmt: skip
+        last: dict[str, float] = {}
+        for _ in range(d.updates_per_iter):
+            batch = []
+            for _ in range(d.batch_seqs):
+                r = self.buffer[int(self.rng.integers(len(self.buffer)))]
+                t0 = int(self.rng.integers(0, r.history.shape[0] - d.seq_len + 1))
+                batch.append((r, t0, int(self.rng.integers(r.history.shape[1]))))
+            terms = self.losses(batch)
+            loss = sum(weights[k] * v for k, v in terms.items())
+            self.optim.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(self.model.parameters(), d.max_grad_norm)
+            self.optim.step()
+            last = {k: float(v.detach()) for k, v in terms.items()}
+        return last
+
+    def beta(self, iteration: int) -> float:
+        return max(0.0, 1.0 - iteration / max(1, self.d.beta_iters))
+
+
+def train_student(
+    cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, out: Path, resume: Path | None = None,
+    progress: bool = True,
+) -> tuple[TrainResult, DaggerTrainer]:  # fmt: skip
+    """Run DAgger until ``cfg.total_steps`` env steps (continuing ``resume``); returns (result, trainer)."""
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)  # as in PPO: the physics pool gets the other core
+    from pie_deploy.train.stages import teacher_path
+
+    teacher, _ = load_teacher(teacher_path(cfg.dagger))
+    tr = DaggerTrainer(cfg, card, profile, teacher)
+    history, iteration, env_steps, wall0 = DaggerHistory(), 0, 0, 0.0
+    if resume is not None:
+        ckpt = load_checkpoint(checkpoint_path(resume))
+        tr.model.load_state_dict(ckpt["student_state_dict"])
+        tr.optim.load_state_dict(ckpt["optimizer_state_dict"])
+        iteration, env_steps, wall0 = int(ckpt["iteration"]), int(ckpt["env_steps"]), float(ckpt["wall_s"])
+        history = DaggerHistory(**ckpt["history"])
+        tr.rng = np.random.default_rng(cfg.seed + iteration)
+    per_iter = tr.env.num_envs * cfg.dagger.steps_per_iter
+    remaining = max(0, math.ceil((cfg.total_steps - env_steps) / per_iter))
+    _log(out, f"# start pie (DAgger): iteration {iteration}, env steps {env_steps}, {remaining} iterations to go, "
+              f"{tr.env.num_envs} robots, teacher {cfg.dagger.teacher}")  # fmt: skip
+    t_start = time.monotonic()
+    last_ckpt = t_start
+
+    def save() -> None:
+        save_checkpoint_dict(out / CHECKPOINT, {
+            "student_state_dict": tr.model.state_dict(), "optimizer_state_dict": tr.optim.state_dict(),
+            "iteration": iteration, "env_steps": env_steps, "wall_s": wall0 + time.monotonic() - t_start,
+            "config": cfg.to_dict(), "history": history.__dict__, "stage": cfg.stage,
+        })  # fmt: skip
+        plot_dagger(history, out / CURVES)
+
+    stopped = False
+    with _StopFlag() as stop, _Progress(remaining * per_iter, enabled=progress) as bar:
+        for _ in range(remaining):
+            t0 = time.monotonic()
+            beta = tr.beta(iteration)
+            tr.buffer.append(tr.rollout(beta))
+            losses = tr.update()
+            iteration += 1
+            env_steps += per_iter
+            sps = per_iter / (time.monotonic() - t0)
+            r = tr.buffer[-1]
+            history.env_steps.append(env_steps)
+            history.action_loss.append(losses["action"])
+            history.v_hat_rmse.append(math.sqrt(losses["v_hat"]))
+            history.tracking_error.append(float(np.mean(tr.ep_track)) if tr.ep_track else float("nan"))
+            history.episode_length_s.append(float(np.mean(tr.ep_len)) if tr.ep_len else float("nan"))
+            history.beta.append(beta)
+            history.steps_per_s.append(sps)
+            bar.update(per_iter, sps, -losses["action"], history.tracking_error[-1])
+            if iteration % cfg.log_every == 0:
+                loss = " ".join(f"{k}={v:.4f}" for k, v in losses.items())
+                _log(out, f"it {iteration} steps {env_steps} sps {sps:.0f} beta {beta:.2f} "
+                          f"track_err {history.tracking_error[-1]:.3f} ep_len_s {history.episode_length_s[-1]:.2f} "
+                          f"frames {len(r.frames)} {loss}")  # fmt: skip
+            if time.monotonic() - last_ckpt >= cfg.checkpoint_every_s:
+                save()
+                last_ckpt = time.monotonic()
+            if stop.set:
+                stopped = True
+                break
+    save()
+    wall = wall0 + time.monotonic() - t_start
+    _log(out, f"# stop: iteration {iteration}, env steps {env_steps}, wall {wall:.0f} s, "
+              f"{'signal' if stopped else 'done'}")  # fmt: skip
+    return TrainResult(out, iteration, env_steps, wall, history, stopped), tr
+
+
+def plot_dagger(h: DaggerHistory, path: Path) -> None:
+    """Action loss, v_hat RMSE, tracking error and episode length against env steps."""
+    if not h.env_steps:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    series = [("action MSE (vs teacher)", h.action_loss), ("v_hat RMSE (m/s)", h.v_hat_rmse),
+              ("tracking error (m/s)", h.tracking_error), ("episode length (s)", h.episode_length_s)]  # fmt: skip
+    for ax, (title, ys) in zip(axes.ravel(), series):
+        ax.plot(h.env_steps, ys)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("env steps")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)

@@ -1,0 +1,102 @@
+"""What the PIE student sees, and what its estimator heads learn, for every robot of a :class:`LeggedEnv`.
+
+Inputs are made by the deployment's own classes, one set per robot: :class:`ProprioHistory` (the card's H1 history,
+order and reset) and :class:`DepthStack` over :class:`DepthPipeline` (cadence, delay, H2 stack, crop, clip,
+normalisation), fed by :class:`hal.sim.camera.DepthRenderer` (the trials' ray caster) looking at the robot's own
+terrain at the card's depth rate, in each robot's episode time. So the student trains on the arrays the runner
+gives it on the robot, not on a re-implementation of them.
+
+Targets come from the simulator, in the units of the card's outputs:
+
+* ``v_hat`` (N, 3): base linear velocity in the base frame, m/s;
+* ``foot_clearance`` (N, 4): each foot sphere's bottom above the terrain straight below it, m, in the card's leg
+  order (what the trial monitor scores against);
+* ``height_map`` (N, P): the card's grid around the base, ``HeightMapSpec.metres`` times its ``scale``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hal import geometry
+from hal.sim.camera import DepthRenderer
+from pie_deploy.control.depth import DepthStack
+from pie_deploy.control.observation import ProprioHistory
+from pie_deploy.policy.card import PolicyCard
+from pie_deploy.train.env import LeggedEnv
+
+SDK_LEGS = ("FL", "FR", "HL", "HR")
+
+
+class StudentView:
+    """Per-robot history, depth stack and renderer of ``env`` under ``card`` (a ``pie`` card)."""
+
+    def __init__(self, env: LeggedEnv, card: PolicyCard) -> None:
+        if card.depth is None or card.height_map is None:
+            raise ValueError("the student's card needs a depth spec and a height-map grid")
+        self.env, self.card = env, card
+        n = env.num_envs
+        spec = card.depth
+        self.histories = [ProprioHistory(card) for _ in range(n)]
+        self.stacks = [DepthStack(spec) for _ in range(n)]
+        self._renderers: list[DepthRenderer | None] = [None] * n
+        self._rendered_terrain: list[object] = [None] * n
+        self._next_frame = np.zeros(n)
+        self.period_s = 1.0 / spec.rate_hz
+        self.history = np.zeros((n, *card.proprio_input_shape[1:]), dtype=np.float32)
+        self.depth = np.zeros((n, *spec.input_shape[1:]), dtype=np.float32)
+        self.changed = np.ones(n, dtype=bool)
+        self.stale = np.zeros(n, dtype=bool)
+        legs = [name.split("_")[0] for name in card.joint_names[::3]]
+        self.foot_order = np.array([SDK_LEGS.index(leg) for leg in legs])
+        self._seed = env.seed
+
+    def reset(self, ids: np.ndarray) -> None:
+        """Episode starts for robots ``ids``: empty histories and stacks, a depth frame at once."""
+        for i in ids:
+            self.histories[i].reset()
+            self.stacks[i].reset()
+            self._next_frame[i] = 0.0
+
+    def _renderer(self, i: int) -> DepthRenderer:
+        terrain = self.env.terrains[i]
+        if self._renderers[i] is None or self._rendered_terrain[i] is not terrain:
+            self._renderers[i] = DepthRenderer(self.env.profile.camera, terrain, self.card.depth.source_width,
+                                               self.card.depth.source_height, seed=self._seed * 7919 + i)  # fmt: skip
+            self._rendered_terrain[i] = terrain
+        return self._renderers[i]
+
+    def observe(self, obs: np.ndarray) -> None:
+        """Push o_t (N, 45) and render the frames that are due; fills :attr:`history`, :attr:`depth`,
+        :attr:`changed` (a new frame entered the stack) and :attr:`stale` (the stack is older than the card allows)."""
+        k = self.env.kinematics
+        now = self.env.episode_time_s
+        rot = geometry.rpy_to_matrix(k["rpy"])
+        for i in range(self.env.num_envs):
+            frame = None
+            if now[i] + 1e-9 >= self._next_frame[i]:
+                frame = self._renderer(i).render(k["pos"][i], rot[i], float(now[i]))
+                self._next_frame[i] = now[i] + self.period_s
+            din = self.stacks[i].update(frame, float(now[i]))
+            self.depth[i] = din.array[0]
+            self.changed[i] = din.changed
+            self.stale[i] = din.stale
+            self.history[i] = self.histories[i].push(obs[i])[0]
+
+    def targets(self) -> dict[str, np.ndarray]:
+        """The estimator heads' ground truth for the current state (see the module docstring)."""
+        env, hm = self.env, self.card.height_map
+        assert hm is not None
+        k = env.kinematics
+        rot = geometry.rpy_to_matrix(k["rpy"])
+        feet_base = geometry.foot_positions(k["q"])  # (N, 4, 3)
+        feet = k["pos"][:, None, :] + np.einsum("nij,nlj->nli", rot, feet_base)
+        ground = env.terrain_height(feet[..., :2])
+        clearance = feet[..., 2] - env.foot_radius[:, None] - ground
+        pts = hm.world_points(k["pos"][:, :2], k["rpy"][:, 2])
+        height = hm.metres(k["pos"][:, 2], env.terrain_height(pts)) * hm.scale
+        return {
+            "v_hat": k["lin_vel"].astype(np.float32),
+            "foot_clearance": clearance[:, self.foot_order].astype(np.float32),
+            "height_map": height.astype(np.float32),
+        }

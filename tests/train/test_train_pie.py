@@ -1,0 +1,59 @@
+"""PIE stage smoke test: a few DAgger iterations on a handful of robots train the estimator heads on the
+simulator's truth, and the export has exactly the PIE contract (the runner loads it and steps it with depth)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rsl_rl")
+
+from pie_deploy.policy.runner import PolicyRunner
+from pie_deploy.train.config import DaggerConfig, EnvConfig, NoiseConfig, TrainConfig
+from pie_deploy.train.export import SIM_ONLY
+from pie_deploy.train.stages import EXPORT_NAME, run_stage
+from pie_deploy.train.trainer import CHECKPOINT, CURVES, LOG
+
+ENVS, STEPS = 4, 30
+
+
+def tiny_pie_config(iterations: int, init_actor: bool = True) -> TrainConfig:
+    env = EnvConfig(num_envs=ENVS, randomise=False, noise=NoiseConfig(0.0, 0.0, 0.0, 0.0), threads=1)
+    dagger = DaggerConfig(steps_per_iter=STEPS, seq_len=10, updates_per_iter=2, batch_seqs=4, beta_iters=2,
+                          learning_rate=1e-3, init_actor_from_teacher=init_actor)  # fmt: skip
+    return TrainConfig(stage="pie", total_steps=ENVS * STEPS * iterations, seed=5, env=env, dagger=dagger,
+                       checkpoint_every_s=1e9, log_every=1)  # fmt: skip
+
+
+def test_dagger_iterations_train_the_estimator_and_export_the_pie_contract(tmp_path: Path):
+    report = run_stage(tiny_pie_config(8), tmp_path, progress=False)
+    h = report.result.history
+    assert len(h.env_steps) == 8
+    assert np.mean(h.v_hat_rmse[-3:]) < 0.8 * np.mean(h.v_hat_rmse[:2])  # the velocity head learns the truth
+    # the actor started as the teacher (a from-scratch student's action MSE is ~1) and stays near it
+    assert h.action_loss[0] < 1e-4 and max(h.action_loss) < 0.2
+    for name in (CHECKPOINT, LOG, CURVES):
+        assert (tmp_path / name).is_file()
+    assert report.onnx.name == EXPORT_NAME["pie"]
+    card = report.card
+    assert card.kind == "pie" and card.trained and card.provenance["stage"] == "pie"
+    assert card.provenance["validation"] == SIM_ONLY and card.provenance["steps"] == report.result.env_steps
+    policy = PolicyRunner.load(report.onnx)
+    assert policy.card.io.depth_features is not None  # the CNN runs only when a depth frame arrives
+    depth = np.zeros(card.depth.input_shape, dtype=np.float32)
+    out = policy.step(np.zeros(card.proprio_input_shape, dtype=np.float32), depth, True)
+    assert out.action.shape == (12,) and np.all(np.isfinite(out.action))
+    assert set(out.estimates) >= {"v_hat", "foot_clearance", "height_map", "next_obs", "z"}
+
+
+def test_a_student_from_scratch_learns_the_teacher_and_resumes(tmp_path: Path):
+    cfg = tiny_pie_config(3, init_actor=False)
+    first = run_stage(cfg, tmp_path, progress=False)
+    again = run_stage(replace(cfg, total_steps=ENVS * STEPS * 6), tmp_path, resume=tmp_path, progress=False)
+    h = again.result.history
+    assert first.result.iterations == 3 and again.result.iterations == 6
+    assert h.env_steps == [ENVS * STEPS * i for i in range(1, 7)]
+    assert h.action_loss[0] > 0 and np.mean(h.action_loss[-2:]) < np.mean(h.action_loss[:2])
