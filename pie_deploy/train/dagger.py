@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,8 @@ from pie_deploy.train.trainer import (
 )
 
 ESTIMATE_TARGETS = ("v_hat", "foot_clearance", "height_map")
+#: ``on_step(t, action)``: called at every rollout step with the actions (N, 12) about to be taken.
+StepHook = Callable[[int, np.ndarray], None]
 
 
 def load_teacher(path: Path) -> tuple[BlindMLP, TrainConfig]:
@@ -130,15 +133,21 @@ def init_actor_from_teacher(student: PieModel, teacher: BlindMLP) -> None:
 class DaggerTrainer:
     """Rollouts with the teacher's labels and truncated-BPTT updates of the student (see the module docstring)."""
 
-    def __init__(self, cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, teacher: BlindMLP) -> None:
+    def __init__(
+        self, cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, teacher: BlindMLP,
+        model: PieModel | None = None,
+    ) -> None:  # fmt: skip
         self.cfg, self.d = cfg, cfg.dagger
         self.card = card
         self.env = LeggedEnv(card, profile, cfg.env, seed=cfg.seed)
         self.view = StudentView(self.env, card)
         self.teacher = teacher
-        self.model = build_student(card, cfg.seed)
-        if self.d.init_actor_from_teacher:
-            init_actor_from_teacher(self.model, teacher)
+        if model is not None:  # a student trained elsewhere (e.g. to roll it out in another environment)
+            self.model = model
+        else:
+            self.model = build_student(card, cfg.seed)
+            if self.d.init_actor_from_teacher:
+                init_actor_from_teacher(self.model, teacher)
         self.optim = torch.optim.Adam(self.model.parameters(), lr=self.d.learning_rate)
         self.buffer: deque[Rollout] = deque(maxlen=self.d.buffer_iters)
         self.rng = np.random.default_rng(cfg.seed)
@@ -151,9 +160,11 @@ class DaggerTrainer:
         self.ep_len: deque[float] = deque(maxlen=200)
 
     # ------------------------------------------------------------------------------------------- rollout
-    def rollout(self, beta: float) -> Rollout:
+    def rollout(self, beta: float, steps: int | None = None, on_step: StepHook | None = None) -> Rollout:
+        """``steps`` (default ``steps_per_iter``) policy steps of every robot; ``on_step(t, action)`` sees each
+        step before it is taken (the student's inputs in :attr:`view`, the state behind them in :attr:`env`)."""
         env, view, d = self.env, self.view, self.d
-        t_len, n = d.steps_per_iter, env.num_envs
+        t_len, n = steps or d.steps_per_iter, env.num_envs
         hist = np.zeros((t_len, n, *view.history.shape[1:]), dtype=np.float32)
         frames: list[np.ndarray] = []
         index = np.zeros((t_len, n), dtype=np.int64)
@@ -189,6 +200,8 @@ class DaggerTrainer:
                 out = self.model.core(torch.from_numpy(view.history), self.tokens, self.h)
                 use_teacher = torch.from_numpy(self.rng.random(n) < beta)[:, None]
                 action = torch.where(use_teacher, teacher_action, out[0])
+                if on_step is not None:
+                    on_step(t, action.numpy())
                 self.h = out[1]
                 obs, _, dones, _ = env.step(action)
                 done = dones.numpy()

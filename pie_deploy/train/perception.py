@@ -20,6 +20,7 @@ import numpy as np
 
 from hal import geometry
 from hal.sim.camera import DepthRenderer
+from hal.types import DepthFrame
 from pie_deploy.control.depth import DepthStack
 from pie_deploy.control.observation import ProprioHistory
 from pie_deploy.policy.card import PolicyCard
@@ -47,6 +48,7 @@ class StudentView:
         self.depth = np.zeros((n, *spec.input_shape[1:]), dtype=np.float32)
         self.changed = np.ones(n, dtype=bool)
         self.stale = np.zeros(n, dtype=bool)
+        self.frames: list[DepthFrame | None] = [None] * n  # the raw frame each robot rendered this step, if any
         legs = [name.split("_")[0] for name in card.joint_names[::3]]
         self.foot_order = np.array([SDK_LEGS.index(leg) for leg in legs])
         self._seed = env.seed
@@ -77,6 +79,7 @@ class StudentView:
             if now[i] + 1e-9 >= self._next_frame[i]:
                 frame = self._renderer(i).render(k["pos"][i], rot[i], float(now[i]))
                 self._next_frame[i] = now[i] + self.period_s
+            self.frames[i] = frame
             din = self.stacks[i].update(frame, float(now[i]))
             self.depth[i] = din.array[0]
             self.changed[i] = din.changed

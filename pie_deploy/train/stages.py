@@ -17,10 +17,12 @@ from pie_deploy.policy.card import PolicyCard, card_from_dict
 from pie_deploy.train.config import DaggerConfig, TrainConfig, config_from_dict
 from pie_deploy.train.dagger import load_teacher, student_card_dict, train_student
 from pie_deploy.train.export import actor_state_dict, blind_card_dict, export_policy
+from pie_deploy.train.parity_log import record_training_log
 from pie_deploy.train.trainer import CHECKPOINT, TrainResult, checkpoint_path, load_checkpoint, train
 
 STAGES = ("blind", "pie")
 EXPORT_NAME = {"blind": "lite3_blind_sim.onnx", "pie": "pie_sim.onnx"}
+PARITY_LOG = "parity_log.npz"
 #: Default length of a PIE run (env steps): DAgger needs far fewer samples than PPO.
 PIE_STEPS = 2_000_000
 #: Robots of a PIE run: each renders its own depth, so fewer than PPO's.
@@ -81,6 +83,8 @@ def run_stage(
         card = card_from_dict(card_data, "student card")
         result, trainer = train_student(cfg, card, profile, out, resume=resume, progress=progress)
         trainer.env.close()
+        # The environment's own parity log: `pie-deploy parity <out>/parity_log.npz` must find no disagreement.
+        record_training_log(trainer).save(out / PARITY_LOG)
         weights = trainer.model.state_dict()
     else:
         card_data = blind_card_dict(cfg.env, cfg.ppo.actor_hidden)

@@ -14,7 +14,7 @@ pytest.importorskip("rsl_rl")
 from pie_deploy.policy.runner import PolicyRunner
 from pie_deploy.train.config import DaggerConfig, EnvConfig, NoiseConfig, TrainConfig
 from pie_deploy.train.export import SIM_ONLY
-from pie_deploy.train.stages import EXPORT_NAME, run_stage
+from pie_deploy.train.stages import EXPORT_NAME, PARITY_LOG, run_stage
 from pie_deploy.train.trainer import CHECKPOINT, CURVES, LOG
 
 ENVS, STEPS = 4, 30
@@ -35,7 +35,7 @@ def test_dagger_iterations_train_the_estimator_and_export_the_pie_contract(tmp_p
     assert np.mean(h.v_hat_rmse[-3:]) < 0.8 * np.mean(h.v_hat_rmse[:2])  # the velocity head learns the truth
     # the actor started as the teacher (a from-scratch student's action MSE is ~1) and stays near it
     assert h.action_loss[0] < 1e-4 and max(h.action_loss) < 0.2
-    for name in (CHECKPOINT, LOG, CURVES):
+    for name in (CHECKPOINT, LOG, CURVES, PARITY_LOG):
         assert (tmp_path / name).is_file()
     assert report.onnx.name == EXPORT_NAME["pie"]
     card = report.card
