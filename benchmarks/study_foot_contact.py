@@ -44,6 +44,8 @@ class WalkFigures:
     yaw_drift_deg: float  #: end minus start of the walk phase
     outcome: str
     walked_s: float
+    #: RMSE of the policy's v_hat against the simulator's base velocity (m/s), whole trial; nan without v_hat.
+    v_hat_rmse: float = math.nan
 
 
 def walk_figures(policy: Path, speed: float = SPEED, seconds: float = WALK_S, seed: int = 0) -> WalkFigures:
@@ -66,6 +68,7 @@ def walk_figures(policy: Path, speed: float = SPEED, seconds: float = WALK_S, se
     t, x, y, yaw = t[walk], x[walk], y[walk], np.unwrap(yaw[walk])
     if len(t) < 3:
         return WalkFigures(math.nan, math.nan, math.nan, math.nan, result.reason, 0.0)
+    v_hat = result.estimates.get("v_hat")
     dt = np.diff(t)
     vx_w, vy_w = np.diff(x) / dt, np.diff(y) / dt
     heading = yaw[:-1]
@@ -79,6 +82,7 @@ def walk_figures(policy: Path, speed: float = SPEED, seconds: float = WALK_S, se
         yaw_drift_deg=math.degrees(float(yaw[-1] - yaw[0])),
         outcome=result.reason or result.outcome,
         walked_s=float(t[-1] - t[0]),
+        v_hat_rmse=v_hat.rmse if v_hat is not None else math.nan,
     )
 
 

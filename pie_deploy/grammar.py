@@ -55,9 +55,10 @@ class PolicyKind(StrEnum):
 
 
 class TrainStage(StrEnum):
-    """``train``'s stages: the blind PPO walker, or teacher-student PIE."""
+    """``train``'s stages: the blind PPO walker, the privileged teacher (PPO with a height map), the PIE student."""
 
     blind = "blind"
+    teacher = "teacher"
     pie = "pie"
 
 
@@ -181,6 +182,10 @@ def aliased(aliases: Mapping[str, AliasTarget], optional: Mapping[str, str] | No
             return super().parse_args(ctx, args)
 
     return AliasedCommand
+
+
+#: ``run --cmd keys``: the keyboard changes the velocity command (w/s, a/d, q/e).
+KEYS = "keys"
 
 
 def one_of(new: Path | None, old: Path | None, new_name: str, old_name: str) -> Path | None:

@@ -108,7 +108,7 @@ def test_positional_policy_is_the_hidden_alias_of_policy_for_inspect_and_sim_che
 
 def test_policy_defaults_to_the_reference_in_simulation_only():
     assert default_sim_policy().is_file()
-    assert default_sim_policy().resolve() == (REPO / "policies" / "pie_reference.onnx").resolve()
+    assert default_sim_policy().resolve() == (REPO / "policies" / "pie_sim.onnx").resolve()
     expected = "--robot lite3 needs an explicit --policy PATH (no default policy on the real robot)"
     trial = ["record", "trial", "--robot", "lite3", "--terrain", "flat", "--out", "b"]
     for args in (["run", "--robot", "lite3"], trial):

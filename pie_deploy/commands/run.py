@@ -17,6 +17,7 @@ import typer
 
 from pie_deploy.errors import UserError
 from pie_deploy.grammar import (
+    KEYS,
     LEVEL_HELP,
     TERRAIN_HELP,
     Robot,
@@ -208,12 +209,18 @@ def _run_outcome(summary: Any) -> tuple[str, str]:
 def run_command(
     robot: Robot = robot_option(),
     policy: Path | None = policy_option(
-        "ONNX policy file (card embedded). Default with --robot sim: the reference policy; --robot lite3 needs it."
+        "ONNX policy file (card embedded). Default with --robot sim: policies/pie_sim.onnx; --robot lite3 needs it."
     ),
     card: Path | None = card_option(),
     host: str | None = host_option(),
-    cmd: str | None = typer.Option(None, "--cmd", help="Constant velocity command VX,VY,WZ (m/s, m/s, rad/s)."),
-    cmd_profile: Path | None = typer.Option(None, "--cmd-profile", help="Command profile file (YAML or CSV)."),
+    cmd: str | None = typer.Option(
+        None, "--cmd", help="Constant velocity command VX,VY,WZ (m/s, m/s, rad/s), or 'keys' (keyboard teleop)."
+    ),
+    cmd_profile: Path | None = typer.Option(
+        None,
+        "--cmd-profile",
+        help="Command profile file (YAML or CSV). Default with --robot sim: stand, walk forward, turn, stop.",
+    ),
     dry_run: bool = typer.Option(False, "--dry-run", help="Compute everything, send only damping."),
     allow_sim_only: bool = typer.Option(
         False, "--allow-sim-only", help="lite3: run a policy whose card says it never ran on hardware."
@@ -264,6 +271,7 @@ def run_command(
     """
     from hal.clock import MonotonicClock
     from pie_deploy.config.profile import load_profile
+    from pie_deploy.config.resources import default_sim_commands
     from pie_deploy.control.controller import Controller
     from pie_deploy.control.inputs.operator import KEY_HELP, AnyOperator, KeyboardOperator, TerminalKeys
     from pie_deploy.control.inputs.velocity import KeyboardCommand
@@ -310,6 +318,16 @@ def run_command(
     pad = _gamepad(gamepad, gamepad_map, pcard.command_ranges) if gamepad is not None else None
     if not auto_mode and not interactive and pad is None:
         raise UserError("--manual needs a terminal for the operator keys (g to start the policy); use --auto")
+    keys_asked = cmd == KEYS
+    if keys_asked:
+        if cmd_profile is not None:
+            raise UserError("--cmd keys and --cmd-profile exclude each other: give one")
+        if not interactive:
+            raise UserError("--cmd keys needs a terminal (the keys change the command)")
+        cmd = None
+    if robot == "sim" and cmd is None and cmd_profile is None and pad is None and not keys_asked:
+        # Simulation only: stand, walk forward, turn and stop (on the robot the command source is the operator's).
+        cmd_profile = default_sim_commands()
     by_hand = cmd is None and cmd_profile is None
     teleop = KeyboardCommand(pcard.command_ranges) if interactive and by_hand and pad is None else None
     source = pad if pad is not None and by_hand else _command_source(cmd, cmd_profile, teleop)

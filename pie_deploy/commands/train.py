@@ -11,7 +11,9 @@ from pie_deploy.grammar import TrainStage
 
 
 def train_command(
-    stage: TrainStage = typer.Argument(..., help="blind (PPO walker) or pie (teacher-student PIE)."),
+    stage: TrainStage = typer.Argument(
+        ..., help="blind (PPO walker), teacher (PPO with a privileged height map) or pie (the PIE student, DAgger)."
+    ),
     out: Path = typer.Option(..., "--out", help="Run directory: checkpoint.pt, train.log, curves.png, the .onnx."),
     steps: int | None = typer.Option(None, "--steps", help="Total policy steps over all robots (default 50M)."),
     envs: int | None = typer.Option(None, "--envs", help="Simulated robots stepped together (default 512)."),
@@ -31,7 +33,8 @@ def train_command(
     state = "stopped by signal" if r.stopped else "done"
     typer.echo(f"{state}: {r.iterations} iterations, {r.env_steps:,} env steps, {r.wall_s / 60:.1f} min; "
                f"checkpoint {out / 'checkpoint.pt'}")  # fmt: skip
-    typer.echo(f"wrote {report.onnx} (card {report.card.name!r}, parity {report.parity_max_abs:.2g})")
+    if report.onnx is not None and report.card is not None:
+        typer.echo(f"wrote {report.onnx} (card {report.card.name!r}, parity {report.parity_max_abs:.2g})")
 
 
 def register(app: typer.Typer) -> None:

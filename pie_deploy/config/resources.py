@@ -14,7 +14,10 @@ from pathlib import Path
 
 #: The policy ``run``, ``record trial`` and ``sim-check`` use in simulation when no ``--policy`` is given: the one
 #: place that names it (a file in ``policies/``).
-DEFAULT_SIM_POLICY = "pie_reference.onnx"
+DEFAULT_SIM_POLICY = "pie_sim.onnx"
+#: The command profile ``run --robot sim`` follows when no command source is given (in ``scenarios/commands/``):
+#: stand, walk forward, turn, stop. Simulation only: on the robot the command source is always the operator's.
+DEFAULT_SIM_COMMANDS = "walk-turn-stop.yaml"
 
 
 def data_dir(name: str) -> Path:
@@ -34,6 +37,11 @@ def policies_dir() -> Path:
 def default_sim_policy() -> Path:
     """The policy used in simulation when ``--policy`` is left out (:data:`DEFAULT_SIM_POLICY`)."""
     return policies_dir() / DEFAULT_SIM_POLICY
+
+
+def default_sim_commands() -> Path:
+    """The command profile of ``run --robot sim`` without a command source (:data:`DEFAULT_SIM_COMMANDS`)."""
+    return data_dir("scenarios") / "commands" / DEFAULT_SIM_COMMANDS
 
 
 def base_profile_path() -> Path:

@@ -10,6 +10,10 @@ from typing import Any
 
 from hal.sim.randomisation import RandomisationRanges
 
+#: The committed checkpoints (relative to the checkout): the blind walker's, and the privileged teacher's.
+BLIND_CHECKPOINT = "policies/checkpoints/lite3_blind_sim.pt"
+TEACHER_CHECKPOINT = "policies/checkpoints/pie_teacher.pt"
+
 
 @dataclass(frozen=True)
 class CommandConfig:
@@ -33,7 +37,11 @@ class CommandConfig:
 class TerrainConfig:
     """Rough box terrain: a ``size`` x ``size`` m patch of ``tile`` m tiles centred on the spawn, each tile's top
     drawn in [0, level * ``step_per_level``] m. Level 0 is flat. The curriculum moves a robot's level up after an
-    episode it survives to the time limit while tracking within ``promote_error`` m/s, down after a fall."""
+    episode it survives to the time limit while tracking within ``promote_error`` m/s, down after a fall.
+
+    With probability ``stairs_p`` a robot's patch is a staircase instead (:func:`pie_deploy.train.terrain.draw_tops`):
+    rings of tiles around the spawn rising ``level * stair_rise_per_level`` m per ring to a landing and down again,
+    with ``tile`` m treads (level 3: 0.075 m, the trials' stairs level 3; level 6: 0.15 m, their step level 2)."""
 
     size: float = 6.0
     tile: float = 0.5
@@ -41,6 +49,8 @@ class TerrainConfig:
     max_level: int = 4
     initial_max_level: int = 1
     promote_error: float = 0.25
+    stairs_p: float = 0.0
+    stair_rise_per_level: float = 0.025
 
 
 @dataclass(frozen=True)
@@ -116,6 +126,9 @@ class EnvConfig:
     #: Actions are clipped to +-this before the action scale (written into the card as ``action_clip``).
     action_clip: float = 10.0
     randomise: bool = True
+    #: Privileged: the card's height-map grid (187 values, ``HeightMapSpec`` units) after o_t in the policy's and
+    #: the critic's observation (the teacher of the PIE student; never deployable).
+    height_map: bool = False
     ranges: RandomisationRanges = field(default_factory=RandomisationRanges)
     contact: ContactRanges = field(default_factory=ContactRanges)
     commands: CommandConfig = field(default_factory=CommandConfig)
@@ -203,7 +216,7 @@ class DaggerConfig:
     ``height_map`` against the truth; ``next_obs`` against the next noise-free o_t) plus ``kl`` times the VAE's
     KL divergence of z."""
 
-    teacher: str = "policies/checkpoints/lite3_blind_sim.pt"
+    teacher: str = BLIND_CHECKPOINT
     #: Start the student's actor as the teacher: its layers copied, the first layer's weights on the estimates
     #: (v_hat, foot clearance, z_m, z) zero, so the student acts as the teacher before it has learnt anything.
     init_actor_from_teacher: bool = True
@@ -233,6 +246,8 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PpoConfig = field(default_factory=PpoConfig)
     dagger: DaggerConfig = field(default_factory=DaggerConfig)
+    #: A new run's actor and critic start from this PPO checkpoint (inputs it lacks get zero weights).
+    init_from: str | None = None
     checkpoint_every_s: float = 180.0
     log_every: int = 10  #: iterations between train.log lines
 

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from pie_deploy.config.profile import RobotProfile
-from pie_deploy.policy.card import PolicyCard
+from pie_deploy.policy.card import HeightMapSpec, PolicyCard
 from pie_deploy.policy.export import reference_pie_card_dict
 from pie_deploy.policy.net_config import PieConfig
 from pie_deploy.policy.pie_net import BlindMLP, PieModel
@@ -52,10 +52,12 @@ StepHook = Callable[[int, np.ndarray], None]
 
 
 def load_teacher(path: Path) -> tuple[BlindMLP, TrainConfig]:
-    """The blind walker's actor (the mean action) and the config it was trained under, from its PPO checkpoint."""
+    """A PPO checkpoint's actor (the mean action) and the config it was trained under: the blind walker
+    (o_t -> action) or the privileged teacher ([o_t, height map] -> action)."""
     ckpt = load_checkpoint(path)
     cfg = config_from_dict(ckpt["config"])
-    model = BlindMLP(45, list(cfg.ppo.actor_hidden))
+    inputs = 45 + (HeightMapSpec().size if cfg.env.height_map else 0)
+    model = BlindMLP(inputs, list(cfg.ppo.actor_hidden))
     state = {"actor." + k[len("mlp.") :]: v for k, v in ckpt["actor_state_dict"].items() if k.startswith("mlp.")}
     model.load_state_dict(state)
     return model.eval(), cfg
@@ -113,18 +115,20 @@ def build_student(card: PolicyCard, seed: int) -> PieModel:
 
 def init_actor_from_teacher(student: PieModel, teacher: BlindMLP) -> None:
     """Copy the teacher's MLP into the student's actor, whose input is [o_t, estimates]: the first layer's o_t
-    columns get the teacher's weights and the estimate columns zero, so both compute the same action."""
+    columns get the teacher's o_t weights and the estimate columns zero. A blind teacher and the student then
+    compute the same action; a privileged teacher's height-map columns have no counterpart (the student learns
+    to use its estimates instead)."""
     src = [m for m in teacher.actor if isinstance(m, nn.Linear)]
     dst = [m for m in student.actor if isinstance(m, nn.Linear)]
     shapes_match = len(src) == len(dst) and all(a.weight.shape[0] == b.weight.shape[0] for a, b in zip(src, dst))
-    obs = src[0].weight.shape[1]
+    obs = student.cfg.obs_dim
     if not shapes_match or any(a.weight.shape[1:] != b.weight.shape[1:] for a, b in zip(src[1:], dst[1:])):
         raise ValueError("the student's actor and the teacher's MLP have different layer sizes")
     with torch.no_grad():
         for k, (a, b) in enumerate(zip(src, dst)):
             if k == 0:
                 b.weight.zero_()
-                b.weight[:, :obs] = a.weight
+                b.weight[:, :obs] = a.weight[:, :obs]
             else:
                 b.weight.copy_(a.weight)
             b.bias.copy_(a.bias)
@@ -178,8 +182,8 @@ class DaggerTrainer:
         obs = env.get_observations()
         with torch.inference_mode():
             for t in range(t_len):
-                o = obs["policy"].numpy()
-                view.observe(o)
+                # The env's policy observation is the teacher's: o_t, then (a privileged teacher) the height map.
+                view.observe(obs["policy"].numpy()[:, : self.card.obs_size])
                 new = np.flatnonzero(view.changed | (self.tokens is None))
                 if len(new):
                     depth = torch.from_numpy(view.depth[new])

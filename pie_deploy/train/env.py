@@ -41,7 +41,7 @@ from hal.sim.randomisation import Randomisation, draw, rng_for
 from pie_deploy.config.profile import RobotProfile
 from pie_deploy.control.observation import ObservationBuilder, projected_gravity
 from pie_deploy.control.safety import GuardLimits, clip_targets
-from pie_deploy.policy.card import PolicyCard
+from pie_deploy.policy.card import HeightMapSpec, PolicyCard
 from pie_deploy.train import rewards
 from pie_deploy.train.config import EnvConfig
 from pie_deploy.train.plant import FootContact, Plant, build_plant
@@ -81,6 +81,8 @@ class LeggedEnv(VecEnv):
         self.seed = seed
         self._rng = rng_for(seed, ENV_STREAM)
         self.builder = ObservationBuilder(card, profile)
+        #: The privileged height map's grid (``cfg.height_map``): the PIE card's, which the student's head learns.
+        self.height_spec = HeightMapSpec() if cfg.height_map else None
         jm = self.builder.joint_map
         ctl = card.control
         self._stand_pol = ctl.stand_pose_array
@@ -254,6 +256,7 @@ class LeggedEnv(VecEnv):
         )
         clean = self.builder.build_batch(k["ang_vel"], k["gravity"], self.commands, k["q"], k["dq"], self.last_action)
         height = k["pos"][:, 2] - patch_height(self._tops, k["pos"][:, None, :2], self.cfg.terrain)[:, 0]
+        extra = [] if self.height_spec is None else [self.height_map()]
         priv = np.concatenate(
             [
                 k["lin_vel"] * 2.0,
@@ -263,10 +266,17 @@ class LeggedEnv(VecEnv):
             ],
             axis=1,
         ).astype(np.float32)
-        return TensorDict(
-            {"policy": torch.from_numpy(policy), "critic": torch.from_numpy(np.concatenate([clean, priv], axis=1))},
-            batch_size=[n],
-        )
+        policy = np.concatenate([policy, *extra], axis=1).astype(np.float32)
+        critic = np.concatenate([clean, priv, *extra], axis=1).astype(np.float32)
+        return TensorDict({"policy": torch.from_numpy(policy), "critic": torch.from_numpy(critic)}, batch_size=[n])
+
+    def height_map(self, spec: HeightMapSpec | None = None) -> np.ndarray:
+        """(N, P) the terrain around each robot on ``spec``'s grid (default :attr:`height_spec`), in its units:
+        ``HeightMapSpec.metres`` times its scale (what a PIE card's ``height_map`` output means)."""
+        hm = spec or self.height_spec or HeightMapSpec()
+        k = self._kin
+        pts = hm.world_points(k["pos"][:, :2], k["rpy"][:, 2])
+        return (hm.metres(k["pos"][:, 2], self.terrain_height(pts)) * hm.scale).astype(np.float32)
 
     def get_observations(self) -> TensorDict:
         return self._obs

@@ -96,10 +96,8 @@ class StudentView:
         feet = k["pos"][:, None, :] + np.einsum("nij,nlj->nli", rot, feet_base)
         ground = env.terrain_height(feet[..., :2])
         clearance = feet[..., 2] - env.foot_radius[:, None] - ground
-        pts = hm.world_points(k["pos"][:, :2], k["rpy"][:, 2])
-        height = hm.metres(k["pos"][:, 2], env.terrain_height(pts)) * hm.scale
         return {
             "v_hat": k["lin_vel"].astype(np.float32),
             "foot_clearance": clearance[:, self.foot_order].astype(np.float32),
-            "height_map": height.astype(np.float32),
+            "height_map": env.height_map(hm),
         }

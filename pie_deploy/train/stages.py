@@ -14,26 +14,28 @@ from pathlib import Path
 from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import UserError
 from pie_deploy.policy.card import PolicyCard, card_from_dict
-from pie_deploy.train.config import DaggerConfig, TrainConfig, config_from_dict
+from pie_deploy.train.config import BLIND_CHECKPOINT, DaggerConfig, TrainConfig, config_from_dict
 from pie_deploy.train.dagger import load_teacher, student_card_dict, train_student
 from pie_deploy.train.export import actor_state_dict, blind_card_dict, export_policy
 from pie_deploy.train.parity_log import record_training_log
 from pie_deploy.train.trainer import CHECKPOINT, TrainResult, checkpoint_path, load_checkpoint, train
 
-STAGES = ("blind", "pie")
+STAGES = ("blind", "teacher", "pie")
 EXPORT_NAME = {"blind": "lite3_blind_sim.onnx", "pie": "pie_sim.onnx"}
 PARITY_LOG = "parity_log.npz"
 #: Default length of a PIE run (env steps): DAgger needs far fewer samples than PPO.
 PIE_STEPS = 2_000_000
 #: Robots of a PIE run: each renders its own depth, so fewer than PPO's.
 PIE_ENVS = 32
+#: Default length of a teacher run (env steps): PPO from the blind walker on staircases.
+TEACHER_STEPS = 30_000_000
 
 
 @dataclass
 class StageReport:
     result: TrainResult
-    onnx: Path
-    card: PolicyCard
+    onnx: Path | None
+    card: PolicyCard | None  #: None for the teacher (privileged inputs: a checkpoint, never an ONNX)
     parity_max_abs: float
 
 
@@ -56,6 +58,8 @@ def resolve_config(
         teacher_cfg = config_from_dict(load_checkpoint(teacher_path(dagger))["config"])
         cfg = TrainConfig(stage=stage, total_steps=PIE_STEPS, dagger=dagger,
                           env=replace(teacher_cfg.env, num_envs=PIE_ENVS))  # fmt: skip
+    elif stage == "teacher":
+        cfg = teacher_config(config_from_dict(load_checkpoint(checkout_path(BLIND_CHECKPOINT))["config"]))
     else:
         cfg = TrainConfig(stage=stage)
     if steps is not None:
@@ -76,6 +80,11 @@ def run_stage(
 ) -> StageReport:
     """Train ``cfg`` into ``out`` (continuing ``resume``), then export the policy into ``out``."""
     profile = profile or load_profile()
+    if cfg.stage == "teacher":
+        card = card_from_dict(blind_card_dict(cfg.env, cfg.ppo.actor_hidden), "teacher's card")
+        result, _, env = train(cfg, card, profile, out, resume=resume, progress=progress)
+        env.close()
+        return StageReport(result, None, None, float("nan"))
     path = out / EXPORT_NAME[cfg.stage]
     if cfg.stage == "pie":
         _, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
@@ -96,11 +105,26 @@ def run_stage(
     return StageReport(result, path, trained, worst)
 
 
-def teacher_path(dagger: DaggerConfig) -> Path:
-    """The teacher checkpoint: as given when it exists, else relative to the project's checkout."""
-    path = Path(dagger.teacher)
+def checkout_path(name: str) -> Path:
+    """A committed file: ``name`` as given when it exists, else relative to the project's checkout."""
+    path = Path(name)
     if not path.is_file() and not path.is_absolute():
         path = Path(__file__).resolve().parents[2] / path
     if not path.is_file():
-        raise UserError(f"train pie: no teacher checkpoint at {dagger.teacher} (train the blind walker first)")
+        raise UserError(f"train: no checkpoint at {name} (train the stage before it first)")
     return path
+
+
+def teacher_path(dagger: DaggerConfig) -> Path:
+    """The PIE student's teacher checkpoint (see :func:`checkout_path`)."""
+    return checkout_path(dagger.teacher)
+
+
+def teacher_config(blind: TrainConfig) -> TrainConfig:
+    """The privileged teacher: the blind walker's run with the height map in its observation, staircases in its
+    terrain (rises up to 0.25 m, 7 m patches so the last ring steps down to the plane), starting from its weights."""
+    terrain = replace(blind.env.terrain, size=7.0, stairs_p=0.7, max_level=10, initial_max_level=2,
+                      promote_error=0.35)  # fmt: skip
+    env = replace(blind.env, height_map=True, terrain=terrain)
+    start = str(checkout_path(BLIND_CHECKPOINT))
+    return replace(blind, stage="teacher", total_steps=TEACHER_STEPS, env=env, init_from=start)

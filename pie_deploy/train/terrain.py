@@ -30,11 +30,20 @@ def tile_centres(cfg: TerrainConfig) -> np.ndarray:
     return np.stack([xx.ravel(), yy.ravel()], axis=-1)
 
 
+#: A staircase patch (rings of tiles around the spawn, in tread units): up, a landing, down again.
+STAIR_RINGS = (0, 1, 2, 3, 3, 2, 1)
+
+
 def draw_tops(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> np.ndarray:
-    """Tile tops (n_tiles,) in m at curriculum ``level`` (0 = flat): uniform in [0, level * step_per_level]."""
+    """Tile tops (n_tiles,) in m at curriculum ``level`` (0 = flat): uniform in [0, level * step_per_level], or
+    (probability ``stairs_p``) a staircase: ring k of tiles around the spawn at ``STAIR_RINGS[k] * rise``."""
     centres = tile_centres(cfg)
     if level <= 0:
         return np.full(len(centres), FLAT_SINK)
+    if cfg.stairs_p > 0 and rng.random() < cfg.stairs_p:
+        ring = np.floor(np.max(np.abs(centres), axis=-1) / cfg.tile).astype(np.int64)
+        steps = np.asarray(STAIR_RINGS)[np.clip(ring, 0, len(STAIR_RINGS) - 1)]
+        return np.where(steps > 0, steps * level * cfg.stair_rise_per_level, FLAT_SINK)
     top = rng.uniform(0.0, level * cfg.step_per_level, len(centres))
     top[np.all(np.abs(centres) < cfg.tile, axis=-1)] = FLAT_SINK
     return top

@@ -103,6 +103,33 @@ def save_checkpoint_dict(path: Path, data: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def widen_inputs(state: dict[str, torch.Tensor], like: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``state`` with each weight matrix widened to ``like``'s shape by zero columns on the right (new inputs
+    appended after the old ones start with no influence): the first layer of a network given more inputs."""
+    out = {}
+    for key, value in state.items():
+        target = like[key]
+        if value.shape != target.shape:
+            if value.ndim != 2 or value.shape[0] != target.shape[0] or value.shape[1] > target.shape[1]:
+                raise ValueError(f"{key}: cannot widen {tuple(value.shape)} to {tuple(target.shape)}")
+            wide = torch.zeros_like(target)
+            wide[:, : value.shape[1]] = value
+            value = wide
+        out[key] = value
+    return out
+
+
+def warm_start(alg: Any, ckpt: dict[str, Any]) -> None:
+    """Start PPO's actor and critic from another run's (``ckpt``), inputs it lacked at zero weight; the action
+    noise is the checkpoint's, the optimiser new."""
+    own = alg.save()
+    loaded = {
+        "actor_state_dict": widen_inputs(ckpt["actor_state_dict"], own["actor_state_dict"]),
+        "critic_state_dict": widen_inputs(ckpt["critic_state_dict"], own["critic_state_dict"]),
+    }
+    alg.load(loaded, {"actor": True, "critic": True}, True)
+
+
 def checkpoint_path(resume: Path) -> Path:
     """``resume`` itself when it is a file (a committed checkpoint), else the run directory's checkpoint."""
     return resume if resume.is_file() else resume / CHECKPOINT
@@ -161,6 +188,9 @@ def train(
     env = LeggedEnv(card, profile, cfg.env, seed=cfg.seed)
     alg = build_ppo(env, cfg)
     history, iteration, env_steps, wall0 = History(), 0, 0, 0.0
+    if resume is None and cfg.init_from is not None:
+        warm_start(alg, load_checkpoint(Path(cfg.init_from)))
+        _log(out, f"# actor and critic start from {cfg.init_from}")
     if resume is not None:
         ckpt = load_checkpoint(checkpoint_path(resume))
         alg.load(ckpt, None, True)

@@ -1,0 +1,55 @@
+"""The privileged teacher: PPO from the blind walker with the height map appended to its observation, on terrain
+with staircases. It starts as the blind walker exactly (the new inputs at zero weight) and trains from there."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("rsl_rl")
+
+from pie_deploy.policy.card import HeightMapSpec
+from pie_deploy.train.config import TerrainConfig
+from pie_deploy.train.dagger import load_teacher
+from pie_deploy.train.stages import BLIND_CHECKPOINT, checkout_path, resolve_config, run_stage
+from pie_deploy.train.terrain import STAIR_RINGS, draw_tops, patch_height
+from pie_deploy.train.trainer import CHECKPOINT, widen_inputs
+
+
+def test_staircase_patch_rises_ring_by_ring_and_comes_down():
+    cfg = TerrainConfig(size=7.0, stairs_p=1.0, stair_rise_per_level=0.025)
+    tops = draw_tops(4, cfg, np.random.default_rng(0))
+    x = np.arange(0.05, 3.5, 0.1)  # points inside tiles (edges at multiples of 0.5 m)
+    h = patch_height(tops[None], np.stack([x, np.zeros_like(x)], axis=-1)[None], cfg)[0]
+    expected = np.asarray(STAIR_RINGS)[np.floor(x / cfg.tile).astype(int)] * 4 * 0.025
+    np.testing.assert_allclose(h, expected, atol=1e-12)
+    assert h.max() == pytest.approx(0.3) and h[0] == 0.0  # a flat start, a 0.3 m landing
+
+
+def test_widen_inputs_appends_zero_columns_and_refuses_other_shapes():
+    old = {"w": torch.ones(4, 3), "b": torch.ones(4)}
+    like = {"w": torch.empty(4, 5), "b": torch.empty(4)}
+    wide = widen_inputs(old, like)
+    assert torch.equal(wide["w"][:, :3], old["w"]) and torch.all(wide["w"][:, 3:] == 0)
+    with pytest.raises(ValueError):
+        widen_inputs({"w": torch.ones(3, 3), "b": torch.ones(4)}, like)
+
+
+def test_teacher_starts_as_the_blind_walker_and_trains(tmp_path: Path):
+    cfg = resolve_config("teacher", 16 * 24 * 2, 16, None, None)
+    assert cfg.env.height_map and cfg.env.terrain.stairs_p > 0 and cfg.init_from is not None
+    cfg = replace(cfg, env=replace(cfg.env, threads=1), checkpoint_every_s=1e9)
+    report = run_stage(cfg, tmp_path, progress=False)
+    assert report.onnx is None and (tmp_path / CHECKPOINT).is_file()  # privileged: a checkpoint, never an ONNX
+    teacher, teacher_cfg = load_teacher(tmp_path / CHECKPOINT)
+    blind, _ = load_teacher(checkout_path(BLIND_CHECKPOINT))
+    assert teacher_cfg.stage == "teacher" and report.result.iterations == 2
+    obs = torch.randn(64, 45)
+    heights = torch.zeros(64, HeightMapSpec().size)
+    # two PPO iterations moved it only a little from the blind walker it started as
+    gap = (teacher(torch.cat([obs, heights], 1)) - blind(obs)).abs().mean()
+    assert 0 < gap < 0.2
