@@ -152,26 +152,15 @@ class DepthRenderer:
 
 
 class SimDepthCamera(DepthCamera):
-    """Depth camera on ``robot``; ``width`` x ``height`` pixels with the profile's intrinsics scaled to that size."""
+    """Depth camera on ``robot``; ``width`` x ``height`` pixels with the profile's intrinsics scaled to that size.
+    ``options`` are :class:`DepthRenderer`'s keywords (``true_mount``, ``errors``, ``seed``, ``min_range``,
+    ``max_range``)."""
 
     def __init__(
-        self,
-        robot: SimRobot,
-        width: int = 106,
-        height: int = 60,
-        *,
-        rate_hz: float = 10.0,
-        true_mount: CameraMount | None = None,
-        errors: CameraErrors | None = None,
-        seed: int = 0,
-        min_range: float | None = None,
-        max_range: float | None = None,
+        self, robot: SimRobot, width: int = 106, height: int = 60, *, rate_hz: float = 10.0, **options: Any
     ) -> None:
         self.robot = robot
-        self.renderer = DepthRenderer(
-            robot.profile.camera, robot.terrain, width, height, true_mount=true_mount, errors=errors, seed=seed,
-            min_range=min_range, max_range=max_range,
-        )  # fmt: skip
+        self.renderer = DepthRenderer(robot.profile.camera, robot.terrain, width, height, **options)
         r = self.renderer
         self.intrinsics, self.mount, self.errors, self.depth_scale = r.intrinsics, r.mount, r.errors, r.depth_scale
         self.min_range, self.max_range = r.min_range, r.max_range

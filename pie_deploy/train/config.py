@@ -49,6 +49,8 @@ class TerrainConfig:
     max_level: int = 4
     initial_max_level: int = 1
     promote_error: float = 0.25
+    #: m/s: an episode tracked worse than this also moves the level down (None: only a fall does).
+    demote_error: float | None = None
     stairs_p: float = 0.0
     stair_rise_per_level: float = 0.025
 

@@ -369,13 +369,15 @@ class LeggedEnv(VecEnv):
         )
 
     def _curriculum(self, ids: np.ndarray, timed_out: np.ndarray) -> np.ndarray:
-        """Terrain level up after a time-out with small tracking error, down after a fall; returns which robots'
-        level changed (their model is rebuilt)."""
+        """Terrain level up after a time-out with small tracking error, down after a fall (or, with
+        ``demote_error``, after an episode tracked worse than that: a robot that stands still where it should climb
+        goes back to where it can walk); returns which robots' level changed (their model is rebuilt)."""
         t = self.cfg.terrain
         err = self._ep_track[ids] / np.maximum(self._ep_len[ids], 1)
         old = self.levels[ids].copy()
         up = timed_out & (err < t.promote_error)
-        new = np.clip(old + up.astype(np.int64) - (~timed_out).astype(np.int64), 0, t.max_level)
+        down = ~timed_out if t.demote_error is None else ~timed_out | (err > t.demote_error)
+        new = np.clip(old + up.astype(np.int64) - down.astype(np.int64), 0, t.max_level)
         self.levels[ids] = new
         return new != old
 

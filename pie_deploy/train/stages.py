@@ -124,7 +124,7 @@ def teacher_config(blind: TrainConfig) -> TrainConfig:
     """The privileged teacher: the blind walker's run with the height map in its observation, staircases in its
     terrain (rises up to 0.25 m, 7 m patches so the last ring steps down to the plane), starting from its weights."""
     terrain = replace(blind.env.terrain, size=7.0, stairs_p=0.7, max_level=10, initial_max_level=2,
-                      promote_error=0.35)  # fmt: skip
+                      promote_error=0.3, demote_error=0.4)  # fmt: skip
     env = replace(blind.env, height_map=True, terrain=terrain)
     start = str(checkout_path(BLIND_CHECKPOINT))
     return replace(blind, stage="teacher", total_steps=TEACHER_STEPS, env=env, init_from=start)
