@@ -54,9 +54,11 @@ class Outcome:
         return self.first(Mode.POLICY) is not None
 
 
-def _run(fake_kwargs: dict | None = None, action=None, duration_s: float = 3.0) -> Outcome:
-    """Stand up, run the blind reference policy; ``action(record, fake, bus, marks)`` runs every period."""
+def _run(fake_kwargs: dict | None = None, action=None, duration_s: float = 3.0, safety: dict | None = None) -> Outcome:
+    """Stand up, run the blind reference policy; ``action(record, fake, bus, marks)`` runs every period; ``safety``
+    overrides profile safety fields."""
     data = _profile_data()
+    data["safety"].update(safety or {})
     profile = profile_from_dict(data)
     policy = PolicyRunner.load(BLIND_POLICY, profile=profile)
     clock = MonotonicClock()
@@ -103,7 +105,10 @@ def case_loss_and_jitter():
     from hal.sim.fake_lite3 import LinkFaults
 
     faults = LinkFaults(loss=0.2, jitter_s=0.005)
-    out = _run({"to_robot": faults, "to_client": faults})
+    # The round-trip probe is answered at the period's resolution: with 20 % loss each way, three or more periods
+    # in a row without an answer (> 60 ms, the profile's bound) happen in a few runs in a hundred. This case is
+    # about loss and jitter, so its bound allows 6 periods; the bound itself is the constant-latency case's.
+    out = _run({"to_robot": faults, "to_client": faults}, safety={"max_round_trip_s": 0.12})
     assert out.summary.failure is None, [(t.mode.value, t.reason) for t in out.summary.transitions]
     # reordered states exist on the wire and are dropped: every state the controller used is newer than the last
     ticks = [r.state.tick for r in out.records]
