@@ -115,6 +115,11 @@ safety:
   max_roll_deg: 30.0
   max_pitch_deg: 45.0
   state_stale_periods: 2.0
+  # Largest target change per control period (rad). The guard uses the tightest of this, the card's
+  # control.max_target_step (what training allowed) and each joint's speed limit x the period.
+  # Torque feasibility: in POLICY mode the PD torque must stay inside torque_limit at every position the joint can
+  # reach within one period at its speed limit; the stand-up (a slow spline) is checked at the sampled state, as
+  # the travel check would cut its hip kp 100 to about 46.
   max_target_step: 0.25
   velocity_limit_factor: 1.0
   # Joint readings this far (rad) outside the hard range still let WAIT_STATE pass (encoder slack at rest); this

@@ -129,7 +129,8 @@ class Controller:
         bus_dt = getattr(bus, "control_dt", None)
         if isinstance(bus_dt, float) and abs(bus_dt - period) > 1e-6:
             raise UserError(f"the simulated robot steps {bus_dt} s per command, the controller runs at {period} s")
-        self.limits = GuardLimits.from_profile(profile, period)
+        card_step = self.card.control.max_target_step if self.card is not None else None
+        self.limits = GuardLimits.from_profile(profile, period, card_step)
         self._stand_sdk = profile.stand.pose_array
         self._joint_map = None
         self._depth_spec = None
@@ -411,7 +412,8 @@ class Controller:
                 record.mode, record.mode_reason, q_req = self.mode, self.mode_reason, None
         if q_req is not None:
             result = guard(self.limits, state, now, q_req, kp, kd, self._prev_target, depth=depth_status,
-                           dry_run=self.dry_run, overspeed=self._overspeed)  # fmt: skip
+                           dry_run=self.dry_run, overspeed=self._overspeed,
+                           over_travel=self.mode == Mode.POLICY)  # fmt: skip
             if result.fault is not None:
                 self.latch.trip(result.fault, result.reason)
                 self._set_mode(Mode.DAMP, f"safety: {result.reason}", now)
@@ -432,12 +434,6 @@ class Controller:
             reason = "dry run" if self.dry_run else self.mode_reason
             result = GuardResult(damping_command(self.limits, state, now), self.latch.fault, reason, True)
         self._prev_target = None if result.damping else result.command.q
-        moved = result.clipped_limit or result.clipped_step or result.clipped_torque
-        if self.mode == Mode.POLICY and not result.damping and moved:
-            # The next observation's last action is what was sent, not what was asked: where the guard moved a
-            # target (step, soft or torque limit) the policy sees the action that target stands for.
-            sent = self._joint_map.to_policy(result.command.q)
-            self._last_action[:] = (sent - self._stand_pol) / self._scale_pol
         t, timings.guard_s = _lap(t)
 
         self.bus.send(result.command)
@@ -586,6 +582,8 @@ class Controller:
         out = self.policy.step(history, din.array, din.changed) if din is not None else self.policy.step(history)
         action = out.action
         clipped = action if self._clip is None else np.clip(action, -self._clip, self._clip)
+        # The next observation's last action is this action after the card's clip, the way training feeds it
+        # (pie_deploy.train.env): the guard's changes to the target are not folded back in, as they were not there.
         self._last_action[:] = clipped
         q_sdk = self._joint_map.to_sdk(self._stand_pol + clipped * self._scale_pol)
         self.policy_steps += 1

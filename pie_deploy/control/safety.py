@@ -4,8 +4,10 @@
 status). It returns a :class:`GuardResult` whose command is, by construction, either
 
 * a position command with every target inside the soft joint limits, finite non-negative gains, zero feed-forward
-  torque and zero velocity target, whose PD torque ``kp (q_target - q) - kd dq`` (evaluated at the state the
-  guard saw) is inside the torque limit on every joint, or
+  torque and zero velocity target, whose PD torque ``kp (q_target - q) - kd dq`` is inside the torque limit on
+  every joint: at the state the guard saw, and with ``over_travel`` (POLICY mode) at every position the joint
+  can reach within one control period at its speed limit (``q +- velocity * period``, the damping part at the
+  measured ``dq``), or
 * damping: kp 0, the profile's damping kd (lowered per joint where ``kd |dq|`` alone would exceed the torque
   limit), targets inside the soft limits,
 
@@ -23,7 +25,7 @@ Latching (a fault keeps the robot in damping until an operator reset) is state, 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Literal
 
@@ -62,7 +64,7 @@ class GuardLimits:
     hard_upper: np.ndarray
     torque: np.ndarray  # Nm, > 0
     velocity: np.ndarray  # rad/s, > 0 (already multiplied by the profile's velocity_limit_factor)
-    max_target_step: float  # rad per control period
+    max_target_step: np.ndarray  # rad per control period, per joint (see from_profile)
     max_roll: float  # rad
     max_pitch: float  # rad
     state_max_age_s: float
@@ -73,18 +75,26 @@ class GuardLimits:
     joint_speed_hard_factor: float = 1.0  # one sample beyond this times the limit faults at once
     temp_warn_c: float = math.inf  # torque derating starts here
     temp_max_c: float = math.inf  # fault above
+    #: rad: how far each joint can travel in one control period at its speed limit (velocity * period).
+    travel: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
 
     @classmethod
-    def from_profile(cls, profile: RobotProfile, period_s: float) -> GuardLimits:
+    def from_profile(cls, profile: RobotProfile, period_s: float, card_step: float | None = None) -> GuardLimits:
+        """The limits at control period ``period_s``. The per-step target limit is the tightest of the profile's
+        ``safety.max_target_step``, ``card_step`` (what the policy's training allowed, when its card says) and the
+        joint's travel in one period at its speed limit (a target further than that cannot be followed anyway)."""
         j, s = profile.joints, profile.safety
+        velocity = j.velocity_array * s.velocity_limit_factor
+        travel = velocity * period_s
+        step = np.minimum(travel, min(s.max_target_step, math.inf if card_step is None else card_step))
         return cls(
             q_lower=j.soft_lower,
             q_upper=j.soft_upper,
             hard_lower=j.lower_array,
             hard_upper=j.upper_array,
             torque=j.torque_array,
-            velocity=j.velocity_array * s.velocity_limit_factor,
-            max_target_step=s.max_target_step,
+            velocity=velocity,
+            max_target_step=step,
             max_roll=math.radians(s.max_roll_deg),
             max_pitch=math.radians(s.max_pitch_deg),
             state_max_age_s=s.state_stale_periods * period_s,
@@ -95,6 +105,7 @@ class GuardLimits:
             joint_speed_hard_factor=s.joint_speed_hard_factor,
             temp_warn_c=s.motor_temp_warn_c,
             temp_max_c=s.motor_temp_max_c,
+            travel=travel,
         )
 
 
@@ -258,15 +269,31 @@ def clip_targets(
     dq: np.ndarray,
     prev_target: np.ndarray | None,
     torque: np.ndarray | None = None,
+    travel: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int, int]]:
     """Apply, in order: the per-step limit around ``prev_target``, the torque-feasibility interval, the soft
     limits; then lower kp wherever the soft limits left the PD torque over the limit. Inputs must be finite
-    (the guard checks first). ``torque`` overrides the limits' torque (temperature derating). Returns
-    ``(q_target, kp, kd, (n_step, n_torque, n_limit))``."""
+    (the guard checks first). ``torque`` overrides the limits' torque (temperature derating).
+
+    ``travel`` (rad per joint, ``limits.travel`` in POLICY mode; None: 0) makes the torque check hold at every
+    position ``q +- travel`` the joint may reach before the next command, not only at the sampled ``q``:
+    ``|kp (target - q') - kd dq| <= tau`` for all those ``q'`` (kd dq at the measured speed). That needs
+    ``kp * travel < tau``, so kp is lowered where it is not. Returns ``(q_target, kp, kd, (n_step, n_torque,
+    n_limit))``; n_torque counts joints whose target or kp the torque limit moved."""
     tau = (limits.torque if torque is None else torque) * (1 - TORQUE_MARGIN)
+    d = 0.0 if travel is None else travel
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        kd = np.minimum(np.maximum(kd, 0.0), tau / np.abs(dq))  # dq 0 -> no cap; |kd dq| <= tau
+        speed = np.abs(dq)
+        # |kd dq| <= tau; dq 0 -> no cap (also where a motor at its maximum temperature leaves tau 0: 0 / 0)
+        kd = np.minimum(np.maximum(kd, 0.0), np.where(speed > 0, tau / speed, np.inf))
         kp = np.maximum(kp, 0.0)
+        if travel is not None:
+            # The travel alone moves the torque by kp * d: keep that below tau so some target stays feasible.
+            kp_travel = np.minimum(kp, tau * (1 - TORQUE_MARGIN) / d)
+            torque_moved = np.broadcast_to(kp_travel != kp, np.shape(q))
+            kp = kp_travel
+        else:
+            torque_moved = np.zeros(np.shape(q), dtype=bool)
         target = np.array(q_target, dtype=np.float64)
 
         n_step = 0
@@ -276,39 +303,42 @@ def clip_targets(
             n_step = int(np.count_nonzero(stepped != target))
             target = stepped
 
-        # Torque interval for the error: kp err - c in [-tau, tau], c = kd dq the damping part; |c| <= tau, so
-        # err = 0 is always inside. kp 0 leaves the error free.
+        # Torque interval for the error at q: kp err - c in [-tau + kp d, tau - kp d], c = kd dq the damping part
+        # (|c| <= tau and kp d < tau, so it is not empty; with d = 0, err = 0 is always inside). kp 0 leaves the
+        # error free.
         c = kd * dq
         positive = kp > 0
-        if positive.all():
-            e_lo = np.minimum((c - tau) / kp, 0.0)
-            e_hi = np.maximum((c + tau) / kp, 0.0)
-        else:
-            safe_kp = np.where(positive, kp, 1.0)
-            e_lo = np.where(positive, np.minimum((c - tau) / safe_kp, 0.0), -np.inf)
-            e_hi = np.where(positive, np.maximum((c + tau) / safe_kp, 0.0), np.inf)
+        safe_kp = np.where(positive, kp, 1.0)
+        e_lo = np.where(positive, (c - tau) / safe_kp + d, -np.inf)
+        e_hi = np.where(positive, (c + tau) / safe_kp - d, np.inf)
+        still = np.asarray(d) == 0  # without travel, rounding may not leave err = 0 outside
+        e_lo, e_hi = np.where(still, np.minimum(e_lo, 0.0), e_lo), np.where(still, np.maximum(e_hi, 0.0), e_hi)
         err = target - q
         err_ok = _clip(err, e_lo, e_hi)
         moved = err_ok != err
-        n_torque = int(np.count_nonzero(moved))
-        if n_torque:
+        if moved.any():
             target = np.where(moved, q + err_ok, target)  # untouched targets stay bit-exact
+            torque_moved = torque_moved | moved
 
         limited = _clip(target, limits.q_lower, limits.q_upper)
         n_limit = int(np.count_nonzero(limited != target))
         target = limited
 
         # Where the soft limits pulled the target outside the torque interval (the joint is far past a limit),
-        # lower kp.
+        # lower kp: the worst torque over q +- d is |kp err - c| + kp d.
         if n_limit:
             err = target - q
-            over = ~(np.abs(kp * err - c) <= tau)
+            over = ~(np.abs(kp * err - c) + kp * d <= tau)
             if over.any():
-                kp_max = (tau + np.sign(err) * c) / np.abs(err)
+                s = np.sign(err)
+                kp_max = (tau + s * c) / (np.abs(err) + d)
+                # Travel toward the target lowers the torque's magnitude past zero: bound that side as well.
+                kp_back = np.where(np.abs(err) < d, (tau - s * c) / (d - np.abs(err)), np.inf)
+                kp_max = np.minimum(kp_max, kp_back)
                 kp = np.where(over, _clip(kp_max * (1 - TORQUE_MARGIN), 0.0, kp), kp)
-                kp = np.where(np.abs(kp * err - c) <= tau, kp, 0.0)
-                n_torque += int(np.count_nonzero(over))
-    return target, kp, kd, (n_step, n_torque, n_limit)
+                kp = np.where(np.abs(kp * err - c) + kp * d <= tau, kp, 0.0)
+                torque_moved = torque_moved | over
+    return target, kp, kd, (n_step, int(np.count_nonzero(torque_moved)), n_limit)
 
 
 def guard(
@@ -322,12 +352,16 @@ def guard(
     depth: DepthStatus | None = None,
     dry_run: bool = False,
     overspeed: np.ndarray | None = None,
+    over_travel: bool = False,
 ) -> GuardResult:
     """Turn a requested PD target into a command that is safe to send (see the module docstring).
 
     ``prev_target`` is the target sent in the previous period (None after damping: the step limit then applies
     around the measured position). ``dry_run`` checks everything and returns damping with the check's reason.
     ``overspeed``: :func:`overspeed_counts` for this state (None: judge this sample alone).
+    ``over_travel``: the torque limit must hold over the joint travel of one period at the speed limit (POLICY
+    mode: the policy's targets are fast). The stand-up keeps the check at the sampled state: its spline is slow by
+    construction, and the travel check would cap its kp 100 on the hips at tau / (velocity * period) = 46.
     """
     fault, reason, depth_fallback = check_faults(limits, state, now, depth, overspeed)
     kp_arr, kd_arr = _per_joint(kp), _per_joint(kd)
@@ -346,7 +380,8 @@ def guard(
     prev = state.q if prev_target is None else prev_target
     prev = _clip(prev, limits.q_lower, limits.q_upper)
     target, kp_out, kd_out, (n_step, n_torque, n_limit) = clip_targets(
-        limits, q_req, kp_arr, kd_arr, state.q, state.dq, prev, derated_torque(limits, state.temperature)
+        limits, q_req, kp_arr, kd_arr, state.q, state.dq, prev, derated_torque(limits, state.temperature),
+        limits.travel if over_travel else None,
     )
     if dry_run:
         return GuardResult(

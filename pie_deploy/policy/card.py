@@ -25,7 +25,8 @@ import numpy as np
 from hal.errors import FieldError
 from pie_deploy.config.schema import build, deep_merge, read_yaml, to_dict
 
-#: Version 2 added ``provenance`` and ``weights_sha256``; version-1 cards (neither) still load.
+#: Version 2 added ``provenance``, ``weights_sha256`` and ``control.max_target_step``; version-1 cards (none of
+#: them) still load.
 CARD_VERSION = 2
 SUPPORTED_CARD_VERSIONS = (1, 2)
 #: The provenance keys a version-2 card's ``provenance`` block must carry (values free-form).
@@ -256,6 +257,9 @@ class ControlSpec:
     kd: float | list[float]
     action_scale: float | list[float]
     action_clip: float | None = None
+    #: rad per control period: the largest target step training allowed (card version 2). None: the guard uses the
+    #: motor's speed limit x the period (and always the profile's ``safety.max_target_step`` if tighter).
+    max_target_step: float | None = None
 
     def __post_init__(self) -> None:
         if len(self.stand_pose) != NUM_ACTIONS:
@@ -268,6 +272,8 @@ class ControlSpec:
             raise FieldError("rate_hz", "must be positive")
         if self.action_clip is not None and self.action_clip <= 0:
             raise FieldError("action_clip", "must be positive")
+        if self.max_target_step is not None and not 0 < self.max_target_step <= 10:
+            raise FieldError("max_target_step", "must be within (0, 10] rad per period")
 
     @property
     def period_s(self) -> float:
@@ -366,6 +372,8 @@ class PolicyCard:
                 raise FieldError("weights_sha256", "needs card_version 2")
             if len(self.weights_sha256) != 64 or any(c not in "0123456789abcdef" for c in self.weights_sha256):
                 raise FieldError("weights_sha256", "expected 64 lower-case hex digits (a SHA-256)")
+        if self.control.max_target_step is not None and self.card_version < 2:
+            raise FieldError("control.max_target_step", "needs card_version 2")
         if len(self.joint_names) != NUM_ACTIONS or len(set(self.joint_names)) != NUM_ACTIONS:
             raise FieldError("joint_names", f"expected {NUM_ACTIONS} unique joint names")
         if self.kind == "pie" and self.depth is None:

@@ -63,10 +63,11 @@ def load_teacher(path: Path) -> tuple[BlindMLP, TrainConfig]:
     return model.eval(), cfg
 
 
-def student_card_dict(teacher: TrainConfig) -> dict[str, Any]:
+def student_card_dict(teacher: TrainConfig, max_target_step: float | None = None) -> dict[str, Any]:
     """The PIE card (``policies/README.md``'s contract) with the teacher's control, observation terms and command
-    ranges, so that both read the same o_t and their actions mean the same joint targets."""
-    blind = blind_card_dict(teacher.env, teacher.ppo.actor_hidden)
+    ranges, so that both read the same o_t and their actions mean the same joint targets (``max_target_step``: the
+    training profile's, as in :func:`blind_card_dict`)."""
+    blind = blind_card_dict(teacher.env, teacher.ppo.actor_hidden, max_target_step)
     data = reference_pie_card_dict()
     data["name"] = "pie-sim"
     data["description"] = (

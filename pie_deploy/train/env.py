@@ -4,7 +4,8 @@ Data flow, one policy step (50 Hz) for all N robots at once::
 
     actions (N, 12) policy order, raw
       -> clip to +-action_clip; q_des = stand + action * action_scale (card), to SDK order (JointMap, by name)
-      -> safety.clip_targets (the deploy guard: per-step target limit, torque feasibility, soft joint limits)
+      -> safety.clip_targets (the deploy guard in POLICY mode: per-step target limit, torque feasibility over one
+         period of travel at the speed limit, soft joint limits)
       -> control (N, decimation, 12): the previous target for each robot's system delay, then the new one
       -> mujoco.rollout over N models (thread pool; PD in the actuators; 5 ms x 4 substeps, no Python per step)
       -> qpos, qvel (N, ...) + contact sensors (N, decimation, ...)
@@ -90,7 +91,7 @@ class LeggedEnv(VecEnv):
         self._stand_sdk = jm.to_sdk(self._stand_pol)
         self._kp_cmd = jm.to_sdk(ctl.kp_array)
         self._kd_cmd = jm.to_sdk(ctl.kd_array)
-        self._limits = GuardLimits.from_profile(profile, cfg.policy_dt)
+        self._limits = GuardLimits.from_profile(profile, cfg.policy_dt, ctl.max_target_step)
         j = profile.joints
         self._q_lo, self._q_hi = j.lower_array, j.upper_array
         self._soft_lo, self._soft_hi = rewards.soft_limits(self._q_lo, self._q_hi, cfg.rewards.soft_dof_pos_limit)
@@ -296,8 +297,10 @@ class LeggedEnv(VecEnv):
         action = np.clip(actions.detach().cpu().numpy().astype(np.float64), -cfg.action_clip, cfg.action_clip)
         before = self._kin
         q_des = self.builder.joint_map.to_sdk(self._stand_pol + action * self._scale_pol)
+        # The guard as deployed in POLICY mode: torque feasible over one period of travel at the speed limit.
         target, _, _, _ = clip_targets(
-            self._limits, q_des, self._kp_cmd, self._kd_cmd, before["q"], before["dq"], self.prev_target
+            self._limits, q_des, self._kp_cmd, self._kd_cmd, before["q"], before["dq"], self.prev_target,
+            travel=self._limits.travel,
         )
         sensordata = self.physics(target)
         self.prev_target[:] = target

@@ -3,7 +3,7 @@
 The blind walker's card is the vendor Lite3 interface (``obs [1,45] -> actions [1,12]``, kp 30 / kd 1, stand
 pose (0, -0.8, 1.6) per leg, action scale 0.125 HipX / 0.25 others, 50 Hz) with legged_gym's observation scales
 (angular velocity 0.25, command (2, 2, 0.25), joint velocity 0.05), the training command ranges, the training
-action clip and a ``provenance`` block (card version 2).
+action clip and target step limit, and a ``provenance`` block (card version 2).
 """
 
 from __future__ import annotations
@@ -28,13 +28,17 @@ TRAINER = {
 }
 
 
-def blind_card_dict(env: EnvConfig, hidden: tuple[int, ...]) -> dict[str, Any]:
-    """The card a blind walker is trained under (see the module docstring); ``trained: false`` until export."""
+def blind_card_dict(env: EnvConfig, hidden: tuple[int, ...], max_target_step: float | None = None) -> dict[str, Any]:
+    """The card a blind walker is trained under (see the module docstring); ``trained: false`` until export.
+    ``max_target_step`` (rad per period, the training profile's) is what training allows the guard to pass: the
+    deployment's guard holds the policy to it whatever the robot's profile says (None: left out of the card)."""
     data = vendor_blind_card_dict()
     data["name"] = "lite3-blind-sim"
     data["description"] = "Blind walker trained by pie-deploy in its own MuJoCo Lite3 (PPO)."
     data["observation"]["terms"] = [dict(t) for t in LEGGED_GYM_TERMS]
     data["control"]["action_clip"] = env.action_clip
+    if max_target_step is not None:
+        data["control"]["max_target_step"] = float(max_target_step)
     c = env.commands
     data["command_ranges"] = [list(c.vx), list(c.vy), list(c.wz)]
     data["model"] = {"hidden": list(hidden)}

@@ -88,7 +88,7 @@ def run_stage(
     path = out / EXPORT_NAME[cfg.stage]
     if cfg.stage == "pie":
         _, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
-        card_data = student_card_dict(teacher_cfg)
+        card_data = student_card_dict(teacher_cfg, profile.safety.max_target_step)
         card = card_from_dict(card_data, "student card")
         result, trainer = train_student(cfg, card, profile, out, resume=resume, progress=progress)
         trainer.env.close()
@@ -96,7 +96,7 @@ def run_stage(
         record_training_log(trainer).save(out / PARITY_LOG)
         weights = trainer.model.state_dict()
     else:
-        card_data = blind_card_dict(cfg.env, cfg.ppo.actor_hidden)
+        card_data = blind_card_dict(cfg.env, cfg.ppo.actor_hidden, profile.safety.max_target_step)
         card = card_from_dict(card_data, "training card")
         result, alg, env = train(cfg, card, profile, out, resume=resume, progress=progress)
         env.close()

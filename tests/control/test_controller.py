@@ -6,6 +6,7 @@ stops), so the code under test is exactly the loop that drives the robot.
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from tests.support.fake_robot import (
     udp_pair,
     udp_profile_data,
 )
+from tests.support.policies import make_constant_policy
 
 ROOT = Path(__file__).resolve().parents[2]
 PROFILE = load_profile()
@@ -178,6 +180,29 @@ def test_policy_commands_follow_the_card(blind):
         expected = np.array(blind.card.control.stand_pose) + rec.action * scale  # identity joint map for this card
         np.testing.assert_allclose(rec.command.q, expected, atol=1e-6)
     assert np.all(rec.command.kp == 30.0) and np.all(rec.command.kd == 1.0)
+
+
+def test_card_step_limit_and_last_action_as_training_feeds_it(tmp_path):
+    """A policy asking for targets far off the stand pose: the card's max_target_step (tighter than the profile's)
+    bounds every step, and each observation's last action is the previous action after the card's clip (as
+    pie_deploy.train.env feeds it), not the action the guard's moved target stands for."""
+    path, card_path = make_constant_policy(tmp_path, value=3.0, name="far", kp=30.0, kd=1.0)
+    card = yaml.safe_load(card_path.read_text())
+    card["control"].update(action_clip=2.0, max_target_step=0.1)
+    card_path.write_text(yaml.safe_dump(card))
+    policy = PolicyRunner.load(path, card_yaml=card_path, profile=PROFILE)
+    ctrl, bus = make(policy, skip_stand_up=True)
+    assert np.all(ctrl.limits.max_target_step == 0.1)
+    with ctrl:
+        recs = [ctrl.step() for _ in range(4)]
+    assert all(r.mode == Mode.POLICY and r.safety.clipped_step > 0 for r in recs)
+    last = policy.card.observation.slices()["last_action"]
+    np.testing.assert_array_equal(recs[0].observation[last], 0.0)
+    for rec in recs[1:]:
+        np.testing.assert_array_equal(rec.observation[last], 2.0)
+    steps = [b.command.q - a.command.q for a, b in itertools.pairwise(recs) if b.safety.clipped_torque == 0]
+    assert len(steps) >= 2 and np.abs(steps).max() == pytest.approx(0.1)  # the torque clip may step back toward q
+    assert_all_safe(bus)
 
 
 def test_pie_policy_with_depth_runs_and_reports_depth(pie):
@@ -408,7 +433,7 @@ def test_stand_up_spline_ends_and_is_continuous():
     np.testing.assert_allclose(s(99.0), stand)
     ts = np.arange(0, 3.0, 0.02)
     steps = np.abs(np.diff([s(t).copy() for t in ts], axis=0)).max()
-    assert steps < LIMITS.max_target_step / 3
+    assert steps < LIMITS.max_target_step.min() / 3
 
 
 # ---- the fake Lite3 over UDP ----------------------------------------------------------------------------------

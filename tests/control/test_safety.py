@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from pie_deploy.control.safety import (
     SafetyLatch,
     check_action,
     check_faults,
+    clip_targets,
     command_within_limits,
     derated_torque,
     guard,
@@ -253,6 +255,18 @@ def test_hot_motors_derate_the_torque_limit_and_the_command_respects_it(temps, e
         assert np.all(np.abs(pd_torque(result.command, state.q, state.dq)) <= limit + 1e-9)
 
 
+def test_a_motor_exactly_at_its_maximum_temperature_gets_a_finite_command():
+    """There the derated limit is 0 Nm (no fault yet: the fault is above the maximum): kp and the torque go to 0,
+    never to NaN (0 / 0 in the kd cap sent NaN before)."""
+    temps = np.full(12, 30.0)
+    temps[11] = LIMITS.temp_max_c
+    state = make_state(temperature=temps)
+    for over_travel in (False, True):
+        result = guard(LIMITS, state, 1.0, STAND + 0.1, 30.0, 1.0, STAND, over_travel=over_travel)
+        assert result.ok and command_within_limits(result.command, LIMITS) is None
+        assert pd_torque(result.command, state.q, state.dq)[11] == 0.0
+
+
 def test_held_depth_has_a_maximum_age():
     state = make_state()
     held = DepthStatus(age_s=0.5, max_age_s=0.35, fallback="hold_last", hold_max_age_s=1.0)
@@ -260,3 +274,117 @@ def test_held_depth_has_a_maximum_age():
     too_old = DepthStatus(age_s=1.2, max_age_s=0.35, fallback="hold_last", hold_max_age_s=1.0)
     result = guard(LIMITS, state, 1.0, STAND, 30.0, 1.0, depth=too_old)
     assert result.fault is Fault.STALE_DEPTH and "too old to hold" in result.reason
+
+
+# ---- torque feasibility over one period of travel; the step limit from the card or the motor speed -------------
+
+finite_q = st.lists(plausible_q, min_size=12, max_size=12).map(np.array)
+in_speed_dq = st.lists(st.floats(-17.3, 17.3), min_size=12, max_size=12).map(np.array)
+any_target = st.lists(st.floats(-5.0, 5.0), min_size=12, max_size=12).map(np.array)
+in_range_q = finite_q.map(lambda q: np.clip(q, LIMITS.hard_lower, LIMITS.hard_upper))  # no joint-range fault
+
+
+def worst_torque_over_travel(target, kp, kd, q, dq, travel, points=9):
+    """|kp (target - q') - kd dq| at ``points`` positions q' evenly over q +- travel, the worst per joint."""
+    offsets = np.linspace(-1.0, 1.0, points)[:, None] * travel
+    return np.max(np.abs(kp * (target - (q + offsets)) - kd * dq), axis=0)
+
+
+def test_travel_is_the_speed_limit_times_the_period():
+    np.testing.assert_allclose(LIMITS.travel, PROFILE.joints.velocity_array * PERIOD)
+    np.testing.assert_allclose(LIMITS.travel[:3], [0.524, 0.524, 0.346])
+
+
+@settings(max_examples=400, deadline=None)
+@given(q=finite_q, dq=in_speed_dq, target=any_target, kp=st.floats(0.0, 500.0), kd=st.floats(0.0, 10.0),
+       prev=st.one_of(st.none(), any_target))  # fmt: skip
+def test_policy_torque_stays_feasible_over_one_period_of_travel(q, dq, target, kp, kd, prev):
+    """For any state and request, the PD torque at every position the joint can reach within one period at its
+    speed limit stays inside the torque limit (kd dq at the measured speed); target inside the soft limits, gains
+    never raised."""
+    kp_in, kd_in = np.full(12, kp), np.full(12, kd)
+    out, kp_out, kd_out, _ = clip_targets(LIMITS, target, kp_in, kd_in, q, dq, prev, travel=LIMITS.travel)
+    worst = worst_torque_over_travel(out, kp_out, kd_out, q, dq, LIMITS.travel)
+    assert np.all(worst <= LIMITS.torque), (worst, out, kp_out)
+    assert np.all((out >= LIMITS.q_lower) & (out <= LIMITS.q_upper))
+    assert np.all(kp_out <= kp_in) and np.all(kd_out <= kd_in) and np.all(kp_out >= 0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(q=st.one_of(in_range_q, q_vec), dq=st.one_of(in_speed_dq, dq_vec), target=st.one_of(any_target, joint_vec),
+       kp=gain, kd=gain, prev=st.one_of(st.none(), any_target, joint_vec))  # fmt: skip
+def test_policy_mode_guard_is_safe_for_any_input_and_over_the_travel(q, dq, target, kp, kd, prev):
+    state = make_state(q, dq)
+    result = guard(LIMITS, state, 1.0, target, kp, kd, prev_target=prev, over_travel=True)
+    assert_safe(result, state)
+    if not result.damping:
+        cmd = result.command
+        worst = worst_torque_over_travel(cmd.q, cmd.kp, cmd.kd, state.q, state.dq, LIMITS.travel)
+        assert np.all(worst <= LIMITS.torque)
+
+
+def test_stand_up_gains_keep_kp_at_the_sampled_state_and_lose_it_over_the_travel():
+    """The stand-up (slow spline) keeps kp 100; the same request under the travel check gets kp <= tau / travel
+    (about 46 on the hips), which is why only POLICY mode uses it."""
+    state, kp = make_state(), PROFILE.stand.kp
+    stand = guard(LIMITS, state, 1.0, STAND, kp, PROFILE.stand.kd, prev_target=STAND)
+    assert np.all(stand.command.kp == kp) and stand.clipped_torque == 0
+    policy = guard(LIMITS, state, 1.0, STAND, kp, PROFILE.stand.kd, prev_target=STAND, over_travel=True)
+    hip = LIMITS.torque[0] / LIMITS.travel[0]
+    assert policy.command.kp[0] == pytest.approx(hip, rel=1e-5) and 45 < hip < 47
+    assert policy.command.kp[2] == kp  # the knee: 36 Nm / 0.346 rad = 104 > 100
+
+
+def test_a_walking_request_at_the_policy_gains_passes_the_travel_check_unchanged():
+    state = make_state(dq=np.full(12, 3.0))
+    target = STAND + np.tile([0.05, -0.15, 0.25], 4)  # hip: |30 * -0.15 - 3| + 30 * 0.524 = 23.2 Nm <= 24
+    result = guard(LIMITS, state, 1.0, target, 30.0, 1.0, prev_target=STAND, over_travel=True)
+    assert result.ok and (result.clipped_step, result.clipped_torque, result.clipped_limit) == (0, 0, 0)
+    np.testing.assert_array_equal(result.command.q, target)
+
+
+def test_travel_check_moves_a_target_the_sampled_check_lets_through():
+    hips = [1, 4, 7]
+    target = STAND.copy()
+    target[hips] -= 0.25  # HipY at kp 30: 7.5 Nm at rest, 7.5 + 30 * 0.524 = 23.2 Nm over the travel: fine
+    assert guard(LIMITS, make_state(), 1.0, target, 30.0, 1.0, STAND, over_travel=True).clipped_torque == 0
+    moving = make_state(dq=np.full(12, 3.0))  # 7.5 + 3 (kd dq) = 10.5 Nm here, 26.2 Nm over the travel
+    sampled = guard(LIMITS, moving, 1.0, target, 30.0, 1.0, STAND)
+    travel = guard(LIMITS, moving, 1.0, target, 30.0, 1.0, STAND, over_travel=True)
+    assert sampled.clipped_torque == 0 and travel.clipped_torque == 3
+    worst = worst_torque_over_travel(travel.command.q, 30.0, 1.0, moving.q, moving.dq, LIMITS.travel)
+    assert np.all(worst[hips] == pytest.approx(LIMITS.torque[hips], rel=1e-5))
+
+
+@settings(max_examples=100, deadline=None)
+@given(q=st.lists(finite_q, min_size=4, max_size=4).map(np.array),
+       dq=st.lists(in_speed_dq, min_size=4, max_size=4).map(np.array),
+       target=st.lists(any_target, min_size=4, max_size=4).map(np.array))  # fmt: skip
+def test_the_training_envs_batched_clip_is_the_guards_policy_mode(q, dq, target):
+    """pie_deploy.train.env clips all robots at once with ``travel=limits.travel``; each row is what the guard
+    sends in POLICY mode from that state (one implementation)."""
+    kp, kd = np.full(12, 30.0), np.full(12, 1.0)
+    prev = np.tile(np.clip(STAND, LIMITS.q_lower, LIMITS.q_upper), (4, 1))
+    batch, _, _, _ = clip_targets(LIMITS, target, kp, kd, q, dq, prev, travel=LIMITS.travel)
+    for i in range(4):
+        result = guard(LIMITS, make_state(q[i], dq[i]), 1.0, target[i], kp, kd, prev[i], over_travel=True)
+        if not result.damping:
+            np.testing.assert_array_equal(batch[i], result.command.q)
+
+
+def test_step_limit_is_the_tightest_of_profile_card_and_speed_times_period():
+    profile_step = PROFILE.safety.max_target_step
+    np.testing.assert_allclose(LIMITS.max_target_step, np.minimum(profile_step, LIMITS.travel))
+    assert np.all(GuardLimits.from_profile(PROFILE, PERIOD, 0.1).max_target_step == 0.1)  # the card's, tighter
+    assert np.all(GuardLimits.from_profile(PROFILE, PERIOD, 0.4).max_target_step == profile_step)
+    fast = GuardLimits.from_profile(PROFILE, 0.005)  # 200 Hz: 26.2 * 0.005 = 0.131 rad, knee 0.0865
+    np.testing.assert_allclose(fast.max_target_step, PROFILE.joints.velocity_array * 0.005)
+    slow_motor = replace(PROFILE, safety=replace(PROFILE.safety, velocity_limit_factor=0.5))
+    np.testing.assert_allclose(GuardLimits.from_profile(slow_motor, PERIOD).max_target_step[2], 17.3 * 0.5 * PERIOD)
+
+
+def test_the_step_limit_binds_per_joint_at_the_derived_value():
+    limits = GuardLimits.from_profile(PROFILE, 0.005)
+    result = guard(limits, make_state(), 1.0, STAND + 1.0, 1.0, 0.0, prev_target=STAND)
+    np.testing.assert_allclose(result.command.q - STAND, limits.max_target_step)
+    assert result.clipped_step == 12

@@ -49,6 +49,9 @@ BAD_FIELDS: list[tuple[str, str, str, Any]] = [
     ("control.kd", "mlp", "control.kd", [1.0] * 5),
     ("control.action_scale", "mlp", "control.action_scale", -0.25),
     ("control.action_clip", "mlp", "control.action_clip", 0.0),
+    ("control.max_target_step", "mlp", "control.max_target_step", 0.0),
+    ("control.max_target_step", "mlp", "control.max_target_step", float("nan")),
+    ("control.max_target_step", "mlp", "control.max_target_step", 100.0),
     ("observation", "mlp", "observation", []),
     ("observation.terms", "mlp", "observation.terms", []),
     ("observation.terms[0].name", "mlp", "observation.terms[0].name", "foot_contact"),
@@ -205,3 +208,12 @@ def test_card_version_1_still_loads_and_provenance_needs_version_2():
     assert card_from_dict(dict(vendor_blind_card_dict(), provenance=block)).provenance == block
     with pytest.raises(ConfigError, match="provenance: needs card_version 2"):
         card_from_dict(dict(old, provenance=block))
+
+
+def test_max_target_step_is_optional_in_version_2_and_not_in_version_1():
+    data = vendor_blind_card_dict()
+    assert card_from_dict(data).control.max_target_step is None  # the guard derives it from the motor speed
+    data["control"]["max_target_step"] = 0.2
+    assert card_from_dict(data).control.max_target_step == 0.2
+    with pytest.raises(ConfigError, match=r"control\.max_target_step: needs card_version 2"):
+        card_from_dict(dict(data, card_version=1))
