@@ -22,6 +22,7 @@ def tables_document(t: ReportTables, trials: list[Any]) -> dict[str, Any]:
     """``report --json``: the tables (success per terrain and level, mean terminated level) and one row per bag."""
     return {
         "bags": t.trials,
+        "with_outcome": t.counted,
         "success": {
             terrain: {str(lv): {**asdict(c), "rate": c.rate} for lv, c in levels.items()}
             for terrain, levels in t.success.items()
@@ -69,11 +70,12 @@ def report_command(
     if not trials:
         raise UserError(f"no readable bags under {', '.join(map(str, paths))}")
     recovered = [str(t.path) for t in trials if t.recovered]
+    result = tables(trials)
     typer.echo(
-        f"{len(trials)} bag(s)" + (f", {len(recovered)} recovered from unclosed recordings" if recovered else ""),
+        f"{len(trials)} bag(s), {result.counted} with an outcome"
+        + (f", {len(recovered)} recovered from unclosed recordings" if recovered else ""),
         file=out,
     )
-    result = tables(trials)
     typer.echo(format_tables(result), file=out)
     written = None
     if not no_html and report is not None:

@@ -69,6 +69,12 @@ class ReportTables:
     def levels(self) -> list[int]:
         return sorted({lv for d in self.success.values() for lv in d})
 
+    @property
+    def counted(self) -> int:
+        """Bags in the tables: an outcome and a level, or a terminated level (a bag killed before its trial's
+        outcome was written is not among them)."""
+        return self.trials - len(self.unknown)
+
 
 def expected_terminated_level(rates: dict[int, float]) -> float:
     """Expected terminated level of a robot walking levels in order, passing level ``l`` with ``rates[l]``."""

@@ -3,6 +3,7 @@ closes the bag properly; cutting an MCAP file anywhere leaves a readable prefix.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import struct
@@ -15,22 +16,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
+from typer.testing import CliRunner
 
 from hal.types import RobotState
+from pie_deploy.cli import app
 from pie_deploy.recording.bag import find_bags, is_unclosed, open_bag, recover, scan_mcap
 from pie_deploy.recording.recorder import Recorder, RecorderConfig, TrialInfo
 
 NAMES = [f"j{i}" for i in range(12)]
 
 #: A child process recording in real time: 1 kHz state (q[0] = index), 50 Hz policy steps, 10 Hz depth input.
-#: After each state it writes the stamp it produced into PROGRESS (8 bytes, overwritten in place).
+#: After each state it writes the stamp it produced into PROGRESS (8 bytes, overwritten in place). With OUTCOME_AT
+#: (ms, -1: never) the trial ends there: its outcome goes into the trial info and the recording goes on (the release).
 CHILD = textwrap.dedent(
     """
     import os, struct, sys, time
     import numpy as np
     from hal.types import RobotState
     from pie_deploy.recording.recorder import Recorder, RecorderConfig, TrialInfo
-    bag, progress, writer = sys.argv[1], sys.argv[2], sys.argv[3]
+    bag, progress, writer, outcome_at = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
     fd = os.open(progress, os.O_RDWR | os.O_CREAT)
     rec = Recorder(bag, [f"j{i}" for i in range(12)], RecorderConfig(flush_period_s=0.5, writer=writer))
     try:
@@ -51,6 +55,9 @@ CHILD = textwrap.dedent(
                     rec.write_policy_step(state.stamp, i // 20, np.zeros(12), {"v_hat": np.zeros(3)})
                 if i % 100 == 0:
                     rec.write_depth_input(state.stamp, np.zeros((58, 87), np.float32))
+                if i == outcome_at:
+                    rec.write_trial_info(state.stamp, TrialInfo(scenario="flat", level=1, outcome="success",
+                                                                reason="completed"))
                 os.pwrite(fd, struct.pack("<d", state.stamp), 0)
                 i += 1
     except KeyboardInterrupt:
@@ -60,13 +67,14 @@ CHILD = textwrap.dedent(
 )
 
 
-def _start(tmp_path: Path, writer: str = "thread") -> tuple[subprocess.Popen, Path, Path]:
+def _start(
+    tmp_path: Path, writer: str = "thread", outcome_at_ms: int = -1
+) -> tuple[subprocess.Popen, Path, Path]:
     bag, progress = tmp_path / "bag", tmp_path / "progress"
     progress.write_bytes(b"\0" * 8)
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    child = subprocess.Popen(
-        [sys.executable, "-c", CHILD, str(bag), str(progress), writer], stdout=subprocess.PIPE, text=True, env=env
-    )
+    args = [sys.executable, "-c", CHILD, str(bag), str(progress), writer, str(outcome_at_ms)]
+    child = subprocess.Popen(args, stdout=subprocess.PIPE, text=True, env=env)
     assert child.stdout is not None
     assert child.stdout.readline().strip() == "started"
     return child, bag, progress
@@ -210,13 +218,17 @@ def test_recover_verb(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -
     assert exc.value.code == 2 and "nothing to recover" in capsys.readouterr().err
 
 
-#: Ten evenly spaced moments of a 3 s recording, the first inside its first 100 ms.
+#: Ten evenly spaced moments of a 3 s recording, the first inside its first 100 ms; the trial's outcome is written
+#: at OUTCOME_AT_S, between the fifth and the sixth.
 KILL_MOMENTS_S = [0.05 + 0.3 * k for k in range(10)]
+OUTCOME_AT_S = 1.5
 
 
 @pytest.mark.parametrize("kill_s", KILL_MOMENTS_S, ids=[f"{t:.2f}s" for t in KILL_MOMENTS_S])
 def test_sigkill_at_any_moment_leaves_a_recoverable_bag_that_says_what_ran(tmp_path: Path, kill_s: float) -> None:
-    child, bag, progress = _start(tmp_path)
+    """Each bag recovers with at most 1 s lost, and ``report`` counts the trial exactly when its outcome had been
+    written before the kill (a success on flat level 1), and names it as without an outcome otherwise."""
+    child, bag, progress = _start(tmp_path, outcome_at_ms=round(OUTCOME_AT_S * 1000))
     try:
         _wait_for_data(progress, kill_s)
     finally:
@@ -225,9 +237,18 @@ def test_sigkill_at_any_moment_leaves_a_recoverable_bag_that_says_what_ran(tmp_p
     produced_s = struct.unpack("<d", progress.read_bytes())[0]
     recovered = open_bag(bag)
     topics = recovered.topics
-    assert topics["/pie/trial_info"].count == 1  # on disk before the first state, even when killed at once
+    assert topics["/pie/trial_info"].count >= 1  # on disk before the first state, even when killed at once
     last = recovered.last_stamp_ns()
     last_s = last * 1e-9 if last is not None else 0.0
     assert produced_s - last_s <= 1.0, (produced_s, last_s)
     fixed = recover(bag)
     assert not open_bag(fixed).recovered and find_bags([tmp_path]) == [fixed]
+    ended = kill_s > OUTCOME_AT_S
+    assert topics["/pie/trial_info"].count == 1 + ended
+    result = CliRunner().invoke(app, ["report", str(tmp_path), "--no-html", "--json"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.stdout)
+    assert doc["bags"] == 1 and doc["with_outcome"] == int(ended)
+    assert doc["success"] == ({"flat": {"1": {"successes": 1, "trials": 1, "rate": 1.0}}} if ended else {})
+    assert doc["unknown_outcome"] == ([] if ended else [str(fixed)])
+    assert f"1 bag(s), {int(ended)} with an outcome" in result.stderr
