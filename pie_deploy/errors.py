@@ -6,9 +6,22 @@ application's errors derive from it.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from hal.errors import UserError
 
-__all__ = ["CheckFailed", "ConfigError", "UserError"]
+__all__ = ["CheckFailed", "ConfigError", "UserError", "check_file"]
+
+
+def check_file(path: str | Path, what: str) -> Path:
+    """``path`` when it is a regular file; otherwise one line (:class:`UserError`) naming it: ``PATH: is a
+    directory, expected a WHAT`` or ``PATH: WHAT not found`` (``what`` e.g. "policy file")."""
+    p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{path}: is a directory, expected a {what}")
+    if not p.is_file():
+        raise UserError(f"{path}: {what} not found")
+    return p
 
 
 class ConfigError(UserError):

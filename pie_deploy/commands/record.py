@@ -20,7 +20,7 @@ from typing import Any
 
 import typer
 
-from pie_deploy.errors import UserError
+from pie_deploy.errors import UserError, check_file
 from pie_deploy.grammar import (
     CONTEXT_SETTINGS,
     VX_ALIAS,
@@ -28,6 +28,7 @@ from pie_deploy.grammar import (
     Storage,
     aliased,
     card_option,
+    check_seed,
     host_option,
     policy_option,
     profile_option,
@@ -233,17 +234,17 @@ def trial_command(
 
     robot = Robot(robot).value
     storage = Storage(storage).value
-    policy = resolve_policy(policy, robot)
-    if not policy.is_file():
-        raise UserError(f"--policy {policy}: no such file")
+    policy = check_file(resolve_policy(policy, robot), "policy file")
+    check_seed("--seed", seed)
+    level = 1 if level is None else level  # not `level or 1`: --level 0 must reach the terrain check
     command = tuple(float(v) for v in parse_cmd(cmd if cmd is not None else SIM_COMMAND))
     if robot == "sim":
         time_limit = SIM_TIME_LIMIT_S if duration is None else duration
-        _sim_trial(policy, card, terrain, level or 1, seed, command, time_limit, out, storage, randomise, profile_files)
+        _sim_trial(policy, card, terrain, level, seed, command, time_limit, out, storage, randomise, profile_files)
     else:
         if storage != "mcap":
             raise UserError("--storage sqlite3 is for --robot sim (the robot records through `run`, MCAP)")
-        _lite3_trial(policy, card, terrain, level or 1, out, duration, host, dry_run, cmd, profile_files)
+        _lite3_trial(policy, card, terrain, level, out, duration, host, dry_run, cmd, profile_files)
 
 
 @record_app.command("recover", epilog="Example: pie-deploy record recover bags/flat-s0 --out bags/flat-s0-fixed")

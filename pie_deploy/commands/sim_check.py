@@ -8,7 +8,7 @@ from typing import Any
 
 import typer
 
-from pie_deploy.errors import CheckFailed, UserError
+from pie_deploy.errors import CheckFailed, UserError, check_file
 from pie_deploy.grammar import (
     Executor,
     aliased,
@@ -112,11 +112,9 @@ def sim_check(
 
     console = Console(stderr=as_json)
     # Everything the user gave is checked before anything runs.
-    policy = resolve_policy(one_of(policy, policy_arg, "--policy", "the positional POLICY"))
-    if not policy.is_file():
-        raise UserError(f"{policy}: policy file not found")
-    if card is not None and not card.is_file():
-        raise UserError(f"{card}: card file not found")
+    policy = check_file(resolve_policy(one_of(policy, policy_arg, "--policy", "the positional POLICY")), "policy file")
+    if card is not None:
+        check_file(card, "card file")
     check_number("--target-slowdown", target_slowdown, 0.01, 1000.0)
     check_number("--budget-ms", budget_ms, 0.001, 10_000.0)
     check_number("--workers", workers, 1, 4 * (os.cpu_count() or 1))
@@ -296,8 +294,7 @@ def _model_sources(paths: list[Path], base: str | None, imu: str | None, feet: l
         raise UserError(f"--foot: name all four feet ({', '.join(_LEGS)}), got {', '.join(given)}")
     names = ModelNames(base=base, imu=imu, feet=tuple(given[leg] for leg in _LEGS) if given else None)  # type: ignore[arg-type]
     for path in paths:
-        if not path.is_file():
-            raise UserError(f"{path}: model file not found")
+        check_file(path, "model file")
     return [ModelSource(str(path.resolve()), names) for path in paths]
 
 

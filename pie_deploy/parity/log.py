@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from pie_deploy.errors import UserError
+from pie_deploy.errors import UserError, check_file
 from pie_deploy.policy.card import PolicyCard, card_from_json
 
 LOG_FORMAT = "pie-deploy-parity-log/1"
@@ -84,8 +84,7 @@ class ParityLog:
     def load(cls, path: str | Path) -> ParityLog:
         """Read and check a log; a missing key or a wrong shape is one :class:`UserError` line naming it."""
         source = str(path)
-        if not Path(path).is_file():
-            raise UserError(f"{source}: log file not found")
+        check_file(path, "log file")
         try:
             npz = np.load(path, allow_pickle=False)
         except Exception as exc:

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from pie_deploy.config.schema import deep_merge, read_yaml
-from pie_deploy.errors import CheckFailed, ConfigError, UserError
+from pie_deploy.errors import CheckFailed, ConfigError, UserError, check_file
 from pie_deploy.policy.card import (
     ESTIMATE_NAMES,
     METADATA_KEY,
@@ -103,10 +103,9 @@ def adapt_state_dict(state: Mapping[str, torch.Tensor], renames: Mapping[str, st
 def load_checkpoint(path: str | Path, renames: Mapping[str, str] | None = None) -> dict[str, torch.Tensor]:
     """A state dict from ``path``: a bare state dict, or a dict holding one under ``state_dict``,
     ``model_state_dict`` (rsl_rl) or ``model``. Tensors are loaded on the CPU, no code is unpickled."""
+    check_file(path, "checkpoint")
     try:
         data = torch.load(Path(path), map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise UserError(f"{path}: checkpoint not found") from None
     except Exception as exc:
         raise UserError(f"{path}: not a readable torch checkpoint ({type(exc).__name__})") from None
     if isinstance(data, dict):

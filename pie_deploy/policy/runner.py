@@ -29,7 +29,7 @@ import onnx.utils
 import onnxruntime as ort
 
 from pie_deploy.config.profile import RobotProfile, load_profile
-from pie_deploy.errors import ConfigError, UserError
+from pie_deploy.errors import ConfigError, UserError, check_file
 from pie_deploy.policy.card import METADATA_KEY, PolicyCard, card_from_json, load_card_yaml
 from pie_deploy.policy.card_check import check_card_against_graph, check_joint_names
 from pie_deploy.policy.protocol import PolicyOutput
@@ -41,10 +41,7 @@ __all__ = ["PolicyOutput", "PolicyRunner", "embedded_card_json", "read_onnx", "s
 
 def read_onnx(path: str | Path) -> onnx.ModelProto:
     """Parse and check an ONNX file; a missing, truncated or non-ONNX file is one :class:`UserError` line."""
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{path}: policy file not found")
-    data = p.read_bytes()
+    data = check_file(path, "policy file").read_bytes()
     try:
         model = onnx.load_model_from_string(data)
     except Exception:

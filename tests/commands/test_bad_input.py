@@ -31,7 +31,7 @@ def _row(verb: str, base: list[str], option: str, values, ids: str | None = None
 RUN = ["--policy", "{BLIND}", "--duration", "0.5", "--quiet"]
 RUN_LITE3 = ["--robot", "lite3", "--host", "127.0.0.1", "--policy", "{BLIND}", "--dry-run", "--auto", "--duration",
              "0.5", "--quiet"]  # fmt: skip
-TRIAL = ["--policy", "{BLIND}", "--duration", "0.5", "--out", "{OUT}"]
+TRIAL = ["--terrain", "flat", "--policy", "{BLIND}", "--duration", "0.5", "--out", "{OUT}"]
 FAKE = ["--physics", "joints", "--duration", "0.2", "--command-port", "0"]
 CHECK = ["--policy", "{BLIND}", "--skip-trials"]
 EXPORT = ["--kind", "mlp", "--steps", "2", "--out", "{OUT}.onnx"]
@@ -185,7 +185,28 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--iterations", ("0", "-1", "abc")),
     ("sysid missing runs", ["sysid", "missing-dir", "--no-write"]),
     ("sysid binary run", ["sysid", "{BIN}", "--no-write"]),
+    # ---- a directory where a file is expected: said so, not "not found" ----
+    ("sim-check positional POLICY directory", ["sim-check", "{DIR}", "--skip-trials"]),
+    *_row("sim-check", CHECK, "--card", ("{DIR}", "missing.yaml")),
+    *_row("sim-check", CHECK, "--model", ("{DIR}",)),
 ]
+
+#: What the error line must say, for the cases where the words matter (case name -> text in the line).
+MESSAGES: dict[str, str] = {
+    **{name: "is a directory, expected a policy file" for name in (
+        "run --policy {DIR}", "record trial --policy {DIR}", "inspect --policy {DIR}", "sim-check --policy {DIR}",
+        "sim-check positional POLICY directory", "calibrate camera --policy {DIR}")},
+    **{name: "is a directory, expected a YAML file" for name in (
+        "run --card {DIR}", "run --profile {DIR}", "record trial --profile {DIR}", "export --card {DIR}",
+        "fake-robot --profile {DIR}")},
+    "sim-check --card {DIR}": "is a directory, expected a card file",
+    "sim-check --model {DIR}": "is a directory, expected a model file",
+    "parity directory": "is a directory, expected a log file",
+    "export checkpoint directory": "is a directory, expected a checkpoint",
+    "export --out {DIR}": "is a directory, expected a file name",
+    "run --policy missing.onnx": "missing.onnx: policy file not found",
+    "sim-check --card missing.yaml": "missing.yaml: card file not found",
+}
 
 #: A sample of the table run as real subprocesses too (the shell's view: stderr, exit status).
 SUBPROCESS_SAMPLE = [name for i, (name, _) in enumerate(CASES) if i % 25 == 0]
@@ -262,6 +283,7 @@ def _assert_refused(name: str, code: int, out: str, err: str) -> None:
     assert "Traceback" not in err + out, f"{name}: traceback\n{err}"
     assert code == 2, f"{name}: exit {code}\nstdout: {out[-800:]}\nstderr: {err[-800:]}"
     assert len(lines) == 1 and lines[0].startswith("error: "), f"{name}: stderr is not one error line: {lines}"
+    assert MESSAGES.get(name, "") in lines[0], f"{name}: the line does not say {MESSAGES[name]!r}: {lines[0]}"
 
 
 @pytest.mark.parametrize(("name", "raw"), CASES, ids=[c[0] for c in CASES])
@@ -278,6 +300,7 @@ def test_the_corpus_covers_every_verb_and_is_large():
                 ("calibrate", "camera"), ("calibrate", "imu"), ("calibrate", "joints"), ("export",), ("inspect",),
                 ("sim-check",), ("fake-robot",), ("train",), ("sysid",)}  # fmt: skip
     assert expected <= verbs and len(CASES) >= 250 and len({n for n, _ in CASES}) == len(CASES)
+    assert set(MESSAGES) <= {n for n, _ in CASES}
 
 
 @pytest.mark.parametrize("name", SUBPROCESS_SAMPLE)
