@@ -37,8 +37,11 @@ def _override(tmp_path: Path, noise_rad: float) -> Path:
         "joint_position_noise_std": noise_rad,
         "joint_velocity_noise_std": 10 * noise_rad,
     }
+    # The stand-up starts at once (the rest gate opened wide): the replay starts the robot at rest in the first
+    # recorded pose, which a lying robot settling under damping for 0.2 s is not (HipX damping then comes out 0.22).
+    safety = {"rest_speed_rad_s": 5.0, "rest_periods": 1}
     path = tmp_path / "plant.yaml"
-    path.write_text(yaml.safe_dump({"sim": sim}))
+    path.write_text(yaml.safe_dump({"sim": sim, "safety": safety}))
     return path
 
 
