@@ -128,8 +128,9 @@ class EnvConfig:
     #: Actions are clipped to +-this before the action scale (written into the card as ``action_clip``).
     action_clip: float = 10.0
     randomise: bool = True
-    #: Privileged: the card's height-map grid (187 values, ``HeightMapSpec`` units) after o_t in the policy's and
-    #: the critic's observation (the teacher of the PIE student; never deployable).
+    #: Privileged: the card's height-map grid (187 values, ``HeightMapSpec`` units, minus their value on flat ground
+    #: at ``rewards.base_height_target``) after o_t in the policy's and the critic's observation (the teacher of the
+    #: PIE student; never deployable).
     height_map: bool = False
     ranges: RandomisationRanges = field(default_factory=RandomisationRanges)
     contact: ContactRanges = field(default_factory=ContactRanges)

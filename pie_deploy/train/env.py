@@ -84,6 +84,8 @@ class LeggedEnv(VecEnv):
         self.builder = ObservationBuilder(card, profile)
         #: The privileged height map's grid (``cfg.height_map``): the PIE card's, which the student's head learns.
         self.height_spec = HeightMapSpec() if cfg.height_map else None
+        hm = self.height_spec or HeightMapSpec()
+        self._height_centre = float(hm.metres(cfg.rewards.base_height_target, np.zeros(1))[0] * hm.scale)
         jm = self.builder.joint_map
         ctl = card.control
         self._stand_pol = ctl.stand_pose_array
@@ -257,7 +259,10 @@ class LeggedEnv(VecEnv):
         )
         clean = self.builder.build_batch(k["ang_vel"], k["gravity"], self.commands, k["q"], k["dq"], self.last_action)
         height = k["pos"][:, 2] - patch_height(self._tops, k["pos"][:, None, :2], self.cfg.terrain)[:, 0]
-        extra = [] if self.height_spec is None else [self.height_map()]
+        # The privileged map is fed centred on flat ground at the nominal base height (0 there): a teacher that
+        # starts from a blind walker with zero weights on it would otherwise see 187 inputs of about -1 everywhere,
+        # which act as 187 extra biases and made its first run forget how to walk.
+        extra = [] if self.height_spec is None else [self.height_map() - self._height_centre]
         priv = np.concatenate(
             [
                 k["lin_vel"] * 2.0,
