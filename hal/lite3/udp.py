@@ -17,7 +17,8 @@ Threads:
 * the **sender** streams the latest command to ``host:command_port`` at ``command_rate_hz`` (500 Hz default), so
   the robot's command timeout never fires between 50 Hz policy steps. If the application stops calling
   :meth:`send` for ``watchdog_periods`` policy periods it streams damping instead (watchdog); the next
-  :meth:`send` resumes normal streaming. Before the first :meth:`send` it streams damping.
+  :meth:`send` resumes normal streaming. Before the first :meth:`send` it streams damping. Once control is taken,
+  :meth:`send` also puts the new command out at once, so it reaches the robot without waiting for the next tick.
 
 Trust: after taking control the receiver locks onto the (address, port) the first valid state came from and drops
 datagrams from anyone else (``stats.foreign``); states whose robot tick is not newer than the last accepted one
@@ -359,7 +360,8 @@ class Lite3UdpBus(JointBus):
         return self._pack(JointCommand.damping(kd, q=q))[0]
 
     def send(self, command: JointCommand) -> None:
-        """Make ``command`` the target the sender streams (clamped into the profile's limits). Never blocks."""
+        """Make ``command`` the target the sender streams (clamped into the profile's limits), and send it now.
+        Never blocks."""
         packet, report = self._pack(command)
         if not report.ok:
             self.stats.clamped_commands += 1
@@ -367,6 +369,13 @@ class Lite3UdpBus(JointBus):
             self._packet = packet
             self._packet_is_app = True
             self._last_app_update = self.clock.now()
+            if self._in_control:
+                # Out now, not only at the sender's next tick: the robot acts on a new target up to one sender
+                # period (2 ms at 500 Hz) sooner and always equally soon (that 0-2 ms jitter was the largest
+                # residual identifying a drive over the link). Under the lock, so the sender cannot follow it with
+                # the target it replaces.
+                self._send_raw(packet)
+                self.stats.commands_sent += 1
 
     def _send_loop(self) -> None:
         period = 1.0 / self.command_rate_hz
@@ -382,6 +391,7 @@ class Lite3UdpBus(JointBus):
                                           f"command timeout {self.robot_timeout_s * 1e3:.0f} ms)")  # fmt: skip
             with self._lock:
                 packet, is_app, last = self._packet, self._packet_is_app, self._last_app_update
+            target = packet
             if is_app and now - last > self.watchdog_s:
                 if not self._watchdog_tripped:
                     self._watchdog_tripped = True
@@ -391,12 +401,17 @@ class Lite3UdpBus(JointBus):
                 self._watchdog_tripped = False
             if packet is None:
                 packet = self._damping_packet(self._damping_kd)
-            self._send_raw(packet)
+            with self._lock:
+                # send() has put out a newer target meanwhile: this tick must not follow it with the one it replaced
+                superseded = self._packet is not target
+                if not superseded:
+                    self._send_raw(packet)
             last_sent = now
-            if is_app:
-                self.stats.commands_sent += 1
-            else:
-                self.stats.damping_sent += 1
+            if not superseded:
+                if is_app:
+                    self.stats.commands_sent += 1
+                else:
+                    self.stats.damping_sent += 1
             deadline += period
             if deadline < now - 10 * period:  # fell far behind (machine stalled): restart the schedule
                 deadline = now + period

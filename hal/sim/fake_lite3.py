@@ -490,7 +490,9 @@ class FakeLite3:
                     except OSError:
                         break
                     self.inbound.push(data, now)
-                for data in self.inbound.pop_due(now):
+                # A command acts from the next physics step on: one due within half a step is delivered now (the
+                # nearest step), so a link delay is the delay rounded to the step, not rounded up (+0.5 ms on average)
+                for data in self.inbound.pop_due(now + dt / 2):
                     self._handle(data, now)
                 self._due_blackouts(now)
                 if self.mode == "sdk" and now - self._last_command_time > self.command_timeout_s:

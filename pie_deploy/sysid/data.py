@@ -4,7 +4,10 @@ command, and the state the run started from.
 Bags from ``pie-deploy run --record`` / ``record trial`` (sim or real robot) carry ``/joint_states`` (q rad, dq
 rad/s, SDK order; one per control period in simulation, up to 1 kHz on a Lite3) and ``/pie/joint_command`` (the
 command after the safety guard, one per control period). Each command is paired with the newest joint state at or
-before its stamp: the state the controller saw when it sent the command.
+before its stamp: the state the controller saw when it sent the command. Stamps are kept: the replay follows the
+run's own timeline (a late period on the robot lasts longer in the replay too), and a state older than
+:data:`STALE_STATE_S` at its command (the state stream stalled: the link, or a starved process on either side) is
+kept out of the fit, since when it was measured is not known.
 """
 
 from __future__ import annotations
@@ -20,12 +23,17 @@ from pie_deploy.ros.urdf import urdf_joint_name
 
 JOINT_STATES = "/joint_states"
 JOINT_COMMAND = "/pie/joint_command"
+#: A state older than this at the command it is paired with (s) is not fitted: a Lite3 streams at 1 kHz, so an age
+#: of 5 ms means five states in a row were lost or late.
+STALE_STATE_S = 0.005
 
 
 @dataclass
 class DriveRecording:
     """Commands and measurements of one run, SDK order. ``q``/``dq`` (n + 1, 12): the state before command 0, then
-    after each command; ``cmd_*`` (n, 12): command k as sent; ``stamps`` (n,) s of the commands."""
+    after each command; ``cmd_*`` (n, 12): command k as sent; ``stamps`` (n,) s of the commands; ``state_stamps``
+    (n + 1,) s of the states (the run's clock, as the commands); ``fresh`` (n,): the state after command k was
+    fresh (not older than :data:`STALE_STATE_S` when the controller read it)."""
 
     path: Path
     stamps: np.ndarray
@@ -36,6 +44,8 @@ class DriveRecording:
     cmd_tau: np.ndarray
     cmd_kp: np.ndarray
     cmd_kd: np.ndarray
+    state_stamps: np.ndarray
+    fresh: np.ndarray
 
     @property
     def periods(self) -> int:
@@ -45,7 +55,8 @@ class DriveRecording:
         """The first ``periods`` commands (and the states around them)."""
         n = min(periods, self.periods)
         cmd = (self.cmd_q, self.cmd_dq, self.cmd_tau, self.cmd_kp, self.cmd_kd)
-        return DriveRecording(self.path, self.stamps[:n], self.q[: n + 1], self.dq[: n + 1], *(a[:n] for a in cmd))
+        return DriveRecording(self.path, self.stamps[:n], self.q[: n + 1], self.dq[: n + 1], *(a[:n] for a in cmd),
+                              self.state_stamps[: n + 1], self.fresh[:n])  # fmt: skip
 
     @property
     def period_s(self) -> float:
@@ -90,12 +101,14 @@ def load_recording(path: str | Path, joint_names: list[str], max_s: float | None
     commands = [commands[i] for i in keep]
     index = index[keep]
     # after command k comes the state the next command was computed from; the last command has none: dropped
+    next_stamps = [c[0] for c in commands[1:]]
     commands, before, after = commands[:-1], index[:-1], index[1:]
     if max_s is not None and commands:
         n = sum(1 for c in commands if c[0] - commands[0][0] <= max_s + 1e-9)
         commands, before, after = commands[:n], before[:n], after[:n]
     if len(commands) < 10:
         raise UserError(f"{bag_path}: {len(commands)} joint commands with joint states around them (10 needed)")
+    next_stamp = next_stamps[len(commands) - 1]
     rows = np.append(before[:1], after)
     q = np.array([states[j][1] for j in rows])
     dq = np.array([states[j][2] for j in rows])
@@ -106,4 +119,8 @@ def load_recording(path: str | Path, joint_names: list[str], max_s: float | None
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
         raise UserError(f"{bag_path}: {JOINT_STATES}: a position or velocity is not finite")
     stamps = np.array([c[0] for c in commands])
-    return DriveRecording(bag_path, stamps, q, dq, *arrays)
+    state_stamps = state_t[rows]
+    # the state after command k was read with command k + 1 (the last one's with the command dropped above)
+    read_at = np.append(stamps[1:], next_stamp)
+    fresh = read_at - state_stamps[1:] <= STALE_STATE_S
+    return DriveRecording(bag_path, stamps, q, dq, *arrays, state_stamps, fresh)

@@ -6,12 +6,14 @@ The Jacobian is a forward difference per parameter (one replay each, at the whol
 one; the delay column comes from the two replays that make the prediction), so one iteration costs 12 replays of
 each recording. Coarse to fine in time: the fit runs on the first second of each run, then on the first two, then
 on the whole window, each stage starting from the last; a short replay diverges less from the recording when the
-parameters are still far off (fewer local minima) and costs less.
+parameters are still far off (fewer local minima) and costs less. Before the first stage the delay is set to the
+whole physics step that replays the first second best (one replay per step up to a period). States the recording
+marks stale weigh nothing.
 
 Uncertainty: the Gauss-Newton covariance ``s^2 (J^T J)^-1`` at the solution, ``s^2`` the residual variance inflated
 for residuals correlated in time (lag-one autocorrelation), mapped from log-space to each parameter (one standard
-deviation). A parameter the recordings do not excite shows a large
-uncertainty instead of a confident wrong value.
+deviation). A parameter the recordings do not excite shows a large uncertainty; it is a local, statistical
+figure, not a bound on how far a fit that stopped in another basin is from the truth.
 """
 
 from __future__ import annotations
@@ -37,8 +39,13 @@ LOG_STEP = 0.05
 START_DELAY_S = 0.005
 #: Replay windows of the coarse-to-fine stages (s from the first command); the last stage uses the whole window.
 STAGES_S = (1.0, 2.0)
-#: A stage ends when an iteration lowers the cost by less than this fraction.
+#: A stage ends when two iterations in a row lower the cost by less than this fraction each (one small gain is often
+#: the damping finding its scale on a new window).
 MIN_GAIN = 1e-3
+#: Levenberg-Marquardt damping at the start of each stage.
+START_LAMBDA = 1e-2
+#: Damping at which a step is given up (the cost cannot be lowered from here).
+MAX_LAMBDA = 1e8
 
 
 @dataclass
@@ -104,6 +111,8 @@ def identify(
     iterations = 0
     for stage, periods in enumerate(windows):
         fit.use([r.head(periods) for r in recordings])
+        if stage == 0:
+            fit.scan_delay()
         if stage == len(windows) - 1:
             rms_start = fit.rms_at(first)
         iterations += fit.run(max_iterations, progress, iterations)
@@ -123,7 +132,7 @@ class _Fit:
         self.u, d = _pack(start, self.dt)
         self.d = min(d, max_delay)
         self.replays = 0
-        self.lam = 1e-2
+        self.lam = START_LAMBDA
         self.recordings: list[DriveRecording] = []
 
     @property
@@ -132,33 +141,54 @@ class _Fit:
 
     @property
     def rms(self) -> float:
-        return math.sqrt(self.cost / self.r.size)
+        return math.sqrt(self.cost / self.fitted)
 
     def use(self, recordings: list[DriveRecording]) -> None:
         self.recordings = recordings
-        self.measured = np.concatenate([r.q[1:].ravel() for r in recordings])
+        # a stale state (see DriveRecording.fresh) weighs nothing: the replay still runs through its period
+        self.weight = np.concatenate([np.repeat(r.fresh, r.q.shape[1]).astype(float) for r in recordings])
+        self.fitted = max(int(self.weight.sum()), 1)
+        self.measured = np.concatenate([r.q[1:].ravel() for r in recordings]) * self.weight
         self.r, self.slope = self._residual(self.u, self.d)
         self.cost = float(self.r @ self.r)
         self.jac = np.zeros((self.r.size, self.u.size + 1))
+        self.lam = START_LAMBDA  # a longer window is a new problem: the last stage's small damping may not suit it
+
+    def scan_delay(self) -> None:
+        """Go on from the whole-step delay that replays the window best, the other parameters as they are: the delay
+        changes the replay most and least smoothly, and from a start far off it (5 ms for 13) the first steps can
+        lead the others into a wrong basin (knee damping up, friction loss to nothing)."""
+        params, costs = self.params, []
+        for steps in range(int(self.max_delay) + 1):
+            predicted = np.concatenate([replay(r, self.profile, params, steps).ravel() for r in self.recordings])
+            r = predicted * self.weight - self.measured
+            costs.append(float(r @ r))
+        self.replays += len(costs) * len(self.recordings)
+        self.d = float(np.argmin(costs))
+        self.r, self.slope = self._residual(self.u, self.d)
+        self.cost = float(self.r @ self.r)
 
     def rms_at(self, params: DriveParams) -> float:
         r, _ = self._residual(*_pack(params, self.dt))
-        return math.sqrt(float(r @ r) / r.size)
+        return math.sqrt(float(r @ r) / self.fitted)
 
     def _residual(self, u: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
         params = _unpack(u, d, self.dt)
         preds, slopes = zip(*(predict(r, self.profile, params) for r in self.recordings))
         self.replays += 2 * len(self.recordings)
-        return np.concatenate([p.ravel() for p in preds]) - self.measured, np.concatenate([s.ravel() for s in slopes])
+        w = self.weight
+        predicted = np.concatenate([p.ravel() for p in preds]) * w
+        return predicted - self.measured, np.concatenate([s.ravel() for s in slopes]) * w
 
     def _column(self, u: np.ndarray) -> np.ndarray:
         params = _unpack(u, self.d, self.dt)
         self.replays += len(self.recordings)
         low = int(math.floor(self.d + 1e-9))
-        return np.concatenate([replay(r, self.profile, params, low).ravel() for r in self.recordings])
+        return np.concatenate([replay(r, self.profile, params, low).ravel() for r in self.recordings]) * self.weight
 
     def run(self, max_iterations: int, progress: Callable[[int, float, DriveParams], None] | None, done: int) -> int:
         """Iterate until the cost stops falling (or ``max_iterations``); the number of iterations made."""
+        small = 0
         for it in range(1, max_iterations + 1):
             base = self._column(self.u)
             for i in range(self.u.size):
@@ -169,14 +199,15 @@ class _Fit:
             gain = self._step()
             if progress is not None:
                 progress(done + it, self.rms, self.params)
-            if gain < MIN_GAIN or self.rms < 1e-9:
+            small = small + 1 if gain < MIN_GAIN else 0
+            if small == 2 or self.lam >= MAX_LAMBDA or self.rms < 1e-9:  # MAX_LAMBDA: no step lowers the cost
                 return it
         return max_iterations
 
     def _step(self) -> float:
         """One damped Gauss-Newton step (damping raised until the cost falls); the fraction of cost removed."""
         a, g = self.jac.T @ self.jac, self.jac.T @ self.r
-        while self.lam < 1e8:
+        while self.lam < MAX_LAMBDA:
             step = -np.linalg.solve(a + self.lam * np.diag(np.diag(a) + 1e-12), g)
             step[:-1] = np.clip(step[:-1], -1.0, 1.0)  # at most a factor e per iteration
             step[-1] = np.clip(step[-1], -3.0, 3.0)  # at most 3 physics steps of delay per iteration
@@ -193,7 +224,8 @@ class _Fit:
         return 0.0
 
     def uncertainty(self) -> DriveParams:
-        return _uncertainty(self.jac, self.r, self.u, self.dt, _correlation_factor(self.r, self.recordings))
+        factor = _correlation_factor(self.r, self.recordings)
+        return _uncertainty(self.jac, self.r, self.u, self.dt, factor, self.fitted)
 
 
 def _correlation_factor(r: np.ndarray, recordings: list[DriveRecording]) -> float:
@@ -212,10 +244,14 @@ def _correlation_factor(r: np.ndarray, recordings: list[DriveRecording]) -> floa
     return (1.0 + rho) / (1.0 - rho)
 
 
-def _uncertainty(jac: np.ndarray, r: np.ndarray, u: np.ndarray, dt: float, factor: float = 1.0) -> DriveParams:
+def _uncertainty(
+    jac: np.ndarray, r: np.ndarray, u: np.ndarray, dt: float, factor: float = 1.0, fitted: int | None = None
+) -> DriveParams:
     """One standard deviation per parameter from the last Jacobian: ``factor`` s^2 (J^T J)^-1 (``factor`` for
-    correlated residuals, see :func:`_correlation_factor`), log-space mapped back."""
+    correlated residuals, see :func:`_correlation_factor`; ``fitted`` residuals of weight one, default all), log-space
+    mapped back."""
     n, p = jac.shape
+    n = n if fitted is None else fitted
     s2 = factor * float(r @ r) / max(n - p, 1)
     cov = s2 * np.linalg.pinv(jac.T @ jac)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))

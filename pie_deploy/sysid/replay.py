@@ -1,8 +1,10 @@
 """Replay a recording's commands through SimRobot under given drive parameters; the predicted joint states.
 
 The replay starts from the recorded first state (joint angles; the robot at rest, lying or standing as those angles
-say) on flat ground and sends command k exactly as recorded, one control period each, in lockstep. With the
-parameters that made the recording, a simulated recording is reproduced exactly.
+say) on flat ground and follows the run's own timeline: command k takes effect the system delay after its stamp
+and the predicted joints are read at each measured state's stamp (whole physics steps from the first state), so a
+period the controller sent late, or a state that arrived early, lasts as long in the replay as on the robot. With
+the parameters that made the recording, a simulated recording is reproduced exactly.
 
 The delay is continuous for the fit: SimRobot delays by whole physics steps, so a delay of d steps (fractional)
 predicts ``(1 - f) * replay(floor(d)) + f * replay(floor(d) + 1)``, which is exact at whole steps and smooth
@@ -83,11 +85,23 @@ def _spawn(rec: DriveRecording, profile: RobotProfile) -> Spawn:
 
 
 def replay(rec: DriveRecording, profile: RobotProfile, params: DriveParams, delay_steps: int) -> np.ndarray:
-    """Predicted joint angles (n, 12) after each of the recording's commands, delay ``delay_steps`` physics steps."""
-    robot = SimRobot(params.profile(profile, delay_steps), control_dt=rec.period_s, spawn=_spawn(rec, profile))
+    """Predicted joint angles (n, 12) at the states measured after each of the recording's commands, command k
+    taking effect ``delay_steps`` physics steps after its stamp."""
+    # real-time mode: send() only sets the drive's target and step() advances, so the timeline below is the clock
+    robot = SimRobot(params.profile(profile, 0), control_dt=rec.period_s, realtime=True, spawn=_spawn(rec, profile))
+    dt, t0 = robot.physics_dt, rec.state_stamps[0]
+    effect = np.round((rec.stamps - t0) / dt).astype(int) + delay_steps
+    measure = np.round((rec.state_stamps[1:] - t0) / dt).astype(int)
     out = np.empty((rec.periods, rec.q.shape[1]))
+    now, j = 0, 0
     for k in range(rec.periods):
-        robot.send(JointCommand(0.0, rec.cmd_q[k], rec.cmd_dq[k], rec.cmd_tau[k], rec.cmd_kp[k], rec.cmd_kd[k]))
+        while j < rec.periods and effect[j] <= measure[k]:
+            robot.step((effect[j] - now) * dt)
+            now = max(now, effect[j])
+            robot.send(JointCommand(0.0, rec.cmd_q[j], rec.cmd_dq[j], rec.cmd_tau[j], rec.cmd_kp[j], rec.cmd_kd[j]))
+            j += 1
+        robot.step((measure[k] - now) * dt)
+        now = max(now, measure[k])
         out[k] = robot.read_state().q
     return out
 

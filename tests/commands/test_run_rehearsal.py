@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -14,20 +13,10 @@ import numpy as np
 import pytest
 import yaml
 
-from tests.support.fake_robot import UDP_RT_PRIORITY, UDP_STALE_PERIODS, fast_profile_data
+from tests.support.fake_robot import UDP_RT_PRIORITY, cli, free_port, loopback_override
 from tests.support.paths import PIE_POLICY
 
 pytest.importorskip("pyrealsense2")
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "pie_deploy", *args]
 
 
 def _realtime(command: list[str]) -> list[str]:
@@ -42,22 +31,15 @@ def _realtime(command: list[str]) -> list[str]:
 
 
 def test_a_pie_policy_rehearses_over_udp_with_the_fake_robots_depth_camera(tmp_path: Path) -> None:
-    command_port, state_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_DGRAM)
-    camera_port = _free_port(socket.SOCK_STREAM)
-    data = fast_profile_data()
-    override = {
-        "stand": {k: data["stand"][k] for k in ("crouch_duration_s", "rise_duration_s")},
-        "damping": {"release_wait_s": data["damping"]["release_wait_s"]},
-        "safety": {"state_stale_periods": UDP_STALE_PERIODS},
-        "network": {"command_port": command_port, "state_port": state_port, "state_bind_host": "127.0.0.1"},
-        "camera": {"stream_port": camera_port},
-    }
+    command_port, state_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
+    camera_port = free_port(socket.SOCK_STREAM)
+    override = {**loopback_override(command_port, state_port), "camera": {"stream_port": camera_port}}
     profile = tmp_path / "rehearsal.yaml"
     profile.write_text(yaml.safe_dump(override))
     card = tmp_path / "trained.yaml"
     card.write_text("trained: true\n")  # the reference is untrained: this rehearsal's card says otherwise
     fake = subprocess.Popen(
-        _realtime(_cli("fake-robot", "--profile", str(profile), "--duration", "60")),
+        _realtime(cli("fake-robot", "--profile", str(profile), "--duration", "60")),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     try:
@@ -65,9 +47,9 @@ def test_a_pie_policy_rehearses_over_udp_with_the_fake_robots_depth_camera(tmp_p
         assert f"on 127.0.0.1:{camera_port} (TCP)" in banner[1] and "106x60 z16 at 10 Hz" in banner[1], banner
         bag = tmp_path / "rehearsal_bag"
         run = subprocess.run(
-            _cli("run", "--robot", "lite3", "--host", "127.0.0.1", "--policy", str(PIE_POLICY), "--card", str(card),
-                 "--allow-sim-only", "--camera", "fake", "--auto", "--duration", "4", "--profile", str(profile),
-                 "--quiet", "--rt-priority", str(UDP_RT_PRIORITY), "--record", str(bag)),
+            cli("run", "--robot", "lite3", "--host", "127.0.0.1", "--policy", str(PIE_POLICY), "--card", str(card),
+                "--allow-sim-only", "--camera", "fake", "--auto", "--duration", "4", "--profile", str(profile),
+                "--quiet", "--rt-priority", str(UDP_RT_PRIORITY), "--record", str(bag)),
             capture_output=True, text=True, timeout=180,
         )  # fmt: skip
     finally:
@@ -97,10 +79,10 @@ def test_run_foxglove_serves_the_run_to_a_websocket_client() -> None:
     pytest.importorskip("websockets")
     from tests.support.foxglove import FoxgloveClient
 
-    port = _free_port(socket.SOCK_STREAM)
+    port = free_port(socket.SOCK_STREAM)
     run = subprocess.Popen(
-        _cli("run", "--robot", "sim", "--foxglove", str(port), "--duration", "20", "--realtime", "--quiet",
-             "--spawn", "standing"),
+        cli("run", "--robot", "sim", "--foxglove", str(port), "--duration", "20", "--realtime", "--quiet",
+            "--spawn", "standing"),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     client = None
@@ -125,10 +107,10 @@ def test_sim_check_foxglove_serves_one_trial_paced_to_the_wall_clock() -> None:
     from tests.support.foxglove import FoxgloveClient
     from tests.support.paths import BLIND_POLICY
 
-    port = _free_port(socket.SOCK_STREAM)
+    port = free_port(socket.SOCK_STREAM)
     check = subprocess.Popen(
-        _cli("sim-check", "--policy", str(BLIND_POLICY), "--suite", "smoke", "--skip-contract", "--foxglove",
-             str(port)),
+        cli("sim-check", "--policy", str(BLIND_POLICY), "--suite", "smoke", "--skip-contract", "--foxglove",
+            str(port)),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     client = None
@@ -149,7 +131,7 @@ def test_sim_check_foxglove_refuses_more_than_one_trial() -> None:
     from tests.support.paths import BLIND_POLICY
 
     run = subprocess.run(
-        _cli("sim-check", "--policy", str(BLIND_POLICY), "--suite", "levels", "--foxglove"),
+        cli("sim-check", "--policy", str(BLIND_POLICY), "--suite", "levels", "--foxglove"),
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert run.returncode == 2 and "--foxglove shows one trial" in run.stderr and run.stderr.count("\n") == 1
@@ -169,6 +151,6 @@ def test_sim_check_foxglove_refuses_more_than_one_trial() -> None:
     ],
 )
 def test_bad_camera_live_view_and_gamepad_options_are_one_line(args: list[str], message: str) -> None:
-    run = subprocess.run(_cli(*args, "--duration", "1"), capture_output=True, text=True, timeout=120)
+    run = subprocess.run(cli(*args, "--duration", "1"), capture_output=True, text=True, timeout=120)
     assert run.returncode == 2, run.stdout + run.stderr
     assert message in run.stderr and run.stderr.count("\n") == 1, run.stderr

@@ -457,3 +457,20 @@ def test_the_fake_robot_models_the_command_timeout_at_both_quoted_ends():
             fake.blackout("to_robot", gap_s)
             time.sleep(gap_s + 0.05)
             assert (fake.counters.control_losses >= 1) is lost, (timeout_s, fake.counters.mode_changes)
+
+
+def test_a_new_command_goes_out_at_once_and_is_never_followed_by_the_one_it_replaced():
+    """With the sender's stream slowed to 5 Hz, each new command still reaches the robot within milliseconds (not at
+    the next tick, 200 ms away), and every command the robot received after it is it, or newer."""
+    with loopback_pair(PROFILE, bus_kwargs={**FAST, "command_rate_hz": 5.0}, command_timeout_s=1.0) as (bus, fake):
+        bus.connect()
+        for k in range(20):
+            target = PROFILE.stand.pose_array + 0.01 * k
+            n = len(fake.joint_commands())
+            sent = time.monotonic()
+            bus.send(JointCommand.hold(target, 30.0, 1.0))
+            assert _wait(lambda n=n: len(fake.joint_commands()) > n, timeout_s=1.0)
+            assert time.monotonic() - sent < 0.1, k  # the tick would take up to 200 ms
+            time.sleep(0.005)
+        received = [c.q[0] for c in fake.joint_commands() if c.kp[0] == 30.0]
+        assert received == sorted(received) and len(received) >= 20

@@ -3,6 +3,11 @@ loopback, and short-stand-up profiles for UDP tests."""
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -202,3 +207,58 @@ def udp_pair(profile_data: dict, clock, spawn: str = "lying", **fake_kwargs):
     fake = FakeRobotProcess(profile_data, bus.state_port, spawn, **fake_kwargs)
     bus.command_port = fake.command_port
     return bus, fake
+
+
+# ------------------------------------------------------------------------------------------- the verbs as processes
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A port free on 127.0.0.1 now (UDP by default; ``socket.SOCK_STREAM`` for TCP)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def cli(*args: str) -> list[str]:
+    """``pie-deploy ARGS`` as a command line for a process of its own (this interpreter, this checkout)."""
+    return [sys.executable, "-m", "pie_deploy", *args]
+
+
+def loopback_override(command_port: int, state_port: int) -> dict:
+    """A profile override for both ends of a loopback run: the ports, a 1 s stand-up and a short release wait
+    (:func:`fast_profile_data`) and :data:`UDP_STALE_PERIODS`."""
+    data = fast_profile_data()
+    return {
+        "stand": {k: data["stand"][k] for k in ("crouch_duration_s", "rise_duration_s")},
+        "damping": {"release_wait_s": data["damping"]["release_wait_s"]},
+        "safety": {"state_stale_periods": UDP_STALE_PERIODS},
+        "network": {"command_port": command_port, "state_port": state_port, "state_bind_host": "127.0.0.1"},
+    }
+
+
+class FakeRobotCli:
+    """``pie-deploy fake-robot ARGS`` in a process of its own at SCHED_FIFO where permitted: a context manager, up
+    and listening when the block starts, stopped with Ctrl-C (SIGINT) when it ends; :attr:`output` is then all it
+    printed (the banner, and the last line with its counters: commands, states sent, overruns)."""
+
+    def __init__(self, *args: str) -> None:
+        self.args = args
+        self.output = ""
+
+    def __enter__(self) -> FakeRobotCli:
+        self.proc = subprocess.Popen(
+            cli("fake-robot", *self.args), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=realtime_if_permitted,
+        )  # fmt: skip
+        assert self.proc.stdout is not None
+        self.output = self.proc.stdout.readline()
+        if not self.output.startswith("fake Lite3 listening on"):
+            self.proc.kill()
+            raise RuntimeError(f"fake-robot did not start: {self.output}{self.proc.communicate(timeout=30)[0]}")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.output += self.proc.communicate(timeout=30)[0]
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.output += self.proc.communicate()[0]

@@ -18,40 +18,22 @@ from pie_deploy.simcheck.check import run_trials
 from pie_deploy.simcheck.suites import expand, load_suite
 from pie_deploy.sysid.data import load_recording
 from pie_deploy.sysid.replay import DriveParams, replay
+from tests.support.drive import PLANT as TRUE
+from tests.support.drive import SHORT_STAND, WALKER, plant_sim, write_excitation, write_yaml
 from tests.support.paths import BLIND_POLICY
-
-#: The plant the runs are recorded on (per group HipX, HipY, Knee), far from the profile's defaults.
-TRUE = DriveParams(
-    armature=(0.02, 0.02, 0.03), damping=(0.3, 0.3, 0.2), frictionloss=(0.1, 0.1, 0.1), motor_strength=0.9,
-    delay_s=0.008,
-)  # fmt: skip
-
-
-def _override(tmp_path: Path, noise_rad: float) -> Path:
-    sim = {
-        "joint_armature": list(TRUE.armature) * 4,
-        "joint_damping": list(TRUE.damping) * 4,
-        "joint_frictionloss": list(TRUE.frictionloss) * 4,
-        "motor_strength": TRUE.motor_strength,
-        "system_delay_s": TRUE.delay_s,
-        "joint_position_noise_std": noise_rad,
-        "joint_velocity_noise_std": 10 * noise_rad,
-    }
-    # The stand-up starts at once (the rest gate opened wide): the replay starts the robot at rest in the first
-    # recorded pose, which a lying robot settling under damping for 0.2 s is not (HipX damping then comes out 0.22).
-    safety = {"rest_speed_rad_s": 5.0, "rest_periods": 1}
-    path = tmp_path / "plant.yaml"
-    path.write_text(yaml.safe_dump({"sim": sim, "safety": safety}))
-    return path
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> Path:
-    """A 4 s run (stand-up from lying, then the blind reference policy) recorded on the plant, with 0.5 mrad of
-    encoder noise."""
+    """A 4 s run recorded on the plant with 0.5 mrad of encoder noise: a 1 s stand-up from lying, then the trained
+    walker sideways, turning and forward."""
     tmp = tmp_path_factory.mktemp("sysid")
-    args = ["run", "--robot", "sim", "--policy", str(BLIND_POLICY), "--duration", "4",
-            "--record", str(tmp / "run"), "--profile", str(_override(tmp, 0.0005))]  # fmt: skip
+    # The stand-up starts at once (the rest gate opened wide): the replay starts the robot at rest in the first
+    # recorded pose, which a lying robot settling under damping for 0.2 s is not.
+    safety = {"rest_speed_rad_s": 5.0, "rest_periods": 1}
+    plant = write_yaml(tmp / "plant.yaml", {"sim": plant_sim(noise_rad=0.0005), "stand": SHORT_STAND, "safety": safety})
+    args = ["run", "--robot", "sim", "--policy", str(WALKER), "--cmd-profile", str(write_excitation(tmp / "cmd.yaml")),
+            "--duration", "4", "--record", str(tmp / "run"), "--profile", str(plant)]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     return tmp / "run"
