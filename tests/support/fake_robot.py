@@ -234,6 +234,13 @@ def loopback_override(command_port: int, state_port: int) -> dict:
     }
 
 
+def _fake_robot_child() -> None:
+    """In the child before it runs: Ctrl-C acts as from a terminal (a test run started in the background of a shell
+    ignores SIGINT, and its children would too), and SCHED_FIFO where permitted."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    realtime_if_permitted()
+
+
 class FakeRobotCli:
     """``pie-deploy fake-robot ARGS`` in a process of its own at SCHED_FIFO where permitted: a context manager, up
     and listening when the block starts, stopped with Ctrl-C (SIGINT) when it ends; :attr:`output` is then all it
@@ -246,7 +253,7 @@ class FakeRobotCli:
     def __enter__(self) -> FakeRobotCli:
         self.proc = subprocess.Popen(
             cli("fake-robot", *self.args), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=realtime_if_permitted,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=_fake_robot_child,
         )  # fmt: skip
         assert self.proc.stdout is not None
         self.output = self.proc.stdout.readline()

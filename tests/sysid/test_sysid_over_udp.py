@@ -15,7 +15,7 @@ leaves about 0.3-0.6 mrad of joint-angle residual that no drive parameter explai
 torque that only shows while a joint reverses, is what it blurs most. Lockstep bags (tests/sysid/test_sysid.py)
 recover all of them within 3 %.
 
-Long (``pytest -m long``): two real-time runs and two fits take 2-3 minutes on this machine."""
+Long (``pytest -m long``): two real-time runs and two fits take 1.5 minutes on this machine, up to 5 under load."""
 
 from __future__ import annotations
 
