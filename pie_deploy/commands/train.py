@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from pie_deploy.errors import UserError
-from pie_deploy.grammar import TrainStage
+from pie_deploy.grammar import TrainStage, check_number, check_output, check_seed
 
 
 def train_command(
@@ -19,15 +19,22 @@ def train_command(
     envs: int | None = typer.Option(None, "--envs", help="Simulated robots stepped together (default 512)."),
     seed: int | None = typer.Option(None, "--seed", help="Seed of a new run (default 0; a resumed run keeps its own)."),
     resume: Path | None = typer.Option(None, "--resume", help="Checkpoint (.pt) or run directory to continue."),
+    teacher: Path | None = typer.Option(
+        None, "--teacher", help="pie: the teacher's PPO checkpoint (default: the blind walker's)."
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
+    check_number("--steps", steps, 1, 1e12)
+    check_number("--envs", envs, 1, 65536)
+    check_seed("--seed", seed)
+    check_output("--out", out, directory=True)
     try:
         from pie_deploy.train.stages import resolve_config, run_stage
     except ImportError as exc:
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
-    cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume)
+    cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

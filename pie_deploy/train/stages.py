@@ -40,11 +40,15 @@ class StageReport:
 
 
 def resolve_config(
-    stage: str, steps: int | None, envs: int | None, seed: int | None, resume: Path | None
-) -> TrainConfig:
-    """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults."""
+    stage: str, steps: int | None, envs: int | None, seed: int | None, resume: Path | None,
+    teacher: Path | None = None,
+) -> TrainConfig:  # fmt: skip
+    """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
+    ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
+    if teacher is not None and (stage != "pie" or resume is not None):
+        raise UserError("--teacher is for a new train pie run (a resumed run keeps its teacher)")
     if resume is not None:
         path = checkpoint_path(resume)
         if not path.is_file():
@@ -54,7 +58,7 @@ def resolve_config(
             raise UserError(f"{resume}: the checkpoint is of stage {cfg.stage!r}, not {stage!r}")
     elif stage == "pie":
         # The student trains on the teacher's own environment (terrain, randomisation, noise), with fewer robots.
-        dagger = DaggerConfig()
+        dagger = DaggerConfig() if teacher is None else DaggerConfig(teacher=str(teacher))
         teacher_cfg = config_from_dict(load_checkpoint(teacher_path(dagger))["config"])
         cfg = TrainConfig(stage=stage, total_steps=PIE_STEPS, dagger=dagger,
                           env=replace(teacher_cfg.env, num_envs=PIE_ENVS))  # fmt: skip

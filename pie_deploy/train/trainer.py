@@ -136,7 +136,17 @@ def checkpoint_path(resume: Path) -> Path:
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    return torch.load(path, map_location="cpu", weights_only=False)
+    """A training checkpoint (a dict with the run's ``config``); anything else is one :class:`UserError` line."""
+    from pie_deploy.errors import UserError, check_file
+
+    check_file(path, "checkpoint")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many kinds (pickle, zip, EOF) for a file that is not a checkpoint
+        raise UserError(f"{path}: not a training checkpoint ({type(exc).__name__})") from None
+    if not isinstance(ckpt, dict) or "config" not in ckpt:
+        raise UserError(f"{path}: not a training checkpoint of pie-deploy train (no config in it)")
+    return ckpt
 
 
 def _log(out: Path, line: str) -> None:
