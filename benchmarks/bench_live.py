@@ -3,11 +3,15 @@
 The loop of ``bench_recorder.py`` (50 Hz on the wall clock, the blind reference policy through onnxruntime, a
 full robot's rate of data fed per period: 20 states, a policy step, commands, loop timing, ground truth, and every
 5th period an 848x480 depth frame) runs in alternating blocks without and with a :class:`LiveView` whose
-Foxglove WebSocket server has one real client (websockets) subscribed to every topic and reading what it sends.
+Foxglove WebSocket server has one real client (websockets, in a process of its own as Foxglove would be) subscribed
+to every topic and reading what it sends.
 Prints compute per period (p50/p99) for both and what the live view adds as a share of the 20 ms period budget
 (the target: at most 10 %).
 
-Run: ``python benchmarks/bench_live.py [--seconds 6]``.
+The live view serves from a process of its own by default (``--writer process``); ``--writer thread`` measures the
+sender as a thread of the loop's process (sharing its GIL) for comparison.
+
+Run: ``python benchmarks/bench_live.py [--seconds 6] [--writer process|thread]``.
 """
 
 from __future__ import annotations
@@ -15,11 +19,14 @@ from __future__ import annotations
 import argparse
 import json
 import threading
+import time
+from typing import Any
 
 import numpy as np
 from bench_recorder import NAMES, _workload, loop  # the sibling benchmark: the same loop and feed
 
 from pie_deploy.recording.live import LiveView
+from pie_deploy.recording.writer import RecorderConfig
 
 
 class Client:
@@ -57,23 +64,50 @@ class Client:
         self.ws.close()
 
 
+def _client_process(port: int, stop: Any, counts: Any) -> None:
+    """The client in a process of its own, as Foxglove is: its reading takes no GIL from the loop measured. On a
+    robot the viewer runs on another computer; here it shares the cores, so it runs at the lowest priority."""
+    import os
+
+    os.nice(19)
+    client = Client(port)
+    stop.wait()
+    client.close()
+    counts[0], counts[1] = client.messages, client.bytes
+
+
+def start_client(port: int) -> tuple[Any, Any, Any]:
+    """(process, stop event, [messages, bytes]) of a :class:`Client` subscribed in a spawned process."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    stop, counts = ctx.Event(), ctx.Array("q", 2)
+    proc = ctx.Process(target=_client_process, args=(port, stop, counts), daemon=True)
+    proc.start()
+    return proc, stop, counts
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=6.0, help="loop seconds per case")
+    ap.add_argument("--writer", choices=["process", "thread"], default="process", help="where the server runs")
     args = ap.parse_args()
     work = _workload()
     for _ in range(50):
         work()
     p = lambda a, q: float(np.percentile(a, q)) * 1e3  # noqa: E731
-    live = LiveView(NAMES, port=0).open()
-    client = Client(live.port)
+    live = LiveView(NAMES, port=0, config=RecorderConfig(writer=args.writer)).open()
+    client, stop, counts = start_client(live.port)
+    time.sleep(2.0)  # the client connects and subscribes before the loop starts
     try:
         r = loop(args.seconds, live, work)
     finally:
-        client.close()
+        stop.set()
+        client.join(10)
         stats = live.close()
     base, on = r["baseline_compute"], r["recording_compute"]
-    print(f"live view cost, 50 Hz on the wall clock, interleaved blocks: {len(base)} baseline / {len(on)} live periods")
+    print(f"live view cost ({args.writer} sender), 50 Hz on the wall clock, interleaved blocks: "
+          f"{len(base)} baseline / {len(on)} live periods")  # fmt: skip
     print(f"  compute per period  baseline p50 {p(base, 50):.3f} ms  p99 {p(base, 99):.3f} ms")
     print(f"                      live view p50 {p(on, 50):.3f} ms  p99 {p(on, 99):.3f} ms")
     budget = 20.0
@@ -83,8 +117,11 @@ def main() -> None:
         print(f"  added p{q}: {added:.3f} ms = {share:.1f} % of the {budget:.0f} ms period (target <= 10 %)")
     late_b, late_on = r["baseline_late"], r["recording_late"]
     print(f"  wake-up error p99   baseline {p(late_b, 99):.3f} ms  live view {p(late_on, 99):.3f} ms")
+    for key, what in (("waits", "blocked (GIL, locks)"), ("preempted", "preempted by the OS")):
+        b, o = r[f"baseline_{key}"].mean(), r[f"recording_{key}"].mean()
+        print(f"  loop thread {what}: {b:.2f} baseline / {o:.2f} live view times per period")
     print(f"  served {stats.written} messages ({stats.bytes / 1e6:.1f} MB), dropped {stats.dropped}; "
-          f"the client read {client.messages} messages ({client.bytes / 1e6:.1f} MB)")  # fmt: skip
+          f"the client read {counts[0]} messages ({counts[1] / 1e6:.1f} MB)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ Run: ``python benchmarks/bench_recorder.py [--seconds 6]``.
 from __future__ import annotations
 
 import argparse
+import resource
 import shutil
 import tempfile
 import time
@@ -71,16 +72,20 @@ def _feed(rec: Recorder, i: int, t: float, state: RobotState, action: np.ndarray
     if i % 5 == 0:
         rec.write_depth(DepthFrame(t, depth, INTR, index=i // 5))
         rec.write_depth_input(t, np.zeros((1, 2, 58, 87), np.float32))
+    rec.end_period()  # as Recorder.observe does at the end of each period
 
 
 def loop(seconds: float, rec: Recorder, work, block: int = 25, settle: int = 10) -> dict[str, np.ndarray]:
     """A 50 Hz loop for ``2 * seconds`` alternating blocks of ``block`` periods without and with recording (the
     recorder stays open), so that the machine's load hits both alike. The first ``settle`` periods of each block
     without recording are left out (the writer may still drain the previous block). Returns compute and wake-up
-    error (s) per period for "baseline" and "recording"."""
+    error (s) per period for "baseline" and "recording", and the loop thread's context switches during the compute
+    of each period: ``*_waits`` (voluntary: it blocked, e.g. on the GIL) and ``*_preempted`` (involuntary: the
+    operating system gave its core to another thread)."""
     clock = MonotonicClock()
     n = int(seconds * 50) * 2
     compute, late, on = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
+    waits, preempted = np.zeros(n), np.zeros(n)
     keep = np.ones(n, dtype=bool)
     state = RobotState()
     depth = np.random.default_rng(1).integers(300, 4000, (480, 848)).astype(np.uint16)
@@ -91,19 +96,21 @@ def loop(seconds: float, rec: Recorder, work, block: int = 25, settle: int = 10)
         keep[i] = recording or i % block >= settle
         deadline = t0 + i * 0.02
         clock.sleep_until(deadline)
+        r0 = resource.getrusage(resource.RUSAGE_THREAD)
         start = time.perf_counter()
         late[i] = clock.now() - deadline
         action = work()
         if recording:
             _feed(rec, i, deadline - t0, state, action, depth)
         compute[i] = time.perf_counter() - start
+        r1 = resource.getrusage(resource.RUSAGE_THREAD)
+        waits[i], preempted[i] = r1.ru_nvcsw - r0.ru_nvcsw, r1.ru_nivcsw - r0.ru_nivcsw
     base, with_rec = keep & ~on, keep & on
-    return {
-        "baseline_compute": compute[base],
-        "baseline_late": late[base],
-        "recording_compute": compute[with_rec],
-        "recording_late": late[with_rec],
-    }
+    out = {}
+    for name, mask in (("baseline", base), ("recording", with_rec)):
+        for key, values in (("compute", compute), ("late", late), ("waits", waits), ("preempted", preempted)):
+            out[f"{name}_{key}"] = values[mask]
+    return out
 
 
 def throughput(kind: str, seconds: float, tmp: Path, writer: str = "thread") -> tuple[float, float, float]:

@@ -503,10 +503,9 @@ class SimRobot(JointBus):
     def terrain_heights(self, points_xy_world: np.ndarray) -> np.ndarray:
         """Terrain surface height (m) below each world (x, y) point, shape (..., 2) -> (...); from the terrain's
         boxes, not ray casting. Flat ground is z = 0."""
-        pts = np.asarray(points_xy_world, dtype=np.float64)
         if self.terrain is None:
-            return np.zeros(pts.shape[:-1])
-        return self.terrain.height_at(pts[..., 0], pts[..., 1])
+            return np.zeros(np.shape(points_xy_world)[:-1])
+        return self.terrain.heights(points_xy_world)
 
     def base_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(position (3,), rotation matrix (3, 3)) of the torso in the world, for the state after the last step."""

@@ -126,6 +126,12 @@ class Terrain:
             np.maximum(height, box.top_height_at(x, y), out=height)
         return height
 
+    def heights(self, points_xy: np.ndarray) -> np.ndarray:
+        """Surface height (m) below world (x, y) points, shape (..., 2) -> (...). Bound to a terrain it is the
+        recorder's ``terrain_heights`` in a form that pickles (a writer process of its own can call it)."""
+        pts = np.asarray(points_xy, dtype=np.float64)
+        return self.height_at(pts[..., 0], pts[..., 1])
+
     @property
     def level_bounds(self) -> list[tuple[float, float]]:
         """(x_start, x_end) of each segment, in order."""

@@ -415,13 +415,16 @@ def run_command(
         if pad is not None:
             closers.append(pad.close)
         if foxglove is not None:
+            from hal.sim.terrain import Terrain
             from pie_deploy.recording.live import LiveView
             from pie_deploy.ros.urdf import robot_frames
 
             frames = robot_frames(profile.joints, profile.camera.mount)
+            # The live view serves from a process of its own (its default), so the terrain goes over as data.
+            surface = (bus.terrain or Terrain()).heights if robot == "sim" else None
             live = LiveView(
                 frames.joint_names, host=foxglove_host, port=foxglove, frames=frames, clock=clock,
-                terrain_heights=getattr(bus, "terrain_heights", None), height_map=pcard.height_map,
+                terrain_heights=surface, height_map=pcard.height_map,
             ).open()  # fmt: skip
             closers.append(live.close)
             controller.observers.append(live.observe)

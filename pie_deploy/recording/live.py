@@ -2,9 +2,10 @@
 
 ``pie-deploy run --foxglove [PORT]`` (and ``sim-check --foxglove`` for one trial) adds a :class:`LiveView` to the
 controller's observers. It is the recorder with another sink: the control loop copies and queues exactly as for a
-bag (the same ``write_*`` methods, never blocking), and a background thread builds the same messages
-(:class:`~pie_deploy.ros.messages.MessageBuilder`), serialises them to CDR and logs them on one Foxglove channel per
-topic whose schema is the ros2msg definition a bag stores, so Foxglove decodes them exactly as it decodes the bags.
+bag (the same ``write_*`` methods, never blocking), and a writer process of its own (by default; or a thread) builds
+the same messages (:class:`~pie_deploy.ros.messages.MessageBuilder`), serialises them to CDR and logs them on one
+Foxglove channel per topic whose schema is the ros2msg definition a bag stores, so Foxglove decodes them exactly as
+it decodes the bags.
 Latched topics (``/robot_description``, ``/tf_static``, ``/camera/depth/camera_info``, ``/pie/trial_info``) are
 sent again to each client that subscribes later.
 
@@ -15,11 +16,12 @@ data to the network by default. Open Foxglove and connect to ``ws://HOST:PORT``.
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 from typing import Any
 
 from pie_deploy.recording.recorder import Recorder
-from pie_deploy.recording.writer import RecorderConfig, RecorderStats, Source, SwitchInterval, start_writer_thread
-from pie_deploy.ros.messages import MessageBuilder, TerrainHeights
+from pie_deploy.recording.writer import RecorderConfig, RecorderStats, SinkSpec, Source
+from pie_deploy.ros.messages import TerrainHeights
 from pie_deploy.ros.topics import LATCHED_TOPICS, TOPICS, make_typestore
 from pie_deploy.ros.urdf import RobotFrames
 
@@ -28,25 +30,19 @@ DEFAULT_PORT = 8765
 
 
 class FoxgloveSink:
-    """Serialised messages onto Foxglove channels (the writer side of a :class:`LiveView`; one thread)."""
+    """Serialised messages onto Foxglove channels: the writer side of a :class:`LiveView`, in its own process or a
+    thread, opened, run and closed there."""
 
-    def __init__(
-        self,
-        host: str,
-        port: int,
-        joint_names: list[str],
-        stats: RecorderStats,
-        terrain_heights: TerrainHeights | None = None,
-        height_map: Any = None,
-        frames: RobotFrames | None = None,
-    ) -> None:
-        self.host, self.port = host, port
-        self.path = f"foxglove ws://{host}:{port}"
-        self.joint_names = list(joint_names)
+    what = "serve the live view"
+    errors = (OSError, RuntimeError)
+    process_name = "pie-live-view"
+    nice = 19  # best effort (what falls behind is dropped): its process and feeder give way to the control loop
+
+    def __init__(self, spec: FoxgloveSpec, stats: RecorderStats) -> None:
+        self.spec = spec
+        self.host, self.port = spec.host, spec.port
+        self.path = spec.label
         self.stats = stats
-        self.terrain_heights = terrain_heights
-        self.height_map = height_map
-        self.frames = frames
         self.typestore = make_typestore()
         self.error: str | None = None
         self.server: Any = None
@@ -81,7 +77,7 @@ class FoxgloveSink:
         """Log items from ``source`` until it returns :data:`~pie_deploy.recording.writer.END`."""
         from pie_deploy.recording.writer import END
 
-        builder = MessageBuilder(self.typestore, self.joint_names, self.terrain_heights, self.height_map, self.frames)
+        builder = self.spec.builder(self.typestore)
         serialize = self.typestore.serialize_cdr
         channels = self._channels
         while True:
@@ -108,10 +104,23 @@ class FoxgloveSink:
             server.stop()
 
 
+@dataclass(kw_only=True)
+class FoxgloveSpec(SinkSpec):
+    """A :class:`FoxgloveSink` serving at ``host:port``."""
+
+    host: str
+    port: int
+    sink = FoxgloveSink
+
+
 class LiveView(Recorder):
     """The control loop's data live on a Foxglove WebSocket server at ``host:port`` (0 picks a free port; read
     :attr:`port` after :meth:`open`). Same arguments as :class:`~pie_deploy.recording.recorder.Recorder` but no
-    path; ``config.queue_size`` bounds what may wait for the sender (the newest items are dropped beyond it)."""
+    path; ``config.queue_size`` bounds what may wait for the sender (the newest items are dropped beyond it).
+
+    By default (``config`` None) the server runs in a process of its own (``writer="process"``): building and
+    serialising the messages there does not take the GIL from the control loop, and the server ends with a killed
+    parent. ``RecorderConfig(writer="thread")`` serves from a thread of this process instead (quick to start)."""
 
     def __init__(
         self,
@@ -126,34 +135,22 @@ class LiveView(Recorder):
         clock: Any = None,
     ) -> None:
         super().__init__(
-            f"ws://{host}:{port}", joint_names, config, terrain_heights=terrain_heights, height_map=height_map,
-            frames=frames, clock=clock,
+            f"ws://{host}:{port}", joint_names, config or RecorderConfig(writer="process"),
+            terrain_heights=terrain_heights, height_map=height_map, frames=frames, clock=clock,
         )  # fmt: skip
         self.host, self.port = host, port
 
+    def _spec(self) -> FoxgloveSpec:
+        return FoxgloveSpec(
+            label=f"foxglove ws://{self.host}:{self.port}", joint_names=self.joint_names,
+            terrain_heights=self.terrain_heights, height_map=self.height_map, frames=self.frames, host=self.host,
+            port=self.port,
+        )  # fmt: skip
+
     def open(self) -> LiveView:
-        """Start the server (UserError in one line when the port is taken) and the sender thread."""
+        """Start the server (UserError in one line when the port is taken) and its sender (a process: about a
+        second; a thread: milliseconds). Blocks until the server listens."""
         self._map_clock()
-        sink = FoxgloveSink(
-            self.host, self.port, self.joint_names, self.stats, self.terrain_heights, self.height_map, self.frames
-        )
-        SwitchInterval.lower(self.config.switch_interval_s)  # the loop gets the GIL back from the sender quickly
-        try:
-            self._thread = start_writer_thread(
-                sink, self._thread_source, errors=(OSError, RuntimeError), what="serve the live view"
-            )
-        except BaseException:
-            SwitchInterval.restore(self.config.switch_interval_s)
-            raise
-        self._bag = sink  # type: ignore[assignment]  # the loop side checks only .error
-        self.port = sink.port
+        self._start(self._spec())
+        self.port = self._proc.port if self._proc is not None else self._bag.port
         return self
-
-    def close(self) -> RecorderStats:
-        if self._thread is not None:
-            self._stop = True
-            self._thread.join()
-            self._thread = None
-            SwitchInterval.restore(self.config.switch_interval_s)
-        return self.stats
-

@@ -15,6 +15,7 @@ index.
 from __future__ import annotations
 
 import math
+import pickle
 import time
 from collections import deque
 from dataclasses import asdict
@@ -28,10 +29,12 @@ from pie_deploy.policy.card import HeightMapSpec
 from pie_deploy.recording.trial import TrialInfo
 from pie_deploy.recording.writer import (
     END,
+    BagSpec,
     BagWriter,
     ProcessWriter,
     RecorderConfig,
     RecorderStats,
+    SinkSpec,
     SwitchInterval,
     preflight,
     start_writer_thread,
@@ -67,12 +70,13 @@ class Recorder:
     ``path`` is the bag directory to create. ``joint_names`` label ``/joint_states`` and ``/pie/joint_command``
     (SDK order). All ``write_*`` methods are non-blocking and safe to call from the control loop thread; each
     copies what it is given, so the caller may reuse its buffers. ``terrain_heights`` and ``height_map`` let the
-    writer complete the ground truth (terrain height below the base, true height map on the card's grid); a
-    callable does not cross processes, so ``terrain_heights`` needs the thread writer. ``frames`` (the robot's URDF
-    and transforms, :func:`pie_deploy.ros.urdf.robot_frames`) adds ``/robot_description``, ``/tf_static`` and
-    ``/tf``; ``joint_names`` should then be ``frames.joint_names``. ``clock`` is the run's clock (``now()`` in s,
-    what the ``write_*`` stamps are on): at :meth:`open` the wall clock and it are read once, and every stamp is
-    written as ROS time (UNIX epoch) = stamp + that offset; without a clock stamps are written as given.
+    writer complete the ground truth (terrain height below the base, true height map on the card's grid); for the
+    process writer ``terrain_heights`` must pickle (``Terrain.heights``; a simulator's bound method does not).
+    ``frames`` (the robot's URDF and transforms, :func:`pie_deploy.ros.urdf.robot_frames`) adds
+    ``/robot_description``, ``/tf_static`` and ``/tf``; ``joint_names`` should then be ``frames.joint_names``.
+    ``clock`` is the run's clock (``now()`` in s, what the ``write_*`` stamps are on): at :meth:`open` the wall clock
+    and it are read once, and every stamp is written as ROS time (UNIX epoch) = stamp + that offset; without a clock
+    stamps are written as given.
     """
 
     def __init__(
@@ -101,14 +105,19 @@ class Recorder:
         self._queue: deque[tuple] = deque()
         self._stop = False
         self._thread: Any = None
-        self._bag: BagWriter | None = None
+        self._bag: Any = None  # the thread writer's sink: a BagWriter (or a live view's FoxgloveSink)
         self._trials_put = 0
         self._proc: ProcessWriter | None = None
         self._last_mode = ""
         self._camera_info_sent: Any = None
         self._last_ns = 0
         if self.config.writer == "process" and terrain_heights is not None:
-            raise ValueError("terrain_heights needs the thread writer (a callable does not cross processes)")
+            try:
+                pickle.dumps(terrain_heights)
+            except Exception:
+                raise ValueError(
+                    "terrain_heights must pickle for the process writer (e.g. Terrain.heights, not the simulator's)"
+                ) from None
 
     @property
     def error(self) -> str | None:
@@ -145,24 +154,36 @@ class Recorder:
         the bag exists (a thread: milliseconds; a process: about a second)."""
         preflight(self.path, self.expected_bytes)
         self._map_clock()
-        if self.config.writer == "process":
-            proc = ProcessWriter(self.path, self.joint_names, self.config, self.stats, self.height_map, self.frames)
-            self._proc = proc.start()
-            return self
+        self._start(self._spec())
+        return self
+
+    def _spec(self) -> SinkSpec:
+        """What the writer builds its sink from (picklable, for the process writer)."""
+        return BagSpec(
+            label=str(self.path), joint_names=self.joint_names, terrain_heights=self.terrain_heights,
+            height_map=self.height_map, frames=self.frames, path=self.path, config=self.config,
+        )  # fmt: skip
+
+    def _start(self, spec: SinkSpec) -> None:
+        """Start the writer (``config.writer``: a process, or a thread) on the sink ``spec`` builds."""
+        # Either way a thread of this process competes for the GIL (the writer, or the queue's feeder thread that
+        # pickles batches for the process): the loop gets it back within the lowered switch interval.
         SwitchInterval.lower(self.config.switch_interval_s)
-        bag = BagWriter(
-            self.path, self.joint_names, self.config, self.stats, self.terrain_heights, self.height_map, self.frames
-        )
         try:
-            self._thread = start_writer_thread(bag, self._thread_source)
+            if self.config.writer == "process":
+                self._proc = ProcessWriter(spec, self.stats, self.config.queue_size).start()
+            else:
+                sink = spec.build(self.stats)
+                self._thread = start_writer_thread(sink, self._thread_source, sink.errors, sink.what)
+                self._bag = sink
         except BaseException:
             SwitchInterval.restore(self.config.switch_interval_s)
             raise
-        self._bag = bag
-        return self
 
     def close(self) -> RecorderStats:
         """Drain the queue, write the index and ``metadata.yaml``. Safe to call twice. Blocks until done."""
+        if self._proc is None and self._thread is None:
+            return self.stats
         if self._proc is not None:
             self._proc.close()
             self._error = self._error or self._proc.error
@@ -171,7 +192,7 @@ class Recorder:
             self._stop = True
             self._thread.join()
             self._thread = None
-            SwitchInterval.restore(self.config.switch_interval_s)
+        SwitchInterval.restore(self.config.switch_interval_s)
         return self.stats
 
     def __enter__(self) -> Recorder:
@@ -300,7 +321,7 @@ class Recorder:
         self._put((M.TRIAL, self._ns(stamp), copy))
         if self._proc is not None:
             self._proc.send_batch()
-        elif self._bag is not None and self.config.storage == "mcap":
+        elif isinstance(self._bag, BagWriter) and self.config.storage == "mcap":
             # Written outside the loop (start and end): wait, briefly, until what ran is on disk, so a recording
             # killed in its first moments still says it.
             self._trials_put += 1
@@ -311,6 +332,12 @@ class Recorder:
     def observe(self, record: StepLike) -> None:
         """Record one control period handed over by the runtime (see :class:`StepLike`); non-blocking."""
         write_step_record(self, record)
+        self.end_period()
+
+    def end_period(self) -> None:
+        """Hand what this period queued to a process writer as one batch, so that its pickling (on the queue's
+        feeder thread) happens while the loop sleeps rather than during its next period. :meth:`observe` does it; a
+        loop that calls the ``write_*`` methods itself calls it after them. Non-blocking; nothing for a thread."""
         if self._proc is not None:
             self._proc.send_batch()
 

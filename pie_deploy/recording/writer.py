@@ -20,7 +20,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
@@ -42,7 +42,8 @@ class RecorderConfig:
     #: Write the raw 16UC1 camera image (the large topic); the network input is always written.
     raw_depth: bool = True
     #: While recording, the interpreter's thread switch interval is lowered to this (s) so that the control loop
-    #: gets the GIL back from the writer thread within it (CPython's default is 5 ms); None leaves it alone.
+    #: gets the GIL back from the writer thread (or the process writer's feeder thread) within it (CPython's
+    #: default is 5 ms); None leaves it alone.
     switch_interval_s: float | None = 0.0005
     #: ``thread``: the writer is a thread of this process (cheap to start; shares the GIL with the loop).
     #: ``process``: a separate writer process (spawned, ~1 s to start): the loop only copies and hands over
@@ -102,6 +103,32 @@ def preflight(path: str | Path, expected_bytes: int = 0) -> Path:
     return path
 
 
+@dataclass(kw_only=True)
+class SinkSpec:
+    """What a writer builds its sink from (:meth:`build`), picklable so that a writer process can build it: the
+    message builder's inputs here, where to write in each kind (:class:`BagSpec`, the live view's ``FoxgloveSpec``).
+    ``terrain_heights`` must pickle for the process writer (``Terrain.heights``; a simulator's method does not).
+    ``label`` names the place in one-line errors (the bag's path, the server's address)."""
+
+    label: str
+    joint_names: list[str]
+    terrain_heights: TerrainHeights | None = None
+    height_map: HeightMapSpec | None = None
+    frames: RobotFrames | None = None
+    #: The sink's class, made as ``sink(spec, stats)``: ``path``, ``error``, ``stats``, ``open``, ``run``,
+    #: ``close`` (and ``port`` for a server); its ``what``, ``errors`` and ``process_name`` say what opening does,
+    #: which exceptions mean it failed ("LABEL: cannot WHAT: why"), and how its writer process is named; ``nice``
+    #: is added to the niceness of that process and of the loop side's feeder thread.
+    sink: ClassVar[type]
+
+    def build(self, stats: RecorderStats) -> Any:
+        return self.sink(self, stats)
+
+    def builder(self, typestore: Any) -> MessageBuilder:
+        """The message builder for these joints, terrain, height map and frames."""
+        return MessageBuilder(typestore, self.joint_names, self.terrain_heights, self.height_map, self.frames)
+
+
 class BagWriter:
     """One bag, opened, written and closed on the same thread (sqlite3 connections belong to one thread).
 
@@ -110,23 +137,16 @@ class BagWriter:
     seen; :meth:`close` stores it in ``metadata.yaml`` custom data.
     """
 
-    def __init__(
-        self,
-        path: Path,
-        joint_names: list[str],
-        config: RecorderConfig,
-        stats: RecorderStats,
-        terrain_heights: TerrainHeights | None = None,
-        height_map: HeightMapSpec | None = None,
-        frames: RobotFrames | None = None,
-    ) -> None:
-        self.path = path
-        self.frames = frames
-        self.joint_names = list(joint_names)
-        self.config = config
+    what = "create the recording"
+    errors = (OSError, WriterError)
+    process_name = "pie-recorder"
+    nice = 0  # every item must reach the disk: the writer process keeps the loop's priority
+
+    def __init__(self, spec: BagSpec, stats: RecorderStats) -> None:
+        self.spec = spec
+        self.path = spec.path
+        self.config = spec.config
         self.stats = stats
-        self.terrain_heights = terrain_heights
-        self.height_map = height_map
         self.typestore = make_typestore()
         self.error: str | None = None
         self.trial: Any = None
@@ -176,7 +196,7 @@ class BagWriter:
 
     def run(self, source: Source) -> None:
         """Write items from ``source`` until it returns :data:`END`; flushes every ``flush_period_s``."""
-        builder = MessageBuilder(self.typestore, self.joint_names, self.terrain_heights, self.height_map, self.frames)
+        builder = self.spec.builder(self.typestore)
         writer = self._writer
         assert writer is not None
         conns = self._conns
@@ -268,22 +288,31 @@ def start_writer_thread(
     return thread
 
 
-def _writer_process(
-    path: Path, joint_names: list[str], config: RecorderConfig, height_map: Any, frames: Any, mpq: Any, conn: Any,
-    done: Any,
-) -> None:  # fmt: skip
-    """The writer process: opens the bag, writes the batches it receives, closes the bag at the end mark or when
-    the parent process has gone (killed), then reports its stats."""
+@dataclass(kw_only=True)
+class BagSpec(SinkSpec):
+    """One bag at ``path`` (:class:`BagWriter`)."""
+
+    path: Path
+    config: RecorderConfig
+    sink = BagWriter
+
+
+def _writer_process(spec: SinkSpec, mpq: Any, conn: Any, done: Any) -> None:
+    """The writer process: builds the sink from ``spec`` (a bag's or the live view's), opens it, sends
+    back its ``port`` (a server's; None for a bag), writes the batches it receives, closes the sink at the end mark
+    or when the parent process has gone (killed), then reports its stats."""
     import multiprocessing as mp
+    import os
     import queue as queue_mod
 
-    bag = BagWriter(path, joint_names, config, RecorderStats(), height_map=height_map, frames=frames)
+    os.nice(spec.sink.nice)  # a best-effort sink yields the cores to the control loop's process when they are short
+    sink = spec.build(RecorderStats())
     try:
-        bag.open()
-    except (OSError, WriterError) as exc:
+        sink.open()
+    except spec.sink.errors as exc:
         conn.send(("error", str(getattr(exc, "strerror", None) or exc)))
         return
-    conn.send(("ready", None))
+    conn.send(("ready", getattr(sink, "port", None)))
     parent = mp.parent_process()
     pending: deque[tuple] = deque()
 
@@ -301,79 +330,94 @@ def _writer_process(
         return None
 
     try:
-        bag.run(source)
+        sink.run(source)
     except Exception as exc:
-        bag.error = f"{path}: recorder failed: {exc}"
+        sink.error = f"{spec.label}: recorder failed: {exc}"
     finally:
-        bag.close()
-        with contextlib.suppress(OSError):  # the parent may be gone; the bag is closed all the same
-            conn.send(("closed", asdict(bag.stats), bag.error))
+        sink.close()
+        with contextlib.suppress(OSError):  # the parent may be gone; the sink is closed all the same
+            conn.send(("closed", asdict(sink.stats), sink.error))
+
+
+def _put_niced(mpq: Any, nice: int) -> None:
+    """Put an empty batch from this thread at ``nice`` (the writer process skips it)."""
+    import os
+
+    os.nice(nice)
+    mpq.put([])
 
 
 class ProcessWriter:
-    """The loop side of a writer process: batches of up to 64 items or 20 ms, pickled by the queue's feeder
-    thread. ``stats`` (the recorder's) is updated in place; :meth:`close` copies the writer's counts back."""
+    """The loop side of a writer process that builds its sink from ``spec`` (:class:`BagSpec`, or the live view's
+    ``FoxgloveSpec``): batches of up to 64 items or 20 ms (from the oldest), pickled by the queue's feeder thread,
+    at most ``queue_size`` items waiting. ``stats`` (the recorder's) is updated in place; :meth:`close` copies the
+    sink's counts back. ``port`` is what the sink reported when it opened (a server's port; None for a bag)."""
 
-    def __init__(
-        self, path: Path, joint_names: list[str], config: RecorderConfig, stats: RecorderStats, height_map: Any,
-        frames: RobotFrames | None = None,
-    ) -> None:  # fmt: skip
-        self.path = path
-        self.config = config
+    def __init__(self, spec: SinkSpec, stats: RecorderStats, queue_size: int) -> None:
+        self.spec = spec
         self.stats = stats
+        self.queue_size = queue_size
         self.error: str | None = None
-        self._args = (path, list(joint_names), config, height_map, frames)
+        self.port: int | None = None
         self._batch: list[tuple] = []
         self._batch_t0 = 0.0
         self._lock = threading.Lock()
         self._proc: Any = None
 
     def start(self) -> ProcessWriter:
-        """Spawn the writer and wait until the bag is open; raises :class:`UserError` in one line."""
+        """Spawn the writer and wait until its sink is open; raises :class:`UserError` in one line."""
         import multiprocessing as mp
-        from dataclasses import replace
 
         ctx = mp.get_context("spawn")
         self._mpq = ctx.Queue()
         self._conn, child_conn = ctx.Pipe(duplex=False)
         self._done = ctx.Value("q", 0, lock=False)
-        path, names, config, height_map, frames = self._args
-        child_config = replace(config, writer="thread", switch_interval_s=None)
+        spec, what = self.spec, self.spec.sink.what
         self._proc = ctx.Process(
-            target=_writer_process,
-            args=(path, names, child_config, height_map, frames, self._mpq, child_conn, self._done),
-            name="pie-recorder",
+            target=_writer_process, args=(spec, self._mpq, child_conn, self._done), name=spec.sink.process_name,
             daemon=True,
-        )
+        )  # fmt: skip
         self._proc.start()
         child_conn.close()
         if not self._conn.poll(60.0):
             self._proc.kill()
-            raise UserError(f"{self.path}: the recording process did not start")
+            raise UserError(f"{spec.label}: cannot {what}: its process did not start")
         try:
             kind, detail = self._conn.recv()
         except EOFError:
             self._proc.join(5.0)
-            kind, detail = "error", f"the recording process ended at start (exit code {self._proc.exitcode})"
+            kind, detail = "error", f"its process ended at start (exit code {self._proc.exitcode})"
         if kind != "ready":
             self._proc.join()
             self._proc = None
-            raise UserError(f"{self.path}: cannot create the recording: {detail}")
-        self._batch_t0 = time.monotonic()
+            raise UserError(f"{spec.label}: cannot {what}: {detail}")
+        self.port = detail
+        if spec.sink.nice:
+            # The queue's feeder thread (it pickles the batches) starts at the first put and inherits the niceness
+            # of the thread that puts (Linux: per thread): started from a niced helper, waking it at the end of a
+            # period does not take the core from the loop.
+            helper = threading.Thread(target=_put_niced, args=(self._mpq, spec.sink.nice), name="pie-feeder-start")
+            helper.start()
+            helper.join()
         return self
 
     def put(self, item: tuple) -> bool:
         """Queue one item (non-blocking); False when it was dropped (the writer is ``queue_size`` behind)."""
         with self._lock:
             n = self.stats.queued - self._done.value
-            if n >= self.config.queue_size:
+            if n >= self.queue_size:
                 self.stats.dropped += 1
                 return False
+            now = time.monotonic()
+            if not self._batch:
+                self._batch_t0 = now
             self._batch.append(item)
             self.stats.queued += 1
             if n >= self.stats.max_queue:
                 self.stats.max_queue = n + 1
-            full = len(self._batch) >= 64 or time.monotonic() - self._batch_t0 >= 0.02
+            # The age counts from the batch's oldest item: a loop that ends each period with send_batch() (through
+            # Recorder.end_period) never wakes the feeder thread in the middle of a period.
+            full = len(self._batch) >= 64 or now - self._batch_t0 >= 0.02
         if full:
             self.send_batch()
         return True
@@ -382,12 +426,11 @@ class ProcessWriter:
         """Hand the pending batch to the writer process."""
         with self._lock:
             batch, self._batch = self._batch, []
-            self._batch_t0 = time.monotonic()
         if batch:
             self._mpq.put(batch)
 
     def close(self) -> None:
-        """Send the end mark, wait for the writer to close the bag, copy its counts and error back. Blocks."""
+        """Send the end mark, wait for the writer to close its sink, copy its counts and error back. Blocks."""
         self.send_batch()
         self._mpq.put(None)
         reply = None
@@ -400,7 +443,7 @@ class ProcessWriter:
                 setattr(self.stats, key, stats[key])
             self.error = self.error or error
         else:
-            self.error = self.error or f"{self.path}: the recording process did not finish"
+            self.error = self.error or f"{self.spec.label}: the writer process did not finish"
         self._proc.join(10.0)
         self._mpq.close()
         self._mpq.join_thread()

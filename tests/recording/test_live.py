@@ -3,7 +3,13 @@ messages, as Foxglove would."""
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
+import subprocess
+import sys
+import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -12,6 +18,7 @@ from hal.types import RobotState
 from pie_deploy.config.profile import load_profile
 from pie_deploy.errors import UserError
 from pie_deploy.recording.live import LiveView
+from pie_deploy.recording.writer import RecorderConfig
 from pie_deploy.ros.topics import TOPICS, make_typestore
 from pie_deploy.ros.urdf import robot_frames
 
@@ -19,13 +26,14 @@ pytest.importorskip("foxglove")
 pytest.importorskip("websockets")
 pytest.importorskip("mcap_ros2")
 
-from tests.support.foxglove import FoxgloveClient
+from tests.support.foxglove import FoxgloveClient, listener_pid
 
 
-def test_a_client_decodes_joint_states_and_the_robot_description() -> None:
+@pytest.mark.parametrize("writer", ["process", "thread"])
+def test_a_client_decodes_joint_states_and_the_robot_description(writer: str) -> None:
     profile = load_profile()
     frames = robot_frames(profile.joints, profile.camera.mount)
-    live = LiveView(frames.joint_names, port=0, frames=frames).open()
+    live = LiveView(frames.joint_names, port=0, frames=frames, config=RecorderConfig(writer=writer)).open()
     try:
         client = FoxgloveClient(live.port, ["/joint_states", "/robot_description", "/tf_static"])
         client.read(lambda c: len(c.channels) == len(TOPICS))
@@ -40,7 +48,7 @@ def test_a_client_decodes_joint_states_and_the_robot_description() -> None:
         for i in range(20):  # the description goes out before the first state; a late subscriber gets it again
             state.stamp = 0.001 * i
             state.q[:] = i
-            live.write_state(state)
+            live.observe(SimpleNamespace(stamp=state.stamp, state=state))  # as the controller hands each period
         client.read(lambda c: len(c.messages["/joint_states"]) >= 10 and c.messages["/robot_description"])
     finally:
         live.close()
@@ -65,3 +73,52 @@ def test_a_port_in_use_is_one_line() -> None:
         assert "\n" not in str(exc.value)
     finally:
         blocker.close()
+
+
+def test_by_default_the_server_runs_in_a_process_of_its_own() -> None:
+    """The loop's process holds no server (the GIL stays the loop's); a real client still gets /joint_states."""
+    names = [f"j{i}" for i in range(12)]
+    live = LiveView(names, port=0).open()
+    client = None
+    try:
+        assert live._bag is None and live._thread is None  # nothing serves in this process
+        server_pid = listener_pid(live.port)
+        assert server_pid is not None and server_pid != os.getpid()
+        assert os.getpriority(os.PRIO_PROCESS, server_pid) > os.getpriority(os.PRIO_PROCESS, 0)  # gives way
+        client = FoxgloveClient(live.port, ["/joint_states"])
+        client.read(lambda c: bool(c._decoders), timeout_s=10)
+        state = RobotState()
+        for i in range(30):
+            state.stamp = 0.001 * i
+            state.q[:] = i
+            live.observe(SimpleNamespace(stamp=state.stamp, state=state))
+        client.read(lambda c: len(c.messages["/joint_states"]) >= 10)
+    finally:
+        if client is not None:
+            client.close()
+        stats = live.close()
+    assert list(client.messages["/joint_states"][-1][1].name) == names
+    assert stats.written >= 30 and stats.dropped == 0  # the server's counts come back at close
+    assert listener_pid(live.port) is None  # close() joined it: the port is free again
+
+
+def test_a_killed_parent_takes_the_server_down() -> None:
+    """SIGKILL of the loop's process: the server process notices its parent has gone and stops serving."""
+    code = (
+        "from pie_deploy.recording.live import LiveView\n"
+        "live = LiveView([f'j{i}' for i in range(12)], port=0).open()\n"
+        "print(live.port, flush=True)\n"
+        "import time; time.sleep(120)\n"
+    )
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        port = int(child.stdout.readline())
+        server_pid = listener_pid(port)
+        assert server_pid is not None and server_pid != child.pid
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(10)
+    end = time.monotonic() + 20
+    while listener_pid(port) is not None:
+        assert time.monotonic() < end, "the live view's server outlived its killed parent"
+        time.sleep(0.1)

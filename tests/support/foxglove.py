@@ -4,8 +4,10 @@ from the advertised ros2msg schemas with the mcap package's own ROS 2 decoder (i
 from __future__ import annotations
 
 import json
+import os
 import struct
 import time
+from pathlib import Path
 from typing import Any
 
 
@@ -67,3 +69,25 @@ class FoxgloveClient:
 
     def close(self) -> None:
         self.ws.close()
+
+
+def listener_pid(port: int) -> int | None:
+    """The pid of the process listening on TCP ``port`` (IPv4 or IPv6), from /proc (Linux); None when none is."""
+    inodes = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as fh:
+            for line in fh.readlines()[1:]:
+                fields = line.split()
+                if fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == port:  # 0A: LISTEN
+                    inodes.add(f"socket:[{fields[9]}]")
+    if not inodes:
+        return None
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            if any(os.readlink(fd) in inodes for fd in (proc / "fd").iterdir()):
+                return int(proc.name)
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+    return None
