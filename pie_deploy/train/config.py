@@ -53,6 +53,12 @@ class TerrainConfig:
     demote_error: float | None = None
     stairs_p: float = 0.0
     stair_rise_per_level: float = 0.025
+    #: On a staircase the command is straight ahead (vx in [``stairs_min_vx``, vx max], no vy, no yaw rate) and
+    #: the level follows the distance walked from the spawn (legged_gym's rule): up past ``stairs_promote_m`` (over
+    #: the landing), down after a fall or short of ``stairs_demote_m``.
+    stairs_min_vx: float = 0.3
+    stairs_promote_m: float = 2.5
+    stairs_demote_m: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,7 @@ from pie_deploy.policy.card import HeightMapSpec, PolicyCard
 from pie_deploy.train import rewards
 from pie_deploy.train.config import EnvConfig
 from pie_deploy.train.plant import FootContact, Plant, build_plant
-from pie_deploy.train.terrain import draw_tops, patch_height, patch_terrain
+from pie_deploy.train.terrain import draw_patch, patch_height, patch_terrain
 
 #: Probability that a reset without a level change still redraws the robot's randomisation and terrain.
 REDRAW_P = 0.25
@@ -99,6 +99,7 @@ class LeggedEnv(VecEnv):
         self._soft_lo, self._soft_hi = rewards.soft_limits(self._q_lo, self._q_hi, cfg.rewards.soft_dof_pos_limit)
         self.levels = self._rng.integers(0, cfg.terrain.initial_max_level + 1, n)
         self._tops = np.zeros((n, round(cfg.terrain.size / cfg.terrain.tile) ** 2))
+        self._stairs = np.zeros(n, dtype=bool)  # each robot's patch is a staircase
         self._rand: list[Randomisation] = [Randomisation()] * n
         self._kp = np.zeros((n, 12))  # per-robot drive numbers of its plant (see Plant), kept as arrays
         self._kd = np.zeros((n, 12))
@@ -144,7 +145,7 @@ class LeggedEnv(VecEnv):
         cfg = self.cfg
         seed = int(self._rng.integers(0, 2**31))
         self._rand[i] = draw(seed, cfg.ranges) if cfg.randomise else Randomisation()
-        self._tops[i] = draw_tops(int(self.levels[i]), cfg.terrain, self._rng)
+        self._tops[i], self._stairs[i] = draw_patch(int(self.levels[i]), cfg.terrain, self._rng)
         self.terrains[i] = patch_terrain(self._tops[i], cfg.terrain)
         contact = self._foot_contact() if cfg.randomise else None
         self.foot_radius[i] = geometry.FOOT_RADIUS if contact is None or contact.radius_m is None else contact.radius_m
@@ -208,6 +209,11 @@ class LeggedEnv(VecEnv):
         still = np.linalg.norm(cmd[:, :2], axis=1) < c.still_below
         cmd[still, :2] = 0.0
         cmd[rng.random(len(ids)) < c.straight_p, 1:] = 0.0
+        stairs = self._stairs[ids]
+        if stairs.any():  # climb: straight ahead (the spawn faces a random heading, every way is up)
+            t = self.cfg.terrain
+            cmd[stairs, 0] = rng.uniform(t.stairs_min_vx, c.vx[1], int(stairs.sum()))
+            cmd[stairs, 1:] = 0.0
         self.commands[ids] = cmd
 
     # ------------------------------------------------------------------------------------------- state
@@ -385,6 +391,12 @@ class LeggedEnv(VecEnv):
         old = self.levels[ids].copy()
         up = timed_out & (err < t.promote_error)
         down = ~timed_out if t.demote_error is None else ~timed_out | (err > t.demote_error)
+        stairs = self._stairs[ids]
+        if stairs.any():  # on a staircase the distance walked decides (see TerrainConfig)
+            walked = np.linalg.norm(self._kin["pos"][ids, :2], axis=1)  # from the spawn at (0, 0)
+            up = np.where(stairs, walked > t.stairs_promote_m, up)
+            down = np.where(stairs, ~timed_out | (walked < t.stairs_demote_m), down)
+            up &= ~down
         new = np.clip(old + up.astype(np.int64) - down.astype(np.int64), 0, t.max_level)
         self.levels[ids] = new
         return new != old

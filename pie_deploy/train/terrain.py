@@ -35,18 +35,24 @@ STAIR_RINGS = (0, 1, 2, 3, 3, 2, 1)
 
 
 def draw_tops(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> np.ndarray:
-    """Tile tops (n_tiles,) in m at curriculum ``level`` (0 = flat): uniform in [0, level * step_per_level], or
-    (probability ``stairs_p``) a staircase: ring k of tiles around the spawn at ``STAIR_RINGS[k] * rise``."""
+    """Tile tops (n_tiles,) in m of a patch drawn by :func:`draw_patch`."""
+    return draw_patch(level, cfg, rng)[0]
+
+
+def draw_patch(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
+    """(tile tops (n_tiles,) in m, staircase?) at curriculum ``level`` (0 = flat): tops uniform in
+    [0, level * step_per_level], or (probability ``stairs_p``) a staircase: ring k of tiles around the spawn at
+    ``STAIR_RINGS[k] * rise``."""
     centres = tile_centres(cfg)
     if level <= 0:
-        return np.full(len(centres), FLAT_SINK)
+        return np.full(len(centres), FLAT_SINK), False
     if cfg.stairs_p > 0 and rng.random() < cfg.stairs_p:
         ring = np.floor(np.max(np.abs(centres), axis=-1) / cfg.tile).astype(np.int64)
         steps = np.asarray(STAIR_RINGS)[np.clip(ring, 0, len(STAIR_RINGS) - 1)]
-        return np.where(steps > 0, steps * level * cfg.stair_rise_per_level, FLAT_SINK)
+        return np.where(steps > 0, steps * level * cfg.stair_rise_per_level, FLAT_SINK), True
     top = rng.uniform(0.0, level * cfg.step_per_level, len(centres))
     top[np.all(np.abs(centres) < cfg.tile, axis=-1)] = FLAT_SINK
-    return top
+    return top, False
 
 
 def patch_terrain(tops: np.ndarray, cfg: TerrainConfig) -> Terrain:

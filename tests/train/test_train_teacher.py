@@ -53,3 +53,30 @@ def test_teacher_starts_as_the_blind_walker_and_trains(tmp_path: Path):
     # two PPO iterations moved it only a little from the blind walker it started as
     gap = (teacher(torch.cat([obs, heights], 1)) - blind(obs)).abs().mean()
     assert 0 < gap < 0.2
+
+
+def test_staircase_robots_climb_straight_and_move_by_distance():
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.card import card_from_dict
+    from pie_deploy.train.env import LeggedEnv
+    from pie_deploy.train.export import blind_card_dict
+
+    cfg = resolve_config("teacher", None, 8, None, None)
+    terrain = replace(cfg.env.terrain, stairs_p=1.0, initial_max_level=3)
+    env_cfg = replace(cfg.env, threads=1, terrain=terrain)
+    env = LeggedEnv(card_from_dict(blind_card_dict(env_cfg, cfg.ppo.actor_hidden)), load_profile(), env_cfg, seed=4)
+    try:
+        stairs = env._stairs
+        assert stairs.any() and np.array_equal(stairs, env.levels > 0)  # every raised patch is a staircase here
+        assert np.all(env.commands[stairs, 0] >= terrain.stairs_min_vx) and np.all(env.commands[stairs, 1:] == 0)
+        ids = np.flatnonzero(stairs)
+        env._kin["pos"][ids, :2] = [terrain.stairs_promote_m + 0.1, 0.0]  # walked over the landing
+        before = env.levels[ids].copy()
+        env._curriculum(ids, np.ones(len(ids), dtype=bool))
+        assert np.all(env.levels[ids] == np.minimum(before + 1, terrain.max_level))
+        env._kin["pos"][ids, :2] = 0.0  # timed out where it started: stood still
+        before = env.levels[ids].copy()
+        env._curriculum(ids, np.ones(len(ids), dtype=bool))
+        assert np.all(env.levels[ids] == before - 1)
+    finally:
+        env.close()
