@@ -1,7 +1,7 @@
-"""Training throughput: env steps per second of :class:`~pie_deploy.train.env.LeggedEnv` (physics, guard, rewards,
-resets, observations) and of a full PPO iteration, against the bare physics of the same robots (``mujoco.rollout``
-of the same models with a fixed target) measured in the same run, alternating so that a loaded machine affects
-both alike.
+"""Training throughput: env steps per second of :class:`~pie_deploy.train.envs.legged.LeggedEnv` (physics, guard,
+rewards, resets, observations) and of a full PPO iteration, against the bare physics of the same robots
+(``mujoco.rollout`` of the same models with a fixed target) measured in the same run, alternating so that a
+loaded machine affects both alike.
 
     python benchmarks/bench_train.py [--envs 512] [--steps 48] [--threads 2]
 
@@ -18,7 +18,7 @@ import torch
 from pie_deploy.config.profile import load_profile
 from pie_deploy.policy.card import card_from_dict
 from pie_deploy.train.config import EnvConfig, TrainConfig
-from pie_deploy.train.env import LeggedEnv
+from pie_deploy.train.envs.legged import LeggedEnv
 from pie_deploy.train.export import blind_card_dict
 from pie_deploy.train.trainer import build_ppo
 

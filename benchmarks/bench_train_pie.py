@@ -20,8 +20,8 @@ import torch
 
 from pie_deploy.config.profile import load_profile
 from pie_deploy.policy.card import card_from_dict
-from pie_deploy.train.dagger import DaggerTrainer, load_teacher, student_card_dict
 from pie_deploy.train.stages import resolve_config, teacher_path
+from pie_deploy.train.student.dagger import DaggerTrainer, load_teacher, student_card_dict
 
 
 def main() -> None:

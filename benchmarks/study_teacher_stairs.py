@@ -22,10 +22,10 @@ import torch
 from pie_deploy.config.profile import load_profile
 from pie_deploy.policy.card import card_from_dict
 from pie_deploy.train.config import config_from_dict
-from pie_deploy.train.dagger import load_teacher
-from pie_deploy.train.env import LeggedEnv
+from pie_deploy.train.envs.legged import LeggedEnv
 from pie_deploy.train.export import blind_card_dict
 from pie_deploy.train.stages import BLIND_CHECKPOINT, checkout_path, teacher_config
+from pie_deploy.train.student.dagger import load_teacher
 from pie_deploy.train.trainer import load_checkpoint
 
 ROBOTS, STEPS, COMMAND = 48, 300, (0.6, 0.0, 0.0)

@@ -583,7 +583,8 @@ class Controller:
         action = out.action
         clipped = action if self._clip is None else np.clip(action, -self._clip, self._clip)
         # The next observation's last action is this action after the card's clip, the way training feeds it
-        # (pie_deploy.train.env): the guard's changes to the target are not folded back in, as they were not there.
+        # (pie_deploy.train.envs.legged): the guard's changes to the target are not folded back in, as they were
+        # not there.
         self._last_action[:] = clipped
         q_sdk = self._joint_map.to_sdk(self._stand_pol + clipped * self._scale_pol)
         self.policy_steps += 1

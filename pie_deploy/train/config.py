@@ -39,9 +39,10 @@ class TerrainConfig:
     drawn in [0, level * ``step_per_level``] m. Level 0 is flat. The curriculum moves a robot's level up after an
     episode it survives to the time limit while tracking within ``promote_error`` m/s, down after a fall.
 
-    With probability ``stairs_p`` a robot's patch is a staircase instead (:func:`pie_deploy.train.terrain.draw_tops`):
-    rings of tiles around the spawn rising ``level * stair_rise_per_level`` m per ring to a landing and down again,
-    with ``tile`` m treads (level 3: 0.075 m, the trials' stairs level 3; level 6: 0.15 m, their step level 2)."""
+    With probability ``stairs_p`` a robot's patch is a staircase instead
+    (:func:`pie_deploy.train.envs.terrain.draw_patch`): rings of tiles around the spawn rising
+    ``level * stair_rise_per_level`` m per ring to a landing and down again, with ``tile`` m treads (level 3:
+    0.075 m, the trials' stairs level 3; level 6: 0.15 m, their step level 2)."""
 
     size: float = 6.0
     tile: float = 0.5
@@ -88,7 +89,7 @@ class NoiseConfig:
 
 @dataclass(frozen=True)
 class RewardScales:
-    """Weights of the reward terms (see :mod:`pie_deploy.train.rewards` for each definition); 0 switches a term
+    """Weights of the reward terms (see :mod:`pie_deploy.train.envs.rewards` for each definition); 0 switches a term
     off. The step reward is the weighted sum times the policy period (legged_gym's convention), clipped at 0 from
     below (``only_positive_rewards``) so that early training does not learn to end episodes."""
 

@@ -1,9 +1,10 @@
 """What ``pie-deploy train blind|pie`` runs: configure, train (or resume), export the policy with its card.
 
 Stage ``blind``: PPO on the blind walker's card (:func:`pie_deploy.train.export.blind_card_dict`), exported to
-``<out>/lite3_blind_sim.onnx``. Stage ``pie``: the PIE network by DAgger from a teacher
-(:mod:`pie_deploy.train.dagger`; today the blind walker's checkpoint, a privileged height-map teacher being the next
-step), exported to ``<out>/pie_sim.onnx``.
+``<out>/lite3_blind_sim.onnx``. Stage ``teacher``: PPO from the blind walker with a privileged height map, on
+staircases (a checkpoint, never an ONNX). Stage ``pie``: the PIE network by DAgger from a teacher
+(:mod:`pie_deploy.train.student.dagger`: the blind walker's checkpoint by default, ``--teacher`` for another),
+exported to ``<out>/pie_sim.onnx``.
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import UserError
 from pie_deploy.policy.card import PolicyCard, card_from_dict
 from pie_deploy.train.config import BLIND_CHECKPOINT, DaggerConfig, TrainConfig, config_from_dict
-from pie_deploy.train.dagger import load_teacher, student_card_dict, train_student
 from pie_deploy.train.export import actor_state_dict, blind_card_dict, export_policy
-from pie_deploy.train.parity_log import record_training_log
+from pie_deploy.train.student.dagger import load_teacher, student_card_dict, train_student
+from pie_deploy.train.student.parity_log import record_training_log
 from pie_deploy.train.trainer import CHECKPOINT, TrainResult, checkpoint_path, load_checkpoint, train
 
 STAGES = ("blind", "teacher", "pie")

@@ -9,7 +9,7 @@ Files in the run directory ``out``:
 * ``curves.png``: episode return, tracking error, episode length and terrain level against env steps.
 
 One iteration: ``num_steps_per_env`` policy steps of all robots (actions sampled by PPO, stepped by
-:class:`~pie_deploy.train.env.LeggedEnv`), returns computed, then PPO's update epochs.
+:class:`~pie_deploy.train.envs.legged.LeggedEnv`), returns computed, then PPO's update epochs.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import torch
 from pie_deploy.config.profile import RobotProfile
 from pie_deploy.policy.card import PolicyCard
 from pie_deploy.train.config import TrainConfig
-from pie_deploy.train.env import LeggedEnv
+from pie_deploy.train.envs.legged import LeggedEnv
 
 CHECKPOINT = "checkpoint.pt"
 LOG = "train.log"

@@ -185,7 +185,7 @@ def test_policy_commands_follow_the_card(blind):
 def test_card_step_limit_and_last_action_as_training_feeds_it(tmp_path):
     """A policy asking for targets far off the stand pose: the card's max_target_step (tighter than the profile's)
     bounds every step, and each observation's last action is the previous action after the card's clip (as
-    pie_deploy.train.env feeds it), not the action the guard's moved target stands for."""
+    pie_deploy.train.envs.legged feeds it), not the action the guard's moved target stands for."""
     path, card_path = make_constant_policy(tmp_path, value=3.0, name="far", kp=30.0, kd=1.0)
     card = yaml.safe_load(card_path.read_text())
     card["control"].update(action_clip=2.0, max_target_step=0.1)

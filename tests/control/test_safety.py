@@ -361,7 +361,7 @@ def test_travel_check_moves_a_target_the_sampled_check_lets_through():
        dq=st.lists(in_speed_dq, min_size=4, max_size=4).map(np.array),
        target=st.lists(any_target, min_size=4, max_size=4).map(np.array))  # fmt: skip
 def test_the_training_envs_batched_clip_is_the_guards_policy_mode(q, dq, target):
-    """pie_deploy.train.env clips all robots at once with ``travel=limits.travel``; each row is what the guard
+    """pie_deploy.train.envs.legged clips all robots at once with ``travel=limits.travel``; each row is what the guard
     sends in POLICY mode from that state (one implementation)."""
     kp, kd = np.full(12, 30.0), np.full(12, 1.0)
     prev = np.tile(np.clip(STAND, LIMITS.q_lower, LIMITS.q_upper), (4, 1))

@@ -14,7 +14,7 @@ from pie_deploy.config.profile import load_profile
 from pie_deploy.control.safety import guard
 from pie_deploy.policy.card import card_from_dict
 from pie_deploy.train.config import EnvConfig, NoiseConfig
-from pie_deploy.train.env import LeggedEnv
+from pie_deploy.train.envs.legged import LeggedEnv
 from pie_deploy.train.export import blind_card_dict
 
 PROFILE = load_profile()

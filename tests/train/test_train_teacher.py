@@ -14,9 +14,9 @@ pytest.importorskip("rsl_rl")
 
 from pie_deploy.policy.card import HeightMapSpec
 from pie_deploy.train.config import TerrainConfig
-from pie_deploy.train.dagger import load_teacher
+from pie_deploy.train.envs.terrain import STAIR_RINGS, draw_tops, patch_height
 from pie_deploy.train.stages import BLIND_CHECKPOINT, checkout_path, resolve_config, run_stage
-from pie_deploy.train.terrain import STAIR_RINGS, draw_tops, patch_height
+from pie_deploy.train.student.dagger import load_teacher
 from pie_deploy.train.trainer import CHECKPOINT, widen_inputs
 
 
@@ -58,7 +58,7 @@ def test_teacher_starts_as_the_blind_walker_and_trains(tmp_path: Path):
 def test_staircase_robots_climb_straight_and_move_by_distance():
     from pie_deploy.config.profile import load_profile
     from pie_deploy.policy.card import card_from_dict
-    from pie_deploy.train.env import LeggedEnv
+    from pie_deploy.train.envs.legged import LeggedEnv
     from pie_deploy.train.export import blind_card_dict
 
     cfg = resolve_config("teacher", None, 8, None, None)

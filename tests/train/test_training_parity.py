@@ -19,9 +19,9 @@ from pie_deploy.parity.compare import check_parity
 from pie_deploy.parity.log import ParityLog
 from pie_deploy.policy.card import card_from_dict
 from pie_deploy.train.config import DaggerConfig, EnvConfig, TrainConfig
-from pie_deploy.train.dagger import DaggerTrainer, load_teacher, student_card_dict
-from pie_deploy.train.parity_log import record_training_log
 from pie_deploy.train.stages import teacher_path
+from pie_deploy.train.student.dagger import DaggerTrainer, load_teacher, student_card_dict
+from pie_deploy.train.student.parity_log import record_training_log
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ Data flow, one policy step (50 Hz) for all N robots at once::
       -> control (N, decimation, 12): the previous target for each robot's system delay, then the new one
       -> mujoco.rollout over N models (thread pool; PD in the actuators; 5 ms x 4 substeps, no Python per step)
       -> qpos, qvel (N, ...) + contact sensors (N, decimation, ...)
-      -> rewards (pie_deploy.train.rewards), terminations, curriculum, resets (new randomisation and terrain)
+      -> rewards (pie_deploy.train.envs.rewards), terminations, curriculum, resets (new randomisation and terrain)
       -> observations: "policy" = o_t from ObservationBuilder.build_batch (the deployment's builder: the card's
          terms, scales, clips, joint map) on noisy measurements; "critic" = noise-free o_t + privileged quantities
 
@@ -43,10 +43,10 @@ from pie_deploy.config.profile import RobotProfile
 from pie_deploy.control.observation import ObservationBuilder, projected_gravity
 from pie_deploy.control.safety import GuardLimits, clip_targets
 from pie_deploy.policy.card import HeightMapSpec, PolicyCard
-from pie_deploy.train import rewards
 from pie_deploy.train.config import EnvConfig
-from pie_deploy.train.plant import FootContact, Plant, build_plant
-from pie_deploy.train.terrain import draw_patch, patch_height, patch_terrain
+from pie_deploy.train.envs import rewards
+from pie_deploy.train.envs.plant import FootContact, Plant, build_plant
+from pie_deploy.train.envs.terrain import draw_patch, patch_height, patch_terrain
 
 #: Probability that a reset without a level change still redraws the robot's randomisation and terrain.
 REDRAW_P = 0.25

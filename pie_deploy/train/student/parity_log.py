@@ -16,7 +16,7 @@ import numpy as np
 
 from pie_deploy.parity.log import ParityLog, card_json
 from pie_deploy.train.config import NoiseConfig
-from pie_deploy.train.dagger import DaggerTrainer
+from pie_deploy.train.student.dagger import DaggerTrainer
 
 
 class TrainingLogger:

@@ -24,7 +24,7 @@ from hal.types import DepthFrame
 from pie_deploy.control.depth import DepthStack
 from pie_deploy.control.observation import ProprioHistory
 from pie_deploy.policy.card import PolicyCard
-from pie_deploy.train.env import LeggedEnv
+from pie_deploy.train.envs.legged import LeggedEnv
 
 SDK_LEGS = ("FL", "FR", "HL", "HR")
 

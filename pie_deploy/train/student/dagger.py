@@ -3,7 +3,7 @@ DAgger from a teacher (see :class:`~pie_deploy.train.config.DaggerConfig` for ev
 
 The teacher is the blind walker's PPO checkpoint (its actor, o_t -> action); both see the same o_t, built by the
 deployment's :class:`ObservationBuilder` under the student's card, whose control and observation are the teacher's.
-The student gets what the runner gives it on the robot (:class:`~pie_deploy.train.perception.StudentView`: H1
+The student gets what the runner gives it on the robot (:class:`~pie_deploy.train.student.perception.StudentView`: H1
 history, rendered 10 Hz depth through the deployment's depth stack, its GRU state carried from step to step and
 zeroed at episode starts) and its visual tokens are recomputed only when a depth frame arrives, as the runner does.
 
@@ -31,9 +31,9 @@ from pie_deploy.policy.export import reference_pie_card_dict
 from pie_deploy.policy.net_config import PieConfig
 from pie_deploy.policy.pie_net import BlindMLP, PieModel
 from pie_deploy.train.config import TrainConfig, config_from_dict
-from pie_deploy.train.env import LeggedEnv
+from pie_deploy.train.envs.legged import LeggedEnv
 from pie_deploy.train.export import blind_card_dict
-from pie_deploy.train.perception import StudentView
+from pie_deploy.train.student.perception import StudentView
 from pie_deploy.train.trainer import (
     CHECKPOINT,
     CURVES,
