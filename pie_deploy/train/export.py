@@ -24,7 +24,7 @@ from pie_deploy.train.config import EnvConfig, TrainConfig
 SIM_ONLY = "trained in simulation only; never validated on hardware"
 TRAINER = {
     "blind": "pie-deploy train (rsl-rl-lib PPO, MuJoCo rollout)",
-    "pie": "pie-deploy train pie (DAgger from the blind walker's PPO checkpoint, MuJoCo rollout, ray-cast depth)",
+    "pie": "pie-deploy train pie (DAgger from the teacher's PPO checkpoint, MuJoCo rollout, ray-cast depth)",
 }
 
 
@@ -58,6 +58,17 @@ def git_commit(root: Path | None = None) -> str:
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
+def terrain_text(e: EnvConfig) -> str:
+    """The training terrain in words, for the card's provenance."""
+    t = e.terrain
+    text = (f"flat and rough box patches, tile tops up to {t.max_level * t.step_per_level:g} m ({t.tile} m tiles, "
+            f"curriculum levels 0-{t.max_level})")  # fmt: skip
+    if t.stairs_p > 0:
+        text = (f"{text}; staircases with probability {t.stairs_p:g}, {t.tile} m treads, rise "
+                f"{t.stair_rise_per_level:g} m per level up to {t.max_level * t.stair_rise_per_level:g} m")  # fmt: skip
+    return text
+
+
 def provenance(cfg: TrainConfig, env_steps: int, wall_s: float) -> dict[str, Any]:
     """The card's provenance block for a run of ``cfg`` that took ``env_steps`` and ``wall_s``."""
     e = cfg.env
@@ -68,11 +79,11 @@ def provenance(cfg: TrainConfig, env_steps: int, wall_s: float) -> dict[str, Any
         "wall_time_s": round(float(wall_s), 1),
         "seed": cfg.seed,
         "git_commit": git_commit(),
-        "terrain": f"flat and rough box patches, tile tops up to {e.terrain.max_level * e.terrain.step_per_level} m "
-        f"({e.terrain.tile} m tiles, curriculum levels 0-{e.terrain.max_level})",
+        "terrain": terrain_text(e),
         "randomisation": {"enabled": e.randomise, "ranges": asdict(e.ranges)} if e.randomise else {"enabled": False},
         "physics": f"MuJoCo {e.physics_dt * 1000:g} ms x {e.decimation} substeps per action",
         "validation": SIM_ONLY,
+        **({"teacher": cfg.dagger.teacher} if cfg.stage == "pie" else {}),
     }
 
 
