@@ -92,10 +92,10 @@ def run_stage(
         return StageReport(result, None, None, float("nan"))
     path = out / EXPORT_NAME[cfg.stage]
     if cfg.stage == "pie":
-        _, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
+        teacher, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
         card_data = student_card_dict(teacher_cfg, profile.safety.max_target_step)
         card = card_from_dict(card_data, "student card")
-        result, trainer = train_student(cfg, card, profile, out, resume=resume, progress=progress)
+        result, trainer = train_student(cfg, card, profile, teacher, out, resume=resume, progress=progress)
         trainer.env.close()
         # The environment's own parity log: `pie-deploy parity <out>/parity_log.npz` must find no disagreement.
         record_training_log(trainer).save(out / PARITY_LOG)

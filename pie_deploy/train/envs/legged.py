@@ -239,6 +239,7 @@ class LeggedEnv(VecEnv):
         return {
             "pos": qpos[:, 0:3],
             "rpy": rpy,
+            "rot": rot,  # base to world, (N, 3, 3)
             "gravity": projected_gravity(rpy),
             "lin_vel": np.einsum("nji,nj->ni", rot, qvel[:, 0:3]),
             "ang_vel": qvel[:, 3:6],

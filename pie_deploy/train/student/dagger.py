@@ -121,9 +121,11 @@ def init_actor_from_teacher(student: PieModel, teacher: BlindMLP) -> None:
     to use its estimates instead)."""
     src = [m for m in teacher.actor if isinstance(m, nn.Linear)]
     dst = [m for m in student.actor if isinstance(m, nn.Linear)]
-    shapes_match = len(src) == len(dst) and all(a.weight.shape[0] == b.weight.shape[0] for a, b in zip(src, dst))
     obs = student.cfg.obs_dim
-    if not shapes_match or any(a.weight.shape[1:] != b.weight.shape[1:] for a, b in zip(src[1:], dst[1:])):
+    # Every layer alike but the first one's inputs (the student's has the estimates after o_t).
+    if len(src) != len(dst) or any(a.weight.shape[0] != b.weight.shape[0] for a, b in zip(src, dst)) or any(
+        a.weight.shape != b.weight.shape for a, b in zip(src[1:], dst[1:])
+    ):
         raise ValueError("the student's actor and the teacher's MLP have different layer sizes")
     with torch.no_grad():
         for k, (a, b) in enumerate(zip(src, dst)):
@@ -159,7 +161,6 @@ class DaggerTrainer:
         n, g = self.env.num_envs, self.model.cfg.gru_hidden
         self.h = torch.zeros(1, n, g)
         self.tokens: torch.Tensor | None = None
-        self.view.reset(np.arange(n))
         self.start = np.ones(n, dtype=bool)
         self.ep_track: deque[float] = deque(maxlen=200)
         self.ep_len: deque[float] = deque(maxlen=200)
@@ -291,15 +292,13 @@ class DaggerTrainer:
 
 
 def train_student(
-    cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, out: Path, resume: Path | None = None,
-    progress: bool = True,
+    cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, teacher: BlindMLP, out: Path,
+    resume: Path | None = None, progress: bool = True,
 ) -> tuple[TrainResult, DaggerTrainer]:  # fmt: skip
-    """Run DAgger until ``cfg.total_steps`` env steps (continuing ``resume``); returns (result, trainer)."""
+    """Run DAgger from ``teacher`` until ``cfg.total_steps`` env steps (continuing ``resume``); returns (result,
+    trainer)."""
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # as in PPO: the physics pool gets the other core
-    from pie_deploy.train.stages import teacher_path
-
-    teacher, _ = load_teacher(teacher_path(cfg.dagger))
     tr = DaggerTrainer(cfg, card, profile, teacher)
     history, iteration, env_steps, wall0 = DaggerHistory(), 0, 0, 0.0
     if resume is not None:

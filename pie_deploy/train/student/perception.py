@@ -73,7 +73,7 @@ class StudentView:
         :attr:`changed` (a new frame entered the stack) and :attr:`stale` (the stack is older than the card allows)."""
         k = self.env.kinematics
         now = self.env.episode_time_s
-        rot = geometry.rpy_to_matrix(k["rpy"])
+        rot = k["rot"]
         for i in range(self.env.num_envs):
             frame = None
             if now[i] + 1e-9 >= self._next_frame[i]:
@@ -91,7 +91,7 @@ class StudentView:
         env, hm = self.env, self.card.height_map
         assert hm is not None
         k = env.kinematics
-        rot = geometry.rpy_to_matrix(k["rpy"])
+        rot = k["rot"]
         feet_base = geometry.foot_positions(k["q"])  # (N, 4, 3)
         feet = k["pos"][:, None, :] + np.einsum("nij,nlj->nli", rot, feet_base)
         ground = env.terrain_height(feet[..., :2])
