@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from pie_deploy.config.profile import RobotProfile, load_profile
-from pie_deploy.errors import UserError
+from pie_deploy.errors import UserError, check_file
 from pie_deploy.policy.card import PolicyCard, card_from_dict
 from pie_deploy.train.config import BLIND_CHECKPOINT, DaggerConfig, TrainConfig, config_from_dict
 from pie_deploy.train.export import actor_state_dict, blind_card_dict, export_policy
@@ -113,8 +113,10 @@ def run_stage(
 def checkout_path(name: str) -> Path:
     """A committed file: ``name`` as given when it exists, else relative to the project's checkout."""
     path = Path(name)
-    if not path.is_file() and not path.is_absolute():
+    if not path.exists() and not path.is_absolute():
         path = Path(__file__).resolve().parents[2] / path
+    if path.is_dir():
+        check_file(path, "training checkpoint")  # one line: is a directory
     if not path.is_file():
         raise UserError(f"train: no checkpoint at {name} (train the stage before it first)")
     return path

@@ -181,7 +181,7 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("train blind", TRAIN, "--seed", ("-1", "abc")),
     *_row("train blind", TRAIN, "--resume", ("{BIN}", "missing.pt")),
     *_row("train blind", TRAIN[:-2], "--out", ("{UNDER_FILE}",)),
-    *_row("train pie", TRAIN, "--teacher", ("missing.pt", "{BIN}")),
+    *_row("train pie", TRAIN, "--teacher", ("missing.pt", "{BIN}", "{DIR}")),
     *_row("train blind", TRAIN, "--teacher", ("missing.pt",)),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--max-s", ("nan", "inf", "0", "-1")),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--iterations", ("0", "-1", "abc")),
