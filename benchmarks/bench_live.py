@@ -11,7 +11,10 @@ Prints compute per period (p50/p99) for both and what the live view adds as a sh
 The live view serves from a process of its own by default (``--writer process``); ``--writer thread`` measures the
 sender as a thread of the loop's process (sharing its GIL) for comparison.
 
-Run: ``python benchmarks/bench_live.py [--seconds 6] [--writer process|thread]``.
+``--rt-priority N`` runs the loop thread at SCHED_FIFO priority N (as ``run --rt-priority`` does; set after the
+server's and the client's processes start, so they stay at normal priority) and ``--cpu C`` pins it to CPU C.
+
+Run: ``python benchmarks/bench_live.py [--seconds 6] [--writer process|thread] [--rt-priority 80] [--cpu 1]``.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import Any
 import numpy as np
 from bench_recorder import NAMES, _workload, loop  # the sibling benchmark: the same loop and feed
 
+from pie_deploy.control.loop import SchedulingState, apply_realtime
 from pie_deploy.recording.live import LiveView
 from pie_deploy.recording.writer import RecorderConfig
 
@@ -91,6 +95,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=6.0, help="loop seconds per case")
     ap.add_argument("--writer", choices=["process", "thread"], default="process", help="where the server runs")
+    ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the loop thread")
+    ap.add_argument("--cpu", type=int, action="append", default=[], help="pin the loop thread to this CPU")
     args = ap.parse_args()
     work = _workload()
     for _ in range(50):
@@ -99,15 +105,20 @@ def main() -> None:
     live = LiveView(NAMES, port=0, config=RecorderConfig(writer=args.writer)).open()
     client, stop, counts = start_client(live.port)
     time.sleep(2.0)  # the client connects and subscribes before the loop starts
+    sched = SchedulingState.capture()
+    notes = apply_realtime(args.rt_priority, set(args.cpu)) if args.rt_priority is not None or args.cpu else []
     try:
         r = loop(args.seconds, live, work)
     finally:
+        if sched is not None:
+            sched.restore()
         stop.set()
         client.join(10)
         stats = live.close()
     base, on = r["baseline_compute"], r["recording_compute"]
     print(f"live view cost ({args.writer} sender), 50 Hz on the wall clock, interleaved blocks: "
           f"{len(base)} baseline / {len(on)} live periods")  # fmt: skip
+    print(f"  loop thread: {', '.join(notes) or 'normal priority'}")
     print(f"  compute per period  baseline p50 {p(base, 50):.3f} ms  p99 {p(base, 99):.3f} ms")
     print(f"                      live view p50 {p(on, 50):.3f} ms  p99 {p(on, 99):.3f} ms")
     budget = 20.0
