@@ -52,6 +52,7 @@ from pie_deploy.control.inputs.operator import OperatorEvent, OperatorInput
 from pie_deploy.control.inputs.velocity import CommandSource, ConstantCommand
 from pie_deploy.control.loop import RateLoop
 from pie_deploy.control.modes import Mode, Observer, PeriodTimings, RunSummary, SafetyEvent, StepRecord, Transition
+from pie_deploy.control.policy_step import PolicyStep
 from pie_deploy.control.safety import (
     DepthStatus,
     Fault,
@@ -67,7 +68,7 @@ from pie_deploy.control.safety import (
 )
 from pie_deploy.control.standup import StandUp
 from pie_deploy.control.supervision import LinkSupervisor
-from pie_deploy.errors import ConfigError, UserError
+from pie_deploy.errors import UserError
 from pie_deploy.policy.protocol import Policy
 
 log = logging.getLogger("pie_deploy.control.controller")
@@ -132,31 +133,12 @@ class Controller:
         card_step = self.card.control.max_target_step if self.card is not None else None
         self.limits = GuardLimits.from_profile(profile, period, card_step)
         self._stand_sdk = profile.stand.pose_array
-        self._joint_map = None
         self._depth_spec = None
+        self._policy_step: PolicyStep | None = None
         if self.card is not None:
-            from pie_deploy.control.observation import JointMap, ObservationBuilder, ProprioHistory
-
-            ctl = self.card.control
-            self._joint_map = JointMap.from_card(self.card, profile)
-            self._stand_sdk = self._joint_map.to_sdk(ctl.stand_pose_array)
-            outside = (self._stand_sdk < self.limits.q_lower) | (self._stand_sdk > self.limits.q_upper)
-            if outside.any():
-                i = int(np.argmax(outside))
-                raise ConfigError(
-                    f"card {self.card.name!r}",
-                    "control.stand_pose",
-                    f"joint {profile.joints.names[i]} lies outside the robot's soft joint limits",
-                )
-            self._builder = ObservationBuilder(self.card, profile)
-            self._history = ProprioHistory(self.card)
-            self._kp_sdk = self._joint_map.to_sdk(ctl.kp_array)
-            self._kd_sdk = self._joint_map.to_sdk(ctl.kd_array)
-            self._stand_pol = ctl.stand_pose_array
-            self._scale_pol = ctl.action_scale_array
-            self._clip = ctl.action_clip
-            self._ranges_lo = np.array([r[0] for r in self.card.command_ranges], dtype=np.float64)
-            self._ranges_hi = np.array([r[1] for r in self.card.command_ranges], dtype=np.float64)
+            assert policy is not None
+            self._policy_step = PolicyStep(policy, self.card, profile, self.limits)
+            self._stand_sdk = self._policy_step.stand_sdk
             self._depth_spec = self.card.depth if getattr(policy, "uses_depth", self.card.depth is not None) else None
             if self._depth_spec is not None and camera is None:
                 raise UserError(f"policy {self.card.name!r} needs a depth camera and none was given")
@@ -179,7 +161,6 @@ class Controller:
         self._t_mode = math.nan
         self._t_policy = math.nan
         self._prev_target: np.ndarray | None = None
-        self._last_action = np.zeros(12, dtype=np.float32)
         self._stand: StandUp | None = None
         #: The command -> state round trip measured at the stand-up (s), None until measured.
         self.round_trip_s: float | None = None
@@ -328,7 +309,7 @@ class Controller:
     #      v                                     v            |
     #   mode logic (WAIT_STATE/STAND_UP/POLICY/DAMP)   DepthStack.update() -> DepthInput (1, H2, H, W), changed, age
     #      |                                                   |
-    #      |  POLICY: ObservationBuilder.build(state, cmd, last_action) -> o_t -> ProprioHistory (1, H1, 45)
+    #      |  POLICY (PolicyStep): ObservationBuilder.build(state, cmd, last_action) -> o_t -> ProprioHistory
     #      |          Policy.step(history, depth, changed) -> action (12,) policy order + estimates
     #      |          q_target = stand + clip(action) * scale, to SDK order by name
     #      |  STAND_UP: StandUp spline target at the stand gains
@@ -567,35 +548,23 @@ class Controller:
         return target
 
     def _enter_policy(self, now: float) -> None:
-        self._history.reset()
-        self.policy.reset()
-        self._last_action[:] = 0.0
+        assert self._policy_step is not None
+        self._policy_step.reset()
         self._t_policy = now
-        self._policy_step = 0
 
     def _policy_request(
         self, state: RobotState, now: float, din: DepthInput | None, record: StepRecord
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        cmd = np.clip(self.command_source.command(now - self._t_policy), self._ranges_lo, self._ranges_hi)
-        obs = self._builder.build(state, cmd, self._last_action)
-        history = self._history.push(obs)
-        out = self.policy.step(history, din.array, din.changed) if din is not None else self.policy.step(history)
-        action = out.action
-        clipped = action if self._clip is None else np.clip(action, -self._clip, self._clip)
-        # The next observation's last action is this action after the card's clip, the way training feeds it
-        # (pie_deploy.train.envs.legged): the guard's changes to the target are not folded back in, as they were
-        # not there.
-        self._last_action[:] = clipped
-        q_sdk = self._joint_map.to_sdk(self._stand_pol + clipped * self._scale_pol)
+        assert self._policy_step is not None
+        command = self.command_source.command(now - self._t_policy)
+        if din is None:
+            out = self._policy_step(state, command)
+        else:
+            out = self._policy_step(state, command, din.array, din.changed)
         self.policy_steps += 1
-        self._policy_step += 1
-        record.velocity_command = cmd
-        record.observation = obs.copy()
-        record.action = np.array(action, dtype=np.float32)
-        record.estimates = {k: np.array(v) for k, v in out.estimates.items()}
-        record.latency_s = out.latency_s
-        record.step = self._policy_step
-        return q_sdk, self._kp_sdk, self._kd_sdk
+        record.velocity_command, record.observation, record.action = out.command, out.observation, out.action
+        record.estimates, record.latency_s, record.step = out.estimates, out.latency_s, out.step
+        return out.q_sdk, self._policy_step.kp_sdk, self._policy_step.kd_sdk
 
     # ---- status ---------------------------------------------------------------------------------------------
 

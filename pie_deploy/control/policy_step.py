@@ -1,0 +1,101 @@
+"""One POLICY period's arithmetic, from the velocity command to the joint target the guard checks.
+
+    command (vx, vy, wz) -> clip to the card's ranges -> ObservationBuilder.build(state, command, last action)
+      -> o_t -> ProprioHistory (H1, 45) -> Policy.step (+ the depth stack) -> action (12,) policy order
+      -> clip to the card's action_clip -> q_target = stand + action * action_scale -> SDK order by joint name
+
+Units: rad, rad/s, m/s; arrays in SDK order unless named ``_pol`` (the card's policy order). Nothing here blocks
+but the policy's own inference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal.types import RobotState
+from pie_deploy.config.profile import RobotProfile
+from pie_deploy.control.observation import JointMap, ObservationBuilder, ProprioHistory
+from pie_deploy.control.safety import GuardLimits
+from pie_deploy.errors import ConfigError
+from pie_deploy.policy.card import PolicyCard
+from pie_deploy.policy.protocol import Policy
+
+
+@dataclass
+class PolicyTarget:
+    """What one policy step asks of the robot, with what went into it (the controller's record keeps these)."""
+
+    q_sdk: np.ndarray  #: joint targets (rad), SDK order, before the guard
+    command: np.ndarray  #: vx, vy, wz given to the policy, clipped to the card's ranges
+    observation: np.ndarray  #: o_t, float32
+    action: np.ndarray  #: the network's raw output, policy order, float32
+    estimates: dict[str, np.ndarray]
+    latency_s: float  #: the inference's wall time
+    step: int  #: policy steps since :meth:`PolicyStep.reset`
+
+
+class PolicyStep:
+    """The card's contract applied every period: observation, history, inference, action to target.
+
+    Raises :class:`ConfigError` at construction when the card's stand pose lies outside the robot's soft joint
+    limits (checked before anything can move)."""
+
+    def __init__(self, policy: Policy, card: PolicyCard, profile: RobotProfile, limits: GuardLimits) -> None:
+        ctl = card.control
+        self.policy = policy
+        self.joint_map = JointMap.from_card(card, profile)
+        self.stand_sdk = self.joint_map.to_sdk(ctl.stand_pose_array)
+        outside = (self.stand_sdk < limits.q_lower) | (self.stand_sdk > limits.q_upper)
+        if outside.any():
+            i = int(np.argmax(outside))
+            raise ConfigError(
+                f"card {card.name!r}",
+                "control.stand_pose",
+                f"joint {profile.joints.names[i]} lies outside the robot's soft joint limits",
+            )
+        self.kp_sdk = self.joint_map.to_sdk(ctl.kp_array)
+        self.kd_sdk = self.joint_map.to_sdk(ctl.kd_array)
+        self._builder = ObservationBuilder(card, profile)
+        self._history = ProprioHistory(card)
+        self._stand_pol = ctl.stand_pose_array
+        self._scale_pol = ctl.action_scale_array
+        self._clip = ctl.action_clip
+        self._lo = np.array([r[0] for r in card.command_ranges], dtype=np.float64)
+        self._hi = np.array([r[1] for r in card.command_ranges], dtype=np.float64)
+        self._last_action = np.zeros(12, dtype=np.float32)
+        self._step = 0
+
+    def reset(self) -> None:
+        """Start of a policy phase: empty history, the policy's recurrent state zeroed, no last action."""
+        self._history.reset()
+        self.policy.reset()
+        self._last_action[:] = 0.0
+        self._step = 0
+
+    def __call__(
+        self, state: RobotState, command: np.ndarray, depth: np.ndarray | None = None, depth_changed: bool = True
+    ) -> PolicyTarget:
+        """One step on ``state`` with velocity ``command``; ``depth`` is the stack's network input when the card
+        uses depth."""
+        cmd = np.clip(command, self._lo, self._hi)
+        obs = self._builder.build(state, cmd, self._last_action)
+        history = self._history.push(obs)
+        out = self.policy.step(history, depth, depth_changed) if depth is not None else self.policy.step(history)
+        action = out.action
+        clipped = action if self._clip is None else np.clip(action, -self._clip, self._clip)
+        # The next observation's last action is this action after the card's clip, the way training feeds it
+        # (pie_deploy.train.envs.legged): the guard's changes to the target are not folded back in, as they were
+        # not there.
+        self._last_action[:] = clipped
+        self._step += 1
+        return PolicyTarget(
+            q_sdk=self.joint_map.to_sdk(self._stand_pol + clipped * self._scale_pol),
+            command=cmd,
+            observation=obs.copy(),
+            action=np.array(action, dtype=np.float32),
+            estimates={k: np.array(v) for k, v in out.estimates.items()},
+            latency_s=out.latency_s,
+            step=self._step,
+        )
