@@ -8,6 +8,7 @@ action clip and target step limit, and a ``provenance`` block (card version 2).
 
 from __future__ import annotations
 
+import hashlib
 import subprocess
 from dataclasses import asdict
 from pathlib import Path
@@ -83,8 +84,20 @@ def provenance(cfg: TrainConfig, env_steps: int, wall_s: float) -> dict[str, Any
         "randomisation": {"enabled": e.randomise, "ranges": asdict(e.ranges)} if e.randomise else {"enabled": False},
         "physics": f"MuJoCo {e.physics_dt * 1000:g} ms x {e.decimation} substeps per action",
         "validation": SIM_ONLY,
-        **({"teacher": cfg.dagger.teacher} if cfg.stage == "pie" else {}),
+        **(teacher_provenance(cfg.dagger.teacher) if cfg.stage == "pie" else {}),
     }
+
+
+def teacher_provenance(teacher: str) -> dict[str, Any]:
+    """The teacher of a PIE student: its checkpoint's path and the SHA-256 of the file (the committed teacher
+    checkpoint is replaced as it trains on; the hash finds the version that taught this student in the history)."""
+    entry: dict[str, Any] = {"teacher": teacher}
+    path = Path(teacher)
+    if not path.is_absolute() and not path.is_file():
+        path = Path(__file__).resolve().parents[2] / path
+    if path.is_file():
+        entry["teacher_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return entry
 
 
 def actor_state_dict(alg: Any) -> dict[str, torch.Tensor]:

@@ -3,6 +3,7 @@ simulator's truth, and the export has exactly the PIE contract (the runner loads
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import replace
 from pathlib import Path
 
@@ -14,7 +15,7 @@ pytest.importorskip("rsl_rl")
 from pie_deploy.policy.runner import PolicyRunner
 from pie_deploy.train.config import DaggerConfig, EnvConfig, NoiseConfig, TrainConfig
 from pie_deploy.train.export import SIM_ONLY
-from pie_deploy.train.stages import EXPORT_NAME, PARITY_LOG, run_stage
+from pie_deploy.train.stages import EXPORT_NAME, PARITY_LOG, checkout_path, run_stage
 from pie_deploy.train.trainer import CHECKPOINT, CURVES, LOG
 
 ENVS, STEPS = 4, 30
@@ -41,6 +42,8 @@ def test_dagger_iterations_train_the_estimator_and_export_the_pie_contract(tmp_p
     card = report.card
     assert card.kind == "pie" and card.trained and card.provenance["stage"] == "pie"
     assert card.provenance["validation"] == SIM_ONLY and card.provenance["steps"] == report.result.env_steps
+    teacher = checkout_path(card.provenance["teacher"])  # the teacher's file, found by the hash recorded
+    assert card.provenance["teacher_sha256"] == hashlib.sha256(teacher.read_bytes()).hexdigest()
     policy = PolicyRunner.load(report.onnx)
     assert policy.card.io.depth_features is not None  # the CNN runs only when a depth frame arrives
     depth = np.zeros(card.depth.input_shape, dtype=np.float32)
