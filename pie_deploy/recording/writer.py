@@ -306,6 +306,10 @@ def _writer_process(spec: SinkSpec, mpq: Any, conn: Any, done: Any) -> None:
     import queue as queue_mod
 
     os.nice(spec.sink.nice)  # a best-effort sink yields the cores to the control loop's process when they are short
+    # Never real-time, even when started from a thread that already runs at SCHED_FIFO (it would compete with the
+    # loop at the loop's own priority).
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     sink = spec.build(RecorderStats())
     try:
         sink.open()

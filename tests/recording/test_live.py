@@ -102,6 +102,26 @@ def test_by_default_the_server_runs_in_a_process_of_its_own() -> None:
     assert listener_pid(live.port) is None  # close() joined it: the port is free again
 
 
+def test_the_server_process_is_never_real_time_even_when_started_from_a_real_time_thread() -> None:
+    """Opened from a thread at SCHED_FIFO (as a loop at --rt-priority is), the server still runs at normal
+    priority, so it cannot compete with the loop at the loop's own priority."""
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except PermissionError:
+        pytest.skip("this user may not ask for SCHED_FIFO")
+    try:
+        live = LiveView([f"j{i}" for i in range(12)], port=0).open()
+    finally:
+        os.sched_setscheduler(0, *before)
+    try:
+        server_pid = listener_pid(live.port)
+        assert server_pid is not None and server_pid != os.getpid()
+        assert os.sched_getscheduler(server_pid) == os.SCHED_OTHER
+    finally:
+        live.close()
+
+
 def test_a_killed_parent_takes_the_server_down() -> None:
     """SIGKILL of the loop's process: the server process notices its parent has gone and stops serving."""
     code = (
