@@ -224,7 +224,12 @@ class DaggerConfig:
     ``buffer_iters`` iterations (DAgger's aggregate), ``updates_per_iter`` minibatches of ``batch_seqs`` sequences.
     Loss: the weighted sum of mean squared errors (action against the teacher; ``v_hat``, ``foot_clearance``,
     ``height_map`` against the truth; ``next_obs`` against the next noise-free o_t) plus ``kl`` times the VAE's
-    KL divergence of z."""
+    KL divergence of z.
+    Export: the exponential moving average of the student's weights over the iterations (decay
+    ``weight_average`` per iteration, about the last ``1 / (1 - decay)`` iterations; 0: the last weights). With
+    minibatches this small the weights wander from one iteration to the next, and each set walks a little
+    differently: exports of one run 90,000 env steps apart drifted +20, -27 and -7 deg in yaw in the same 20 s
+    walk. The average is started at a resume that has none."""
 
     teacher: str = BLIND_CHECKPOINT
     #: Start the student's actor as the teacher: its layers copied, the first layer's weights on the estimates
@@ -244,6 +249,7 @@ class DaggerConfig:
     w_height_map: float = 0.1
     w_next_obs: float = 0.1
     kl: float = 1e-3
+    weight_average: float = 0.99
 
 
 @dataclass(frozen=True)

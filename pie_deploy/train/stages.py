@@ -96,10 +96,12 @@ def run_stage(
         card_data = student_card_dict(teacher_cfg, profile.safety.max_target_step)
         card = card_from_dict(card_data, "student card")
         result, trainer = train_student(cfg, card, profile, teacher, out, resume=resume, progress=progress)
+        # The exported student (the weights' moving average) is the one the parity log rolls out.
+        weights = trainer.export_state_dict()
+        trainer.model.load_state_dict(weights)
         trainer.env.close()
         # The environment's own parity log: `pie-deploy parity <out>/parity_log.npz` must find no disagreement.
         record_training_log(trainer).save(out / PARITY_LOG)
-        weights = trainer.model.state_dict()
     else:
         card_data = blind_card_dict(cfg.env, cfg.ppo.actor_hidden, profile.safety.max_target_step)
         card = card_from_dict(card_data, "training card")

@@ -9,14 +9,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 pytest.importorskip("rsl_rl")
 
+from pie_deploy.config.profile import load_profile
+from pie_deploy.policy.card import card_from_dict
 from pie_deploy.policy.runner import PolicyRunner
-from pie_deploy.train.config import DaggerConfig, EnvConfig, NoiseConfig, TrainConfig
+from pie_deploy.train.config import DaggerConfig, EnvConfig, NoiseConfig, TrainConfig, config_from_dict
 from pie_deploy.train.export import SIM_ONLY
-from pie_deploy.train.stages import EXPORT_NAME, PARITY_LOG, checkout_path, run_stage
-from pie_deploy.train.trainer import CHECKPOINT, CURVES, LOG
+from pie_deploy.train.stages import EXPORT_NAME, PARITY_LOG, checkout_path, run_stage, teacher_path
+from pie_deploy.train.student.dagger import DaggerTrainer, load_teacher, student_card_dict
+from pie_deploy.train.trainer import CHECKPOINT, CURVES, LOG, load_checkpoint
 
 ENVS, STEPS = 4, 30
 
@@ -60,3 +64,30 @@ def test_a_student_from_scratch_learns_the_teacher_and_resumes(tmp_path: Path):
     assert first.result.iterations == 3 and again.result.iterations == 6
     assert h.env_steps == [ENVS * STEPS * i for i in range(1, 7)]
     assert h.action_loss[0] > 0 and np.mean(h.action_loss[-2:]) < np.mean(h.action_loss[:2])
+    # the weights' moving average goes on across the resume: one update per iteration, six in all
+    ckpt = torch.load(tmp_path / CHECKPOINT, weights_only=False)
+    assert int(ckpt["average_state_dict"]["n_averaged"]) == 6
+
+
+def test_the_export_is_the_moving_average_of_the_weights(tmp_path: Path):
+    """The student exported is the exponential moving average of its weights over the iterations: with decay 0.5,
+    weights A then B export as (A + B) / 2; without an average, the last weights."""
+    cfg = tiny_pie_config(1)
+    teacher, _ = load_teacher(teacher_path(cfg.dagger))
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    for decay in (0.5, 0.0):
+        tr = DaggerTrainer(replace(cfg, dagger=replace(cfg.dagger, weight_average=decay)), card, load_profile(),
+                           teacher)  # fmt: skip
+        try:
+            a = {k: v.clone() for k, v in tr.model.state_dict().items()}
+            tr.average_weights()
+            with torch.no_grad():
+                for p in tr.model.parameters():
+                    p.add_(1.0)
+            tr.average_weights()
+            out = tr.export_state_dict()
+            for k, v in tr.model.state_dict().items():
+                expected = (a[k] + v) / 2 if decay and v.is_floating_point() else v
+                torch.testing.assert_close(out[k], expected)
+        finally:
+            tr.env.close()

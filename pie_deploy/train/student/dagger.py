@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from pie_deploy.config.profile import RobotProfile
 from pie_deploy.policy.card import HeightMapSpec, PolicyCard
@@ -156,6 +157,11 @@ class DaggerTrainer:
             if self.d.init_actor_from_teacher:
                 init_actor_from_teacher(self.model, teacher)
         self.optim = torch.optim.Adam(self.model.parameters(), lr=self.d.learning_rate)
+        self.average: AveragedModel | None = None
+        if self.d.weight_average > 0:
+            # Parameters and buffers alike; the first update copies the weights, so it may start at any iteration.
+            ema = get_ema_multi_avg_fn(self.d.weight_average)
+            self.average = AveragedModel(self.model, multi_avg_fn=ema, use_buffers=True)
         self.buffer: deque[Rollout] = deque(maxlen=self.d.buffer_iters)
         self.rng = np.random.default_rng(cfg.seed)
         n, g = self.env.num_envs, self.model.cfg.gru_hidden
@@ -287,6 +293,17 @@ class DaggerTrainer:
             last = {k: float(v.detach()) for k, v in terms.items()}
         return last
 
+    def average_weights(self) -> None:
+        """Fold this iteration's weights into the moving average (no-op without one)."""
+        if self.average is not None:
+            self.average.update_parameters(self.model)
+
+    def export_state_dict(self) -> dict[str, torch.Tensor]:
+        """The weights to export: the moving average's when there is one with an update in it, else the model's."""
+        if self.average is not None and int(self.average.n_averaged) > 0:
+            return {k: v.detach().clone() for k, v in self.average.module.state_dict().items()}
+        return self.model.state_dict()
+
     def beta(self, iteration: int) -> float:
         return max(0.0, 1.0 - iteration / max(1, self.d.beta_iters))
 
@@ -307,6 +324,8 @@ def train_student(
         tr.optim.load_state_dict(ckpt["optimizer_state_dict"])
         iteration, env_steps, wall0 = int(ckpt["iteration"]), int(ckpt["env_steps"]), float(ckpt["wall_s"])
         history = DaggerHistory(**ckpt["history"])
+        if tr.average is not None and "average_state_dict" in ckpt:
+            tr.average.load_state_dict(ckpt["average_state_dict"])
         tr.rng = np.random.default_rng(cfg.seed + iteration)
     per_iter = tr.env.num_envs * cfg.dagger.steps_per_iter
     remaining = max(0, math.ceil((cfg.total_steps - env_steps) / per_iter))
@@ -320,6 +339,7 @@ def train_student(
             "student_state_dict": tr.model.state_dict(), "optimizer_state_dict": tr.optim.state_dict(),
             "iteration": iteration, "env_steps": env_steps, "wall_s": wall0 + time.monotonic() - t_start,
             "config": cfg.to_dict(), "history": history.__dict__, "stage": cfg.stage,
+            **({"average_state_dict": tr.average.state_dict()} if tr.average is not None else {}),
         })  # fmt: skip
         plot_dagger(history, out / CURVES)
 
@@ -330,6 +350,7 @@ def train_student(
             beta = tr.beta(iteration)
             tr.buffer.append(tr.rollout(beta))
             losses = tr.update()
+            tr.average_weights()
             iteration += 1
             env_steps += per_iter
             sps = per_iter / (time.monotonic() - t0)
