@@ -22,6 +22,9 @@ def train_command(
     teacher: Path | None = typer.Option(
         None, "--teacher", help="pie: the teacher's PPO checkpoint (default: the blind walker's)."
     ),
+    flat_teacher: Path | None = typer.Option(
+        None, "--flat-teacher", help="pie: a blind walker's PPO checkpoint that labels the robots off the staircases."
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
@@ -34,7 +37,7 @@ def train_command(
     except ImportError as exc:
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
-    cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher)
+    cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

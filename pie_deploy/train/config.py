@@ -232,6 +232,13 @@ class DaggerConfig:
     walk. The average is started at a resume that has none."""
 
     teacher: str = BLIND_CHECKPOINT
+    #: A second, blind teacher (a PPO checkpoint of o_t alone) that labels the robots whose patch is not a staircase
+    #: (flat ground and rough boxes, what a blind walker is trained on); None: ``teacher`` labels every robot. A climber
+    #: trained mostly on stairs tracks worse on flat ground than the blind walker (at a 0.5 m/s command in the
+    #: training environment, nominal robot: the staircase teacher 0.59 m/s and -8 deg in 20 s, the blind walker
+    #: 0.52 m/s and +1 deg), so each robot learns from the specialist of its terrain (as Robot Parkour Learning
+    #: distils its specialists into one student).
+    flat_teacher: str | None = None
     #: Start the student's actor as the teacher: its layers copied, the first layer's weights on the estimates
     #: (v_hat, foot clearance, z_m, z) zero, so the student acts as the teacher before it has learnt anything.
     init_actor_from_teacher: bool = True

@@ -84,19 +84,28 @@ def provenance(cfg: TrainConfig, env_steps: int, wall_s: float) -> dict[str, Any
         "randomisation": {"enabled": e.randomise, "ranges": asdict(e.ranges)} if e.randomise else {"enabled": False},
         "physics": f"MuJoCo {e.physics_dt * 1000:g} ms x {e.decimation} substeps per action",
         "validation": SIM_ONLY,
-        **(teacher_provenance(cfg.dagger.teacher) if cfg.stage == "pie" else {}),
+        **(teachers_provenance(cfg) if cfg.stage == "pie" else {}),
     }
 
 
-def teacher_provenance(teacher: str) -> dict[str, Any]:
-    """The teacher of a PIE student: its checkpoint's path and the SHA-256 of the file (the committed teacher
-    checkpoint is replaced as it trains on; the hash finds the version that taught this student in the history)."""
-    entry: dict[str, Any] = {"teacher": teacher}
+def teachers_provenance(cfg: TrainConfig) -> dict[str, Any]:
+    """A PIE student's teachers (see :func:`teacher_provenance`): the teacher, and the flat teacher if it had one."""
+    entry = teacher_provenance(cfg.dagger.teacher)
+    if cfg.dagger.flat_teacher is not None:
+        entry.update(teacher_provenance(cfg.dagger.flat_teacher, "flat_teacher"))
+    return entry
+
+
+def teacher_provenance(teacher: str, key: str = "teacher") -> dict[str, Any]:
+    """A teacher of a PIE student: its checkpoint's path (``key``) and the SHA-256 of the file (``key_sha256``; the
+    committed teacher checkpoint is replaced as it trains on; the hash finds the version that taught this student
+    in the history)."""
+    entry: dict[str, Any] = {key: teacher}
     path = Path(teacher)
     if not path.is_absolute() and not path.is_file():
         path = Path(__file__).resolve().parents[2] / path
     if path.is_file():
-        entry["teacher_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+        entry[f"{key}_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
     return entry
 
 

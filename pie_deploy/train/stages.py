@@ -15,6 +15,7 @@ from pathlib import Path
 from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import UserError, check_file
 from pie_deploy.policy.card import PolicyCard, card_from_dict
+from pie_deploy.policy.pie_net import BlindMLP
 from pie_deploy.train.config import BLIND_CHECKPOINT, DaggerConfig, TrainConfig, config_from_dict
 from pie_deploy.train.export import actor_state_dict, blind_card_dict, export_policy
 from pie_deploy.train.student.dagger import load_teacher, student_card_dict, train_student
@@ -42,14 +43,17 @@ class StageReport:
 
 def resolve_config(
     stage: str, steps: int | None, envs: int | None, seed: int | None, resume: Path | None,
-    teacher: Path | None = None,
+    teacher: Path | None = None, flat_teacher: Path | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
-    ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint."""
+    ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
+    or resumed) a blind walker's, which then labels the robots that are not on a staircase."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if teacher is not None and (stage != "pie" or resume is not None):
         raise UserError("--teacher is for a new train pie run (a resumed run keeps its teacher)")
+    if flat_teacher is not None and stage != "pie":
+        raise UserError("--flat-teacher is for train pie")
     if resume is not None:
         path = checkpoint_path(resume)
         if not path.is_file():
@@ -67,6 +71,8 @@ def resolve_config(
         cfg = teacher_config(config_from_dict(load_checkpoint(checkout_path(BLIND_CHECKPOINT))["config"]))
     else:
         cfg = TrainConfig(stage=stage)
+    if flat_teacher is not None:
+        cfg = replace(cfg, dagger=replace(cfg.dagger, flat_teacher=str(flat_teacher)))
     if steps is not None:
         cfg = replace(cfg, total_steps=steps)
     if envs is not None:
@@ -93,9 +99,11 @@ def run_stage(
     path = out / EXPORT_NAME[cfg.stage]
     if cfg.stage == "pie":
         teacher, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
+        flat = None if cfg.dagger.flat_teacher is None else load_flat_teacher(cfg.dagger.flat_teacher)
         card_data = student_card_dict(teacher_cfg, profile.safety.max_target_step)
         card = card_from_dict(card_data, "student card")
-        result, trainer = train_student(cfg, card, profile, teacher, out, resume=resume, progress=progress)
+        result, trainer = train_student(cfg, card, profile, teacher, out, resume=resume, progress=progress,
+                                        flat_teacher=flat)  # fmt: skip
         # The exported student (the weights' moving average) is the one the parity log rolls out.
         weights = trainer.export_state_dict()
         trainer.model.load_state_dict(weights)
@@ -122,6 +130,15 @@ def checkout_path(name: str) -> Path:
     if not path.is_file():
         raise UserError(f"train: no checkpoint at {name} (train the stage before it first)")
     return path
+
+
+def load_flat_teacher(name: str) -> BlindMLP:
+    """The blind walker that labels the patches that are not staircases: a PPO checkpoint of o_t alone (one line
+    when it is not)."""
+    model, cfg = load_teacher(checkout_path(name))
+    if cfg.env.height_map:
+        raise UserError(f"--flat-teacher {name}: a privileged checkpoint (height map); expected a blind walker's")
+    return model
 
 
 def teacher_path(dagger: DaggerConfig) -> Path:

@@ -14,11 +14,28 @@ import torch
 pytest.importorskip("rsl_rl")
 
 from pie_deploy.config.profile import load_profile
+from pie_deploy.errors import UserError
 from pie_deploy.policy.card import card_from_dict
 from pie_deploy.policy.runner import PolicyRunner
-from pie_deploy.train.config import DaggerConfig, EnvConfig, NoiseConfig, TrainConfig, config_from_dict
+from pie_deploy.train.config import (
+    BLIND_CHECKPOINT,
+    TEACHER_CHECKPOINT,
+    DaggerConfig,
+    EnvConfig,
+    NoiseConfig,
+    TrainConfig,
+    config_from_dict,
+)
 from pie_deploy.train.export import SIM_ONLY
-from pie_deploy.train.stages import EXPORT_NAME, PARITY_LOG, checkout_path, run_stage, teacher_path
+from pie_deploy.train.stages import (
+    EXPORT_NAME,
+    PARITY_LOG,
+    checkout_path,
+    load_flat_teacher,
+    resolve_config,
+    run_stage,
+    teacher_path,
+)
 from pie_deploy.train.student.dagger import DaggerTrainer, load_teacher, student_card_dict
 from pie_deploy.train.trainer import CHECKPOINT, CURVES, LOG, load_checkpoint
 
@@ -34,7 +51,9 @@ def tiny_pie_config(iterations: int, init_actor: bool = True) -> TrainConfig:
 
 
 def test_dagger_iterations_train_the_estimator_and_export_the_pie_contract(tmp_path: Path):
-    report = run_stage(tiny_pie_config(8), tmp_path, progress=False)
+    cfg = tiny_pie_config(8)
+    cfg = replace(cfg, dagger=replace(cfg.dagger, flat_teacher=BLIND_CHECKPOINT))  # both teachers the blind walker
+    report = run_stage(cfg, tmp_path, progress=False)
     h = report.result.history
     assert len(h.env_steps) == 8
     assert np.mean(h.v_hat_rmse[-3:]) < 0.8 * np.mean(h.v_hat_rmse[:2])  # the velocity head learns the truth
@@ -48,6 +67,7 @@ def test_dagger_iterations_train_the_estimator_and_export_the_pie_contract(tmp_p
     assert card.provenance["validation"] == SIM_ONLY and card.provenance["steps"] == report.result.env_steps
     teacher = checkout_path(card.provenance["teacher"])  # the teacher's file, found by the hash recorded
     assert card.provenance["teacher_sha256"] == hashlib.sha256(teacher.read_bytes()).hexdigest()
+    assert card.provenance["flat_teacher_sha256"] == card.provenance["teacher_sha256"]
     policy = PolicyRunner.load(report.onnx)
     assert policy.card.io.depth_features is not None  # the CNN runs only when a depth frame arrives
     depth = np.zeros(card.depth.input_shape, dtype=np.float32)
@@ -91,3 +111,36 @@ def test_the_export_is_the_moving_average_of_the_weights(tmp_path: Path):
                 torch.testing.assert_close(out[k], expected)
         finally:
             tr.env.close()
+
+
+def test_the_flat_teacher_labels_all_but_the_staircases(tmp_path: Path):
+    """With a flat teacher, robots on staircases get the teacher's action, the others (flat or rough boxes at any
+    level) the flat teacher's."""
+    cfg = tiny_pie_config(1)
+    teacher, _ = load_teacher(teacher_path(cfg.dagger))
+    flat = load_flat_teacher(BLIND_CHECKPOINT)
+    with torch.no_grad():  # a flat teacher that differs from the teacher everywhere
+        for p in flat.parameters():
+            p.add_(0.05)
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    tr = DaggerTrainer(cfg, card, load_profile(), teacher, flat_teacher=flat)
+    try:
+        tr.env.levels[:] = [0, 8, 1, 2]
+        tr.env._stairs[:] = [False, False, True, True]
+        obs = tr.env.get_observations()["policy"]
+        with torch.no_grad():
+            got, want_teacher, want_flat = tr.label(obs), teacher(obs), flat(obs[:, :45])
+        torch.testing.assert_close(got[:2], want_flat[:2])  # flat, rough boxes at level 8
+        torch.testing.assert_close(got[2:], want_teacher[2:])  # staircases
+        assert not torch.allclose(want_flat, want_teacher)
+    finally:
+        tr.env.close()
+
+
+def test_flat_teacher_must_be_a_blind_walker_and_is_for_train_pie():
+    with pytest.raises(UserError, match="a privileged checkpoint"):
+        load_flat_teacher(TEACHER_CHECKPOINT)
+    with pytest.raises(UserError, match="--flat-teacher is for train pie"):
+        resolve_config("blind", None, None, None, None, flat_teacher=Path(BLIND_CHECKPOINT))
+    cfg = resolve_config("pie", None, None, None, None, flat_teacher=Path(BLIND_CHECKPOINT))
+    assert cfg.dagger.flat_teacher == BLIND_CHECKPOINT

@@ -283,6 +283,11 @@ class LeggedEnv(VecEnv):
         critic = np.concatenate([clean, priv, *extra], axis=1).astype(np.float32)
         return TensorDict({"policy": torch.from_numpy(policy), "critic": torch.from_numpy(critic)}, batch_size=[n])
 
+    @property
+    def on_stairs(self) -> np.ndarray:
+        """(N,) bool: the robot's patch is a staircase (a copy)."""
+        return self._stairs.copy()
+
     def height_map(self, spec: HeightMapSpec | None = None) -> np.ndarray:
         """(N, P) the terrain around each robot on ``spec``'s grid (default :attr:`height_spec`), in its units:
         ``HeightMapSpec.metres`` times its scale (what a PIE card's ``height_map`` output means)."""

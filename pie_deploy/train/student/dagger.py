@@ -143,13 +143,14 @@ class DaggerTrainer:
 
     def __init__(
         self, cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, teacher: BlindMLP,
-        model: PieModel | None = None,
+        model: PieModel | None = None, flat_teacher: BlindMLP | None = None,
     ) -> None:  # fmt: skip
         self.cfg, self.d = cfg, cfg.dagger
         self.card = card
         self.env = LeggedEnv(card, profile, cfg.env, seed=cfg.seed)
         self.view = StudentView(self.env, card)
         self.teacher = teacher
+        self.flat_teacher = flat_teacher
         if model is not None:  # a student trained elsewhere (e.g. to roll it out in another environment)
             self.model = model
         else:
@@ -207,7 +208,7 @@ class DaggerTrainer:
                 start[t] = self.start
                 for k, v in view.targets().items():
                     targets[k].append(v)
-                teacher_action = self.teacher(obs["policy"])
+                teacher_action = self.label(obs["policy"])
                 labels[t] = teacher_action.numpy()
                 out = self.model.core(torch.from_numpy(view.history), self.tokens, self.h)
                 use_teacher = torch.from_numpy(self.rng.random(n) < beta)[:, None]
@@ -229,6 +230,15 @@ class DaggerTrainer:
         self.ep_len.extend(np.asarray(stats.lengths) * self.cfg.env.policy_dt)
         return Rollout(hist, np.stack(frames), index, h_in, labels,
                        {k: np.stack(v) for k, v in targets.items()}, next_obs, next_valid, start)  # fmt: skip
+
+    def label(self, policy_obs: torch.Tensor) -> torch.Tensor:
+        """(N, 12) the teachers' actions for the env's policy observation: the teacher's on staircases, the flat
+        teacher's (from o_t alone) everywhere else when there is one."""
+        action = self.teacher(policy_obs)
+        if self.flat_teacher is None:
+            return action
+        stairs = torch.from_numpy(self.env.on_stairs)[:, None]
+        return torch.where(stairs, action, self.flat_teacher(policy_obs[:, : self.card.obs_size]))
 
     # ------------------------------------------------------------------------------------------- learning
     def losses(self, batch: list[tuple[Rollout, int, int]]) -> dict[str, torch.Tensor]:
@@ -310,13 +320,13 @@ class DaggerTrainer:
 
 def train_student(
     cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, teacher: BlindMLP, out: Path,
-    resume: Path | None = None, progress: bool = True,
+    resume: Path | None = None, progress: bool = True, flat_teacher: BlindMLP | None = None,
 ) -> tuple[TrainResult, DaggerTrainer]:  # fmt: skip
-    """Run DAgger from ``teacher`` until ``cfg.total_steps`` env steps (continuing ``resume``); returns (result,
-    trainer)."""
+    """Run DAgger from ``teacher`` (and ``flat_teacher`` off the staircases) until ``cfg.total_steps`` env steps
+    (continuing ``resume``); returns (result, trainer)."""
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # as in PPO: the physics pool gets the other core
-    tr = DaggerTrainer(cfg, card, profile, teacher)
+    tr = DaggerTrainer(cfg, card, profile, teacher, flat_teacher=flat_teacher)
     history, iteration, env_steps, wall0 = DaggerHistory(), 0, 0, 0.0
     if resume is not None:
         ckpt = load_checkpoint(checkpoint_path(resume))
@@ -330,7 +340,8 @@ def train_student(
     per_iter = tr.env.num_envs * cfg.dagger.steps_per_iter
     remaining = max(0, math.ceil((cfg.total_steps - env_steps) / per_iter))
     _log(out, f"# start pie (DAgger): iteration {iteration}, env steps {env_steps}, {remaining} iterations to go, "
-              f"{tr.env.num_envs} robots, teacher {cfg.dagger.teacher}")  # fmt: skip
+              f"{tr.env.num_envs} robots, teacher {cfg.dagger.teacher}"
+              + (f", flat teacher {cfg.dagger.flat_teacher}" if flat_teacher is not None else ""))  # fmt: skip
     t_start = time.monotonic()
     last_ckpt = t_start
 
