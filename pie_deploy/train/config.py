@@ -228,8 +228,10 @@ class DaggerConfig:
     Export: the exponential moving average of the student's weights over the iterations (decay
     ``weight_average`` per iteration, about the last ``1 / (1 - decay)`` iterations; 0: the last weights). With
     minibatches this small the weights wander from one iteration to the next, and each set walks a little
-    differently: exports of one run 90,000 env steps apart drifted +20, -27 and -7 deg in yaw in the same 20 s
-    walk. The average is started at a resume that has none."""
+    differently: exports of one run every 80,000-90,000 env steps (652,800 to 915,200) drifted -7, -12, -24 and
+    -8 deg in yaw in the same 20 s walk at 0.5 m/s; the average of those four weights drifted -13 deg, the mean of
+    theirs, so the export no longer depends on which iteration happened to be the last. The average is started at
+    a resume that has none."""
 
     teacher: str = BLIND_CHECKPOINT
     #: A second, blind teacher (a PPO checkpoint of o_t alone) that labels the robots whose patch is not a staircase
