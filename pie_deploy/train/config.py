@@ -6,6 +6,7 @@ Units: seconds, metres, radians; velocities m/s and rad/s in the base frame (x f
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 from hal.sim.randomisation import RandomisationRanges
@@ -13,6 +14,15 @@ from hal.sim.randomisation import RandomisationRanges
 #: The committed checkpoints (relative to the checkout): the blind walker's, and the privileged teacher's.
 BLIND_CHECKPOINT = "policies/checkpoints/lite3_blind_sim.pt"
 TEACHER_CHECKPOINT = "policies/checkpoints/pie_teacher.pt"
+#: The project's checkout (where the committed checkpoints are).
+CHECKOUT = Path(__file__).resolve().parents[2]
+
+
+def committed_path(name: str) -> Path:
+    """``name`` as given when it exists (or is absolute), else relative to the project's checkout (a committed
+    file such as :data:`BLIND_CHECKPOINT`). Whether the file is there is the caller's check."""
+    path = Path(name)
+    return path if path.exists() or path.is_absolute() else CHECKOUT / path
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from pie_deploy.errors import CheckFailed
 from pie_deploy.policy.card import LEGGED_GYM_TERMS, PolicyCard, card_from_dict, vendor_blind_card_dict
 from pie_deploy.policy.card_check import check_card_against_graph
 from pie_deploy.policy.export import PARITY_TOLERANCE, build_model, export, load_weights, parity_check, save
-from pie_deploy.train.config import EnvConfig, TrainConfig
+from pie_deploy.train.config import CHECKOUT, EnvConfig, TrainConfig, committed_path
 
 SIM_ONLY = "trained in simulation only; never validated on hardware"
 TRAINER = {
@@ -49,7 +49,7 @@ def blind_card_dict(env: EnvConfig, hidden: tuple[int, ...], max_target_step: fl
 
 def git_commit(root: Path | None = None) -> str:
     """The repository's HEAD commit (with ``+dirty`` when the tree has changes), or ``unknown``."""
-    cwd = root or Path(__file__).resolve().parents[2]
+    cwd = root or CHECKOUT
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, check=True)
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
@@ -101,9 +101,7 @@ def teacher_provenance(teacher: str, key: str = "teacher") -> dict[str, Any]:
     committed teacher checkpoint is replaced as it trains on; the hash finds the version that taught this student
     in the history)."""
     entry: dict[str, Any] = {key: teacher}
-    path = Path(teacher)
-    if not path.is_absolute() and not path.is_file():
-        path = Path(__file__).resolve().parents[2] / path
+    path = committed_path(teacher)
     if path.is_file():
         entry[f"{key}_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
     return entry

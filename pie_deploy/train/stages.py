@@ -16,7 +16,7 @@ from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import UserError, check_file
 from pie_deploy.policy.card import PolicyCard, card_from_dict
 from pie_deploy.policy.pie_net import BlindMLP
-from pie_deploy.train.config import BLIND_CHECKPOINT, DaggerConfig, TrainConfig, config_from_dict
+from pie_deploy.train.config import BLIND_CHECKPOINT, DaggerConfig, TrainConfig, committed_path, config_from_dict
 from pie_deploy.train.export import actor_state_dict, blind_card_dict, export_policy
 from pie_deploy.train.student.dagger import load_teacher, student_card_dict, train_student
 from pie_deploy.train.student.parity_log import record_training_log
@@ -121,10 +121,9 @@ def run_stage(
 
 
 def checkout_path(name: str) -> Path:
-    """A committed file: ``name`` as given when it exists, else relative to the project's checkout."""
-    path = Path(name)
-    if not path.exists() and not path.is_absolute():
-        path = Path(__file__).resolve().parents[2] / path
+    """A training checkpoint named as :func:`~pie_deploy.train.config.committed_path` finds it; one line when it is
+    not there."""
+    path = committed_path(name)
     if path.is_dir():
         check_file(path, "training checkpoint")  # one line: is a directory
     if not path.is_file():

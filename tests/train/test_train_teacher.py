@@ -14,7 +14,7 @@ pytest.importorskip("rsl_rl")
 
 from pie_deploy.policy.card import HeightMapSpec
 from pie_deploy.train.config import TerrainConfig
-from pie_deploy.train.envs.terrain import STAIR_RINGS, draw_tops, patch_height
+from pie_deploy.train.envs.terrain import STAIR_RINGS, draw_patch, patch_height
 from pie_deploy.train.stages import BLIND_CHECKPOINT, checkout_path, resolve_config, run_stage
 from pie_deploy.train.student.dagger import load_teacher
 from pie_deploy.train.trainer import CHECKPOINT, widen_inputs
@@ -22,7 +22,8 @@ from pie_deploy.train.trainer import CHECKPOINT, widen_inputs
 
 def test_staircase_patch_rises_ring_by_ring_and_comes_down():
     cfg = TerrainConfig(size=7.0, stairs_p=1.0, stair_rise_per_level=0.025)
-    tops = draw_tops(4, cfg, np.random.default_rng(0))
+    tops, stairs = draw_patch(4, cfg, np.random.default_rng(0))
+    assert stairs
     x = np.arange(0.05, 3.5, 0.1)  # points inside tiles (edges at multiples of 0.5 m)
     h = patch_height(tops[None], np.stack([x, np.zeros_like(x)], axis=-1)[None], cfg)[0]
     expected = np.asarray(STAIR_RINGS)[np.floor(x / cfg.tile).astype(int)] * 4 * 0.025

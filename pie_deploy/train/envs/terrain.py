@@ -34,11 +34,6 @@ def tile_centres(cfg: TerrainConfig) -> np.ndarray:
 STAIR_RINGS = (0, 1, 2, 3, 3, 2, 1)
 
 
-def draw_tops(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> np.ndarray:
-    """Tile tops (n_tiles,) in m of a patch drawn by :func:`draw_patch`."""
-    return draw_patch(level, cfg, rng)[0]
-
-
 def draw_patch(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
     """(tile tops (n_tiles,) in m, staircase?) at curriculum ``level`` (0 = flat): tops uniform in
     [0, level * step_per_level], or (probability ``stairs_p``) a staircase: ring k of tiles around the spawn at
