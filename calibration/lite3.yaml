@@ -94,7 +94,9 @@ network:
   connect_timeout_s: 1.0
   command_rate_hz: 500.0
   watchdog_periods: 3
-  take_control_repeats: 2
+  # 0x0114 is one UDP datagram: if every copy is lost the robot never enters SDK mode and the stand-up's probe
+  # goes unanswered (control_lost). At 20 % loss two copies all fail 4 % of the time, five 0.03 %.
+  take_control_repeats: 5
   # The robot leaves SDK control when no joint command arrives for this long. Vendor texts say 5 ms, 50 ms and
   # 1 s in different places; the fake robot models this value and the tests run both ends.
   robot_command_timeout_s: 0.05

@@ -47,7 +47,7 @@ class NetworkConfig:
     connect_timeout_s: float
     command_rate_hz: float
     watchdog_periods: int
-    take_control_repeats: int = 2
+    take_control_repeats: int = 5  #: copies of 0x0114 sent back to back (UDP: one may be lost)
     robot_command_timeout_s: float = 0.05
     state_stale_s: float = 0.01
 

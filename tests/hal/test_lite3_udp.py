@@ -373,11 +373,12 @@ def test_own_stall_longer_than_robot_timeout_is_reported_as_a_loss_of_control():
         def takes() -> int:
             return sum(r.code == sdk.CODE_TAKE_CONTROL for r in list(fake.received))
 
-        assert takes() == 2 and bus.stats.sender_stalls == 0 and bus.control_lost() is None
+        repeats = PROFILE.network.take_control_repeats
+        assert takes() == repeats and bus.stats.sender_stalls == 0 and bus.control_lost() is None
         clock.offset += 0.1  # the receiver sees the same jump as a state gap
         assert _wait(lambda: bus.stats.sender_stalls >= 1 and bus.control_lost() is not None)
         time.sleep(0.05)
-        assert takes() == 2  # reported, not re-taken behind the controller's back
+        assert takes() == repeats  # reported, not re-taken behind the controller's back
 
 
 def test_run_verb_with_nothing_answering_exits_2_with_one_line_and_sends_nothing(tmp_path):
