@@ -4,9 +4,11 @@ Both policies run in the teacher's training environment (``pie_deploy.train.stag
 staircase patches at one curriculum level (rise ``level * 0.025`` m per 0.5 m tread, up to a landing and down), a
 0.6 m/s forward command from a random heading, 300 policy steps (6 s), the actor's mean action. Figures per policy:
 the share of robots that did not fall, their mean distance from the spawn (m) and the share that got 2.5 m out (past
-the landing). Usage::
+the landing). ``--patch step``: single-step patches instead (one rise of the same height 0.5 m out, a 1 m top, a
+drop; 2.5 m out is past the drop). Usage::
 
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_teacher.pt --level 3
+    python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_teacher.pt --level 6 --patch step
 """
 
 from __future__ import annotations
@@ -31,10 +33,11 @@ from pie_deploy.train.trainer import load_checkpoint
 ROBOTS, STEPS, COMMAND = 48, 300, (0.6, 0.0, 0.0)
 
 
-def stairs_figures(checkpoint: Path, level: int, seed: int = 3) -> dict[str, float]:
+def stairs_figures(checkpoint: Path, level: int, seed: int = 3, patch: str = "stairs") -> dict[str, float]:
     policy, cfg = load_teacher(checkpoint)
     base = teacher_config(config_from_dict(load_checkpoint(checkout_path(BLIND_CHECKPOINT))["config"]))
-    terrain = replace(base.env.terrain, stairs_p=1.0, initial_max_level=level, max_level=level)
+    terrain = replace(base.env.terrain, stairs_p=1.0, initial_max_level=level, max_level=level,
+                      step_share=1.0 if patch == "step" else 0.0)  # fmt: skip
     env_cfg = replace(base.env, num_envs=ROBOTS, height_map=cfg.env.height_map, terrain=terrain)
     env = LeggedEnv(card_from_dict(blind_card_dict(env_cfg, cfg.ppo.actor_hidden)), load_profile(), env_cfg, seed)
     env.levels[:] = level
@@ -58,10 +61,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("--level", type=int, default=3)
+    ap.add_argument("--patch", choices=("stairs", "step"), default="stairs")
     args = ap.parse_args()
     torch.set_num_threads(1)
     for name, path in (("blind", checkout_path(BLIND_CHECKPOINT)), ("policy", args.checkpoint)):
-        print(json.dumps({"policy": name, "level": args.level, **stairs_figures(path, args.level)}))
+        figures = stairs_figures(path, args.level, patch=args.patch)
+        print(json.dumps({"policy": name, "patch": args.patch, "level": args.level, **figures}))
 
 
 if __name__ == "__main__":

@@ -25,19 +25,23 @@ def train_command(
     flat_teacher: Path | None = typer.Option(
         None, "--flat-teacher", help="pie: a blind walker's PPO checkpoint that labels the robots off the staircases."
     ),
+    step_share: float | None = typer.Option(
+        None, "--step-share", help="teacher, pie: share 0-1 of the staircase patches that are single steps instead."
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
     check_number("--steps", steps, 1, 1e12)
     check_number("--envs", envs, 1, 65536)
     check_seed("--seed", seed)
+    check_number("--step-share", step_share, 0.0, 1.0)
     check_output("--out", out, directory=True)
     try:
         from pie_deploy.train.stages import resolve_config, run_stage
     except ImportError as exc:
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
-    cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher)
+    cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

@@ -52,7 +52,9 @@ class TerrainConfig:
     With probability ``stairs_p`` a robot's patch is a staircase instead
     (:func:`pie_deploy.train.envs.terrain.draw_patch`): rings of tiles around the spawn rising
     ``level * stair_rise_per_level`` m per ring to a landing and down again, with ``tile`` m treads (level 3:
-    0.075 m, the trials' stairs level 3; level 6: 0.15 m, their step level 2)."""
+    0.075 m, the trials' stairs level 3; level 6: 0.15 m, their step level 2). A share ``step_share`` of those
+    patches is a single step instead (one rise of the same height, a 1 m top, one drop: the trials' step terrain;
+    level 3 is their step level 1, level 6 their level 2)."""
 
     size: float = 6.0
     tile: float = 0.5
@@ -64,6 +66,7 @@ class TerrainConfig:
     demote_error: float | None = None
     stairs_p: float = 0.0
     stair_rise_per_level: float = 0.025
+    step_share: float = 0.0
     #: On a staircase the command is straight ahead (vx in [``stairs_min_vx``, vx max], no vy, no yaw rate) and
     #: the level follows the distance walked from the spawn (legged_gym's rule): up past ``stairs_promote_m`` (over
     #: the landing), down after a fall or short of ``stairs_demote_m``.

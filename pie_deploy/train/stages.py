@@ -43,17 +43,20 @@ class StageReport:
 
 def resolve_config(
     stage: str, steps: int | None, envs: int | None, seed: int | None, resume: Path | None,
-    teacher: Path | None = None, flat_teacher: Path | None = None,
+    teacher: Path | None = None, flat_teacher: Path | None = None, step_share: float | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
-    or resumed) a blind walker's, which then labels the robots that are not on a staircase."""
+    or resumed) a blind walker's, which then labels the robots that are not on a staircase; ``step_share`` (stages
+    ``teacher`` and ``pie``, new or resumed) the share of the staircase patches that are single steps instead."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if teacher is not None and (stage != "pie" or resume is not None):
         raise UserError("--teacher is for a new train pie run (a resumed run keeps its teacher)")
     if flat_teacher is not None and stage != "pie":
         raise UserError("--flat-teacher is for train pie")
+    if step_share is not None and stage == "blind":
+        raise UserError("--step-share is for train teacher and train pie (the blind walker has no staircases)")
     if resume is not None:
         path = checkpoint_path(resume)
         if not path.is_file():
@@ -73,6 +76,8 @@ def resolve_config(
         cfg = TrainConfig(stage=stage)
     if flat_teacher is not None:
         cfg = replace(cfg, dagger=replace(cfg.dagger, flat_teacher=str(flat_teacher)))
+    if step_share is not None:
+        cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, step_share=float(step_share))))
     if steps is not None:
         cfg = replace(cfg, total_steps=steps)
     if envs is not None:

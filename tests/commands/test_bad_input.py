@@ -183,6 +183,8 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("train blind", TRAIN[:-2], "--out", ("{UNDER_FILE}",)),
     *_row("train pie", TRAIN, "--teacher", ("missing.pt", "{BIN}", "{DIR}")),
     *_row("train blind", TRAIN, "--teacher", ("missing.pt",)),
+    *_row("train pie", TRAIN, "--step-share", ("nan", "inf", "-0.1", "1.5", "abc")),
+    *_row("train blind", TRAIN, "--step-share", ("0.5",)),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--max-s", ("nan", "inf", "0", "-1")),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--iterations", ("0", "-1", "abc")),
     ("sysid missing runs", ["sysid", "missing-dir", "--no-write"]),

@@ -144,3 +144,12 @@ def test_flat_teacher_must_be_a_blind_walker_and_is_for_train_pie():
         resolve_config("blind", None, None, None, None, flat_teacher=Path(BLIND_CHECKPOINT))
     cfg = resolve_config("pie", None, None, None, None, flat_teacher=Path(BLIND_CHECKPOINT))
     assert cfg.dagger.flat_teacher == BLIND_CHECKPOINT
+
+
+def test_step_share_sets_the_terrain_of_a_new_or_resumed_run_and_is_refused_for_the_blind_walker(tmp_path: Path):
+    with pytest.raises(UserError, match="--step-share is for train teacher and train pie"):
+        resolve_config("blind", None, None, None, None, step_share=0.5)
+    assert resolve_config("pie", None, None, None, None).env.terrain.step_share == 0.0
+    assert resolve_config("teacher", None, None, None, None, step_share=0.3).env.terrain.step_share == 0.3
+    resumed = resolve_config("teacher", None, None, None, Path(TEACHER_CHECKPOINT), step_share=0.5)
+    assert resumed.env.terrain.step_share == 0.5 and resumed.stage == "teacher"

@@ -14,7 +14,7 @@ pytest.importorskip("rsl_rl")
 
 from pie_deploy.policy.card import HeightMapSpec
 from pie_deploy.train.config import TerrainConfig
-from pie_deploy.train.envs.terrain import STAIR_RINGS, draw_patch, patch_height
+from pie_deploy.train.envs.terrain import STAIR_RINGS, STEP_RINGS, draw_patch, patch_height
 from pie_deploy.train.stages import BLIND_CHECKPOINT, checkout_path, resolve_config, run_stage
 from pie_deploy.train.student.dagger import load_teacher
 from pie_deploy.train.trainer import CHECKPOINT, widen_inputs
@@ -29,6 +29,29 @@ def test_staircase_patch_rises_ring_by_ring_and_comes_down():
     expected = np.asarray(STAIR_RINGS)[np.floor(x / cfg.tile).astype(int)] * 4 * 0.025
     np.testing.assert_allclose(h, expected, atol=1e-12)
     assert h.max() == pytest.approx(0.3) and h[0] == 0.0  # a flat start, a 0.3 m landing
+
+
+def test_a_step_share_turns_staircases_into_single_steps_of_the_same_rise():
+    """With ``step_share`` 1 every obstacle patch is the trials' step: flat spawn, one rise of level x rise 0.5 m
+    out, a 1 m top, a drop back to the plane; with 0 the random stream and the staircases are those of before."""
+    cfg = TerrainConfig(size=7.0, stairs_p=1.0, stair_rise_per_level=0.025, step_share=1.0)
+    tops, obstacle = draw_patch(6, cfg, np.random.default_rng(0))
+    assert obstacle  # labelled and commanded like a staircase
+    x = np.arange(0.05, 3.5, 0.1)
+    h = patch_height(tops[None], np.stack([x, np.zeros_like(x)], axis=-1)[None], cfg)[0]
+    np.testing.assert_allclose(h, np.where((x > 0.5) & (x < 1.5), 0.15, 0.0), atol=1e-12)  # step level 2: 0.15 m
+    assert STEP_RINGS[1:3] == (1, 1) and sum(STEP_RINGS) == 2
+    # no share: the same draws as a config without the field (stairs, then rough boxes from the same stream)
+    plain = TerrainConfig(size=7.0, stairs_p=0.5)
+    a, b = np.random.default_rng(4), np.random.default_rng(4)
+    for _ in range(6):
+        (ta, sa), (tb, sb) = draw_patch(3, plain, a), draw_patch(3, replace(plain, step_share=0.0), b)
+        assert sa == sb and np.array_equal(ta, tb)
+    # half: both kinds occur, every one an obstacle patch
+    half = replace(cfg, step_share=0.5)
+    rng = np.random.default_rng(1)
+    highest = [draw_patch(4, half, rng)[0].max() for _ in range(40)]
+    assert {round(v, 6) for v in highest} == {0.1, 0.3}  # single step 4 x 0.025, staircase 3 rises
 
 
 def test_widen_inputs_appends_zero_columns_and_refuses_other_shapes():

@@ -32,18 +32,24 @@ def tile_centres(cfg: TerrainConfig) -> np.ndarray:
 
 #: A staircase patch (rings of tiles around the spawn, in tread units): up, a landing, down again.
 STAIR_RINGS = (0, 1, 2, 3, 3, 2, 1)
+#: A single-step patch (the trials' step terrain: one rise, a 1 m top, one drop): rings 1-2 raised one rise.
+STEP_RINGS = (0, 1, 1, 0, 0, 0, 0)
 
 
 def draw_patch(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
-    """(tile tops (n_tiles,) in m, staircase?) at curriculum ``level`` (0 = flat): tops uniform in
-    [0, level * step_per_level], or (probability ``stairs_p``) a staircase: ring k of tiles around the spawn at
-    ``STAIR_RINGS[k] * rise``."""
+    """(tile tops (n_tiles,) in m, obstacle patch?) at curriculum ``level`` (0 = flat): tops uniform in
+    [0, level * step_per_level], or (probability ``stairs_p``) an obstacle patch of rings of tiles around the
+    spawn, ring k at ``rings[k] * level * stair_rise_per_level``: a staircase (:data:`STAIR_RINGS`) or, for a share
+    ``step_share`` of them, a single step (:data:`STEP_RINGS`)."""
     centres = tile_centres(cfg)
     if level <= 0:
         return np.full(len(centres), FLAT_SINK), False
     if cfg.stairs_p > 0 and rng.random() < cfg.stairs_p:
+        # the share's draw only when it is set, so that runs without single steps keep their random stream
+        single = cfg.step_share > 0 and rng.random() < cfg.step_share
         ring = np.floor(np.max(np.abs(centres), axis=-1) / cfg.tile).astype(np.int64)
-        steps = np.asarray(STAIR_RINGS)[np.clip(ring, 0, len(STAIR_RINGS) - 1)]
+        rings = np.asarray(STEP_RINGS if single else STAIR_RINGS)
+        steps = rings[np.clip(ring, 0, len(rings) - 1)]
         return np.where(steps > 0, steps * level * cfg.stair_rise_per_level, FLAT_SINK), True
     top = rng.uniform(0.0, level * cfg.step_per_level, len(centres))
     top[np.all(np.abs(centres) < cfg.tile, axis=-1)] = FLAT_SINK
