@@ -153,3 +153,31 @@ def test_step_share_sets_the_terrain_of_a_new_or_resumed_run_and_is_refused_for_
     assert resolve_config("teacher", None, None, None, None, step_share=0.3).env.terrain.step_share == 0.3
     resumed = resolve_config("teacher", None, None, None, Path(TEACHER_CHECKPOINT), step_share=0.5)
     assert resumed.env.terrain.step_share == 0.5 and resumed.stage == "teacher"
+
+
+def test_depth_rendered_on_threads_is_the_serial_rendering():
+    """The student's frames render on the environment's thread count; each robot's renderer draws its own errors,
+    so two threads give the very frames of one, robot by robot, step by step."""
+    from pie_deploy.train.student.perception import StudentView
+
+    cfg = tiny_pie_config(1)
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    runs = []
+    for threads in (1, 2):
+        env_cfg = replace(cfg.env, threads=threads, num_envs=6)
+        tr = DaggerTrainer(replace(cfg, env=env_cfg), card, load_profile(), load_teacher(teacher_path(cfg.dagger))[0])
+        view = StudentView(tr.env, card)
+        assert (view._pool is None) == (threads == 1)
+        view.reset(np.arange(6))
+        depths, frames = [], 0
+        obs = tr.env.get_observations()["policy"]
+        for _ in range(12):  # 0.24 s: every robot renders at the start and again after the card's period
+            view.observe(obs[:, :45].numpy())
+            depths.append(view.depth.copy())
+            frames += sum(f is not None for f in view.frames)
+            obs = tr.env.step(torch.zeros(6, 12))[0]["policy"]
+        tr.env.close()
+        runs.append((np.stack(depths), frames))
+    assert runs[0][1] == runs[1][1] >= 12
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert len({robot.tobytes() for robot in runs[0][0][-1]}) > 1  # robots see different frames: no mix-up hides

@@ -16,6 +16,8 @@ Targets come from the simulator, in the units of the card's outputs:
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from hal import geometry
@@ -52,6 +54,10 @@ class StudentView:
         legs = [name.split("_")[0] for name in card.joint_names[::3]]
         self.foot_order = np.array([SDK_LEGS.index(leg) for leg in legs])
         self._seed = env.seed
+        # Ray casting is most of a DAgger rollout; mj_multiRay releases the GIL, so the due frames render on the
+        # environment's physics threads' count of threads. Each robot's renderer has its own random stream: the
+        # frames are the same whatever the threads' order.
+        self._pool = ThreadPoolExecutor(env.cfg.threads, "student-depth") if env.cfg.threads > 1 else None
 
     def reset(self, ids: np.ndarray) -> None:
         """Episode starts for robots ``ids``: empty histories and stacks, a depth frame at once."""
@@ -73,13 +79,19 @@ class StudentView:
         :attr:`changed` (a new frame entered the stack) and :attr:`stale` (the stack is older than the card allows)."""
         k = self.env.kinematics
         now = self.env.episode_time_s
-        rot = k["rot"]
-        for i in range(self.env.num_envs):
-            frame = None
-            if now[i] + 1e-9 >= self._next_frame[i]:
-                frame = self._renderer(i).render(k["pos"][i], rot[i], float(now[i]))
-                self._next_frame[i] = now[i] + self.period_s
+        due = [i for i in range(self.env.num_envs) if now[i] + 1e-9 >= self._next_frame[i]]
+        jobs = [(i, self._renderer(i)) for i in due]
+
+        def render(job: tuple[int, DepthRenderer]) -> DepthFrame:
+            i, renderer = job
+            return renderer.render(k["pos"][i], k["rot"][i], float(now[i]))
+
+        self.frames = [None] * self.env.num_envs
+        for i, frame in zip(due, (self._pool.map if self._pool else map)(render, jobs)):
             self.frames[i] = frame
+            self._next_frame[i] = now[i] + self.period_s
+        for i in range(self.env.num_envs):
+            frame = self.frames[i]
             din = self.stacks[i].update(frame, float(now[i]))
             self.depth[i] = din.array[0]
             self.changed[i] = din.changed
