@@ -3,8 +3,9 @@
 Three timings over the same robots (the default 32, the blind walker's environment): the bare physics
 (``LeggedEnv.physics`` towards the stand pose, no observation, no reward), a DAgger rollout (physics, rewards,
 observations, depth rendered at 10 Hz for every robot, the teacher's labels and the student's inference), and a
-whole iteration (rollout plus the student's updates). Figures are env steps per second and each one's ratio to the
-bare physics (this machine is shared and noisy: compare ratios, not seconds). Usage::
+whole iteration (rollout plus the student's updates), and the rollout again with its depth rendered serially (one
+thread, as before the frames rendered on the environment's threads). Figures are env steps per second and each
+one's ratio to the bare physics (this machine is shared and noisy: compare ratios, not seconds). Usage::
 
     python benchmarks/bench_train_pie.py [--envs 32] [--iterations 3]
 """
@@ -52,14 +53,22 @@ def main() -> None:
         tr.buffer.append(tr.rollout(0.0))
         tr.update()
     iteration = n / (time.perf_counter() - t0)
+    pool, tr.view._pool = tr.view._pool, None
+    t0 = time.perf_counter()
+    for _ in range(args.iterations):
+        tr.buffer.append(tr.rollout(0.0))
+    serial = n / (time.perf_counter() - t0)
+    tr.view._pool = pool
     env.close()
     print(json.dumps({
         "robots": env.num_envs,
         "bare_physics_steps_per_s": round(bare),
         "rollout_steps_per_s": round(rollout),
         "iteration_steps_per_s": round(iteration),
+        "rollout_serial_depth_steps_per_s": round(serial),
         "rollout_vs_bare": round(rollout / bare, 3),
         "iteration_vs_bare": round(iteration / bare, 3),
+        "rollout_vs_serial_depth": round(rollout / serial, 3),
     }))
 
 
