@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import itertools
 import socket
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -177,22 +179,37 @@ def case_spoofed_sender():
     assert not any(np.allclose(r.state.q, spoof_q) for r in out.records)
 
 
+#: The flood's sender, a process of its own as a hostile host would be: sent from a thread of the test process, it
+#: held the GIL against the controller it was flooding (a state 52 ms old once on a 2-core machine), which
+#: measured the test's own sender, not the bus. It starts before the run (a fork in the control loop would pause
+#: the command stream) and floods once told the bus's port, paced so that the receiver keeps up, until the run ends.
+FLOOD_SENDER = """
+import itertools, socket, sys, time
+import numpy as np
+port = int(sys.stdin.readline())
+rng = np.random.default_rng(0)
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+for i in itertools.count():
+    sock.sendto(rng.bytes(int(rng.integers(0, 400))), ("127.0.0.1", port))
+    if i % 25 == 0:
+        time.sleep(0.0005)
+"""
+
+
 def case_malformed_flood():
+    sender = subprocess.Popen([sys.executable, "-c", FLOOD_SENDER], stdin=subprocess.PIPE, text=True)
+
     def flood(fake, bus):
-        def send():
-            rng = np.random.default_rng(0)
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            for i in range(20_000):
-                sock.sendto(rng.bytes(int(rng.integers(0, 400))), ("127.0.0.1", bus.state_port))
-                if i % 50 == 0:
-                    time.sleep(0.0005)
-            sock.close()
+        sender.stdin.write(f"{bus.state_port}\n")
+        sender.stdin.flush()
 
-        threading.Thread(target=send, daemon=True).start()
-
-    out = _run(action=_at_policy_step(10, "t", flood))
-    assert out.bus.stats.malformed_total > 10_000
+    try:
+        out = _run(action=_at_policy_step(10, "t", flood))
+    finally:
+        sender.kill()
+        sender.wait()
     assert out.summary.failure is None, [(t.mode.value, t.reason) for t in out.summary.transitions]
+    assert out.bus.stats.malformed_total > 5_000  # 12,000-15,000 here: 7-10 kHz for the last 1.6 s of the run
 
 
 def case_huge_values():
