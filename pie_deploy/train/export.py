@@ -67,8 +67,8 @@ def terrain_text(e: EnvConfig) -> str:
     if t.stairs_p > 0:
         text = (f"{text}; staircases with probability {t.stairs_p:g}, {t.tile} m treads, rise "
                 f"{t.stair_rise_per_level:g} m per level up to {t.max_level * t.stair_rise_per_level:g} m")  # fmt: skip
-    if t.stairs_p > 0 and t.step_share > 0:
-        text = f"{text}; a share {t.step_share:g} of them single steps (one rise, a 1 m top, one drop)"
+        if t.step_share > 0:
+            text = f"{text}; a share {t.step_share:g} of them single steps (one rise, a 1 m top, one drop)"
     return text
 
 

@@ -146,7 +146,7 @@ def test_flat_teacher_must_be_a_blind_walker_and_is_for_train_pie():
     assert cfg.dagger.flat_teacher == BLIND_CHECKPOINT
 
 
-def test_step_share_sets_the_terrain_of_a_new_or_resumed_run_and_is_refused_for_the_blind_walker(tmp_path: Path):
+def test_step_share_sets_the_terrain_of_a_new_or_resumed_run_and_is_refused_for_the_blind_walker():
     with pytest.raises(UserError, match="--step-share is for train teacher and train pie"):
         resolve_config("blind", None, None, None, None, step_share=0.5)
     assert resolve_config("pie", None, None, None, None).env.terrain.step_share == 0.0

@@ -41,12 +41,14 @@ def test_a_step_share_turns_staircases_into_single_steps_of_the_same_rise():
     h = patch_height(tops[None], np.stack([x, np.zeros_like(x)], axis=-1)[None], cfg)[0]
     np.testing.assert_allclose(h, np.where((x > 0.5) & (x < 1.5), 0.15, 0.0), atol=1e-12)  # step level 2: 0.15 m
     assert STEP_RINGS[1:3] == (1, 1) and sum(STEP_RINGS) == 2
-    # no share: the same draws as a config without the field (stairs, then rough boxes from the same stream)
-    plain = TerrainConfig(size=7.0, stairs_p=0.5)
-    a, b = np.random.default_rng(4), np.random.default_rng(4)
+    # no share: a staircase patch takes one draw of the stream, as before single steps existed
+    plain = TerrainConfig(size=7.0, stairs_p=1.0)
+    rng, reference = np.random.default_rng(4), np.random.default_rng(4)
     for _ in range(6):
-        (ta, sa), (tb, sb) = draw_patch(3, plain, a), draw_patch(3, replace(plain, step_share=0.0), b)
-        assert sa == sb and np.array_equal(ta, tb)
+        tops, obstacle = draw_patch(3, plain, rng)
+        reference.random()
+        assert obstacle and tops.max() == pytest.approx(3 * 3 * 0.025)  # a staircase, never a single step
+        assert rng.random() == reference.random()
     # half: both kinds occur, every one an obstacle patch
     half = replace(cfg, step_share=0.5)
     rng = np.random.default_rng(1)

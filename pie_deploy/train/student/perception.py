@@ -54,9 +54,9 @@ class StudentView:
         legs = [name.split("_")[0] for name in card.joint_names[::3]]
         self.foot_order = np.array([SDK_LEGS.index(leg) for leg in legs])
         self._seed = env.seed
-        # Ray casting is most of a DAgger rollout; mj_multiRay releases the GIL, so the due frames render on the
-        # environment's physics threads' count of threads. Each robot's renderer has its own random stream: the
-        # frames are the same whatever the threads' order.
+        # Ray casting is most of a DAgger rollout; mj_multiRay releases the GIL, so the due frames render on as many
+        # threads as the physics uses. Each robot's renderer has its own random stream: the frames are the same
+        # whatever the threads' order.
         self._pool = ThreadPoolExecutor(env.cfg.threads, "student-depth") if env.cfg.threads > 1 else None
 
     def reset(self, ids: np.ndarray) -> None:
