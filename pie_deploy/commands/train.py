@@ -9,6 +9,9 @@ import typer
 from pie_deploy.errors import UserError
 from pie_deploy.grammar import TrainStage, check_number, check_output, check_seed
 
+#: Highest ``--max-level``: 1 m stairs, 0.4 m rough tiles; far beyond what the robot's legs reach.
+MAX_LEVEL = 40
+
 
 def train_command(
     stage: TrainStage = typer.Argument(
@@ -28,6 +31,9 @@ def train_command(
     step_share: float | None = typer.Option(
         None, "--step-share", help="teacher, pie: share 0-1 of the staircase patches that are single steps instead."
     ),
+    max_level: int | None = typer.Option(
+        None, "--max-level", help="Highest terrain curriculum level 0-40 (stairs rise 0.025 m per level)."
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
@@ -35,13 +41,15 @@ def train_command(
     check_number("--envs", envs, 1, 65536)
     check_seed("--seed", seed)
     check_number("--step-share", step_share, 0.0, 1.0)
+    check_number("--max-level", max_level, 0, MAX_LEVEL)
     check_output("--out", out, directory=True)
     try:
         from pie_deploy.train.stages import resolve_config, run_stage
     except ImportError as exc:
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
-    cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share)
+    cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share,
+                         max_level)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

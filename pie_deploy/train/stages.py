@@ -44,11 +44,14 @@ class StageReport:
 def resolve_config(
     stage: str, steps: int | None, envs: int | None, seed: int | None, resume: Path | None,
     teacher: Path | None = None, flat_teacher: Path | None = None, step_share: float | None = None,
+    max_level: int | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
     or resumed) a blind walker's, which then labels the robots that are not on a staircase; ``step_share`` (stages
-    ``teacher`` and ``pie``, new or resumed) the share of the staircase patches that are single steps instead."""
+    ``teacher`` and ``pie``, new or resumed) the share of the staircase patches that are single steps instead;
+    ``max_level`` (any stage, new or resumed) the highest terrain curriculum level (a resumed run's robots above it
+    go down to it)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if teacher is not None and (stage != "pie" or resume is not None):
@@ -78,6 +81,8 @@ def resolve_config(
         cfg = replace(cfg, dagger=replace(cfg.dagger, flat_teacher=str(flat_teacher)))
     if step_share is not None:
         cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, step_share=float(step_share))))
+    if max_level is not None:
+        cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, max_level=int(max_level))))
     if steps is not None:
         cfg = replace(cfg, total_steps=steps)
     if envs is not None:

@@ -208,7 +208,7 @@ def train(
         history = History(**ckpt["history"])
         levels = np.asarray(ckpt["levels"])
         if len(levels) == env.num_envs:
-            env.levels[:] = levels
+            env.set_levels(levels)
         # Seed the continuation from where the run stood, so a resumed run does not replay the first draws.
         torch.manual_seed(cfg.seed + iteration)
     per_iter = env.num_envs * cfg.ppo.num_steps_per_env

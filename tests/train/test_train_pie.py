@@ -26,6 +26,7 @@ from pie_deploy.train.config import (
     TrainConfig,
     config_from_dict,
 )
+from pie_deploy.train.envs.terrain import FLAT_SINK, STAIR_RINGS
 from pie_deploy.train.export import SIM_ONLY
 from pie_deploy.train.stages import (
     EXPORT_NAME,
@@ -36,7 +37,7 @@ from pie_deploy.train.stages import (
     run_stage,
     teacher_path,
 )
-from pie_deploy.train.student.dagger import DaggerTrainer, load_teacher, student_card_dict
+from pie_deploy.train.student.dagger import DaggerTrainer, load_teacher, student_card_dict, train_student
 from pie_deploy.train.trainer import CHECKPOINT, CURVES, LOG, load_checkpoint
 
 ENVS, STEPS = 4, 30
@@ -87,6 +88,33 @@ def test_a_student_from_scratch_learns_the_teacher_and_resumes(tmp_path: Path):
     # the weights' moving average goes on across the resume: one update per iteration, six in all
     ckpt = torch.load(tmp_path / CHECKPOINT, weights_only=False)
     assert int(ckpt["average_state_dict"]["n_averaged"]) == 6
+
+
+def test_a_resumed_student_goes_on_at_its_curriculum_levels(tmp_path: Path):
+    """The checkpoint keeps each robot's terrain level; a resume puts the robots back on them (clipped to a lowered
+    ``max_level``), each on a patch drawn at its level."""
+    cfg = tiny_pie_config(1)
+    cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, max_level=9, stairs_p=1.0)))
+    run_stage(cfg, tmp_path, progress=False)
+    ckpt = torch.load(tmp_path / CHECKPOINT, weights_only=False)
+    ckpt["levels"] = np.array([0, 3, 6, 9])
+    torch.save(ckpt, tmp_path / CHECKPOINT)
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    teacher, _ = load_teacher(teacher_path(cfg.dagger))
+    for max_level, expected in ((9, [0, 3, 6, 9]), (5, [0, 3, 5, 5])):
+        resumed = replace(cfg, total_steps=cfg.total_steps * 2,
+                          env=replace(cfg.env, terrain=replace(cfg.env.terrain, max_level=max_level)))  # fmt: skip
+        _, trainer = train_student(resumed, card, load_profile(), teacher, tmp_path / str(max_level), resume=tmp_path,
+                                   progress=False)  # fmt: skip
+        env = trainer.env
+        # one iteration ran: a robot's level moves at most one from where the resume put it
+        assert np.all(np.abs(env.levels - np.array(expected)) <= 1) and env.levels.max() <= max_level
+        for level, tops in zip(env.levels, env._tops):  # each robot's patch is a staircase of its own level
+            top = max(STAIR_RINGS) * level * resumed.env.terrain.stair_rise_per_level if level > 0 else FLAT_SINK
+            assert tops.max() == pytest.approx(top)
+        saved = torch.load(tmp_path / str(max_level) / CHECKPOINT, weights_only=False)
+        assert saved["levels"].tolist() == env.levels.tolist()
+        env.close()
 
 
 def test_the_export_is_the_moving_average_of_the_weights(tmp_path: Path):
@@ -153,6 +181,14 @@ def test_step_share_sets_the_terrain_of_a_new_or_resumed_run_and_is_refused_for_
     assert resolve_config("teacher", None, None, None, None, step_share=0.3).env.terrain.step_share == 0.3
     resumed = resolve_config("teacher", None, None, None, Path(TEACHER_CHECKPOINT), step_share=0.5)
     assert resumed.env.terrain.step_share == 0.5 and resumed.stage == "teacher"
+
+
+def test_max_level_caps_the_curriculum_of_a_new_or_resumed_run():
+    assert resolve_config("blind", None, None, None, None, max_level=2).env.terrain.max_level == 2
+    resumed = resolve_config("pie", None, None, None, Path("policies/checkpoints/pie_sim.pt"), max_level=7)
+    assert resumed.env.terrain.max_level == 7 and resumed.stage == "pie"
+    new = resolve_config("pie", None, None, None, None, teacher=Path(TEACHER_CHECKPOINT))
+    assert new.env.terrain.max_level == 10  # the teacher's own
 
 
 def test_depth_rendered_on_threads_is_the_serial_rendering():

@@ -97,7 +97,7 @@ class LeggedEnv(VecEnv):
         j = profile.joints
         self._q_lo, self._q_hi = j.lower_array, j.upper_array
         self._soft_lo, self._soft_hi = rewards.soft_limits(self._q_lo, self._q_hi, cfg.rewards.soft_dof_pos_limit)
-        self.levels = self._rng.integers(0, cfg.terrain.initial_max_level + 1, n)
+        self.levels = self._rng.integers(0, min(cfg.terrain.initial_max_level, cfg.terrain.max_level) + 1, n)
         self._tops = np.zeros((n, round(cfg.terrain.size / cfg.terrain.tile) ** 2))
         self._stairs = np.zeros(n, dtype=bool)  # each robot's patch is a staircase
         self._rand: list[Randomisation] = [Randomisation()] * n
@@ -137,6 +137,16 @@ class LeggedEnv(VecEnv):
         self._step_track: deque[float] = deque(maxlen=50)
         self._reset(np.arange(n), redraw=False)
         # Spread the episodes over the time limit so that time-outs do not come all at once.
+        self._ep_len[:] = self._rng.integers(0, self.max_episode_length, n)
+        self._obs = self._observe()
+
+    def set_levels(self, levels: np.ndarray) -> None:
+        """Put the robots on curriculum ``levels`` (a resumed run's, one per robot), clipped to the terrain's
+        ``max_level``: every robot's patch is drawn anew at its level and its episode restarts (spread over the time
+        limit as at the start), so that no robot walks a patch of a level it is not on."""
+        self.levels[:] = np.clip(np.asarray(levels, dtype=np.int64), 0, self.cfg.terrain.max_level)
+        n = self.num_envs
+        self._reset(np.arange(n), rebuild=np.ones(n, dtype=bool))
         self._ep_len[:] = self._rng.integers(0, self.max_episode_length, n)
         self._obs = self._observe()
 

@@ -336,6 +336,9 @@ def train_student(
         history = DaggerHistory(**ckpt["history"])
         if tr.average is not None and "average_state_dict" in ckpt:
             tr.average.load_state_dict(ckpt["average_state_dict"])
+        levels = np.asarray(ckpt.get("levels", ()))
+        if len(levels) == tr.env.num_envs:  # the curriculum goes on where it stood (older checkpoints: from the start)
+            tr.env.set_levels(levels)
         tr.rng = np.random.default_rng(cfg.seed + iteration)
     per_iter = tr.env.num_envs * cfg.dagger.steps_per_iter
     remaining = max(0, math.ceil((cfg.total_steps - env_steps) / per_iter))
@@ -349,7 +352,7 @@ def train_student(
         save_checkpoint_dict(out / CHECKPOINT, {
             "student_state_dict": tr.model.state_dict(), "optimizer_state_dict": tr.optim.state_dict(),
             "iteration": iteration, "env_steps": env_steps, "wall_s": wall0 + time.monotonic() - t_start,
-            "config": cfg.to_dict(), "history": history.__dict__, "stage": cfg.stage,
+            "config": cfg.to_dict(), "history": history.__dict__, "stage": cfg.stage, "levels": tr.env.levels.copy(),
             **({"average_state_dict": tr.average.state_dict()} if tr.average is not None else {}),
         })  # fmt: skip
         plot_dagger(history, out / CURVES)
@@ -378,6 +381,7 @@ def train_student(
                 loss = " ".join(f"{k}={v:.4f}" for k, v in losses.items())
                 _log(out, f"it {iteration} steps {env_steps} sps {sps:.0f} beta {beta:.2f} "
                           f"track_err {history.tracking_error[-1]:.3f} ep_len_s {history.episode_length_s[-1]:.2f} "
+                          f"level {tr.env.levels.mean():.2f} "
                           f"frames {len(r.frames)} {loss}")  # fmt: skip
             if time.monotonic() - last_ckpt >= cfg.checkpoint_every_s:
                 save()
