@@ -34,6 +34,10 @@ def train_command(
     max_level: int | None = typer.Option(
         None, "--max-level", help="Highest terrain curriculum level 0-40 (stairs rise 0.025 m per level)."
     ),
+    end_past: float | None = typer.Option(
+        None, "--end-past", help="teacher, pie: metres from the spawn where an episode on a staircase or step ends as "
+        "a success (at least 2.5, the curriculum's promotion distance).",
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
@@ -42,6 +46,7 @@ def train_command(
     check_seed("--seed", seed)
     check_number("--step-share", step_share, 0.0, 1.0)
     check_number("--max-level", max_level, 0, MAX_LEVEL)
+    check_number("--end-past", end_past, 0.0, 100.0)
     check_output("--out", out, directory=True)
     try:
         from pie_deploy.train.stages import resolve_config, run_stage
@@ -49,7 +54,7 @@ def train_command(
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
     cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share,
-                         max_level)
+                         max_level, end_past)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

@@ -73,6 +73,11 @@ class TerrainConfig:
     stairs_min_vx: float = 0.3
     stairs_promote_m: float = 2.5
     stairs_demote_m: float = 1.0
+    #: m from the spawn: on an obstacle patch an episode ends there, as a time-out (the curriculum's success), so
+    #: that robots climb again on a new patch rather than walk on past it: the climb is the first 1-2 s of a 20 s
+    #: episode, 2-3 % of a rollout's steps otherwise. None: only the time limit ends a climber's episode. At least
+    #: ``stairs_promote_m`` (a robot this far is promoted).
+    obstacle_end_m: float | None = None
 
 
 @dataclass(frozen=True)

@@ -44,14 +44,15 @@ class StageReport:
 def resolve_config(
     stage: str, steps: int | None, envs: int | None, seed: int | None, resume: Path | None,
     teacher: Path | None = None, flat_teacher: Path | None = None, step_share: float | None = None,
-    max_level: int | None = None,
+    max_level: int | None = None, obstacle_end_m: float | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
     or resumed) a blind walker's, which then labels the robots that are not on a staircase; ``step_share`` (stages
     ``teacher`` and ``pie``, new or resumed) the share of the staircase patches that are single steps instead;
     ``max_level`` (any stage, new or resumed) the highest terrain curriculum level (a resumed run's robots above it
-    go down to it)."""
+    go down to it); ``obstacle_end_m`` (stages ``teacher`` and ``pie``, new or resumed) the distance from the spawn
+    at which an episode on a staircase or step ends as a success (``TerrainConfig.obstacle_end_m``)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if teacher is not None and (stage != "pie" or resume is not None):
@@ -81,6 +82,14 @@ def resolve_config(
         cfg = replace(cfg, dagger=replace(cfg.dagger, flat_teacher=str(flat_teacher)))
     if step_share is not None:
         cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, step_share=float(step_share))))
+    if obstacle_end_m is not None:
+        if stage == "blind":
+            raise UserError("--end-past is for train teacher and train pie (the blind walker has no staircases)")
+        terrain = cfg.env.terrain
+        if not terrain.stairs_promote_m <= obstacle_end_m <= terrain.size:
+            raise UserError(f"--end-past {obstacle_end_m:g}: must be between the curriculum's promotion distance "
+                            f"{terrain.stairs_promote_m:g} m and the patch size {terrain.size:g} m")  # fmt: skip
+        cfg = replace(cfg, env=replace(cfg.env, terrain=replace(terrain, obstacle_end_m=float(obstacle_end_m))))
     if max_level is not None:
         cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, max_level=int(max_level))))
     if steps is not None:

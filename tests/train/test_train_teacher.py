@@ -12,8 +12,9 @@ import torch
 
 pytest.importorskip("rsl_rl")
 
+from pie_deploy.errors import UserError
 from pie_deploy.policy.card import HeightMapSpec
-from pie_deploy.train.config import TerrainConfig
+from pie_deploy.train.config import TEACHER_CHECKPOINT, TerrainConfig
 from pie_deploy.train.envs.terrain import STAIR_RINGS, STEP_RINGS, draw_patch, patch_height
 from pie_deploy.train.stages import BLIND_CHECKPOINT, checkout_path, resolve_config, run_stage
 from pie_deploy.train.student.dagger import load_teacher
@@ -106,3 +107,55 @@ def test_staircase_robots_climb_straight_and_move_by_distance():
         assert np.all(env.levels[ids] == before - 1)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("end_m", [None, 2.5])
+def test_an_episode_on_an_obstacle_ends_as_a_success_past_end_past(end_m):
+    """With ``obstacle_end_m`` a climber this far from its spawn ends its episode as a time-out and is promoted; a
+    robot on flat ground there walks on, and so does every robot without it."""
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.card import card_from_dict
+    from pie_deploy.train.envs.legged import LeggedEnv
+    from pie_deploy.train.export import blind_card_dict
+
+    cfg = resolve_config("teacher", None, 8, None, None)
+    if end_m is not None:
+        cfg = resolve_config("teacher", None, 8, None, None, obstacle_end_m=end_m)
+    terrain = replace(cfg.env.terrain, stairs_p=1.0, initial_max_level=3)
+    env_cfg = replace(cfg.env, threads=1, terrain=terrain)
+    env = LeggedEnv(card_from_dict(blind_card_dict(env_cfg, cfg.ppo.actor_hidden)), load_profile(), env_cfg, seed=4)
+    try:
+        stairs = env._stairs
+        climber, flat = int(np.flatnonzero(stairs)[0]), int(np.flatnonzero(~stairs)[0])
+        env._ep_len[:] = 0  # no episode near its time limit
+        env.state[[climber, flat], 1] = terrain.size / 2 + 0.3  # past the patch, on the plane: 3.8 m from the spawn
+        level = int(env.levels[climber])
+        _, _, done, extras = env.step(torch.zeros(env.num_envs, 12))
+        ended = done.numpy() & extras["time_outs"].numpy()
+        if end_m is None:
+            assert not done.numpy().any()
+        else:
+            assert ended[climber] and not done.numpy()[flat] and done.numpy().sum() == 1
+            assert env.levels[climber] == min(level + 1, terrain.max_level)
+    finally:
+        env.close()
+
+
+def test_end_past_is_for_climbers_and_at_least_the_promotion_distance():
+    with pytest.raises(UserError, match="--end-past is for train teacher and train pie"):
+        resolve_config("blind", None, None, None, None, obstacle_end_m=3.0)
+    with pytest.raises(UserError, match=r"must be between the curriculum.s promotion distance 2\.5 m"):
+        resolve_config("teacher", None, None, None, None, obstacle_end_m=2.0)
+    resumed = resolve_config("teacher", None, None, None, Path(TEACHER_CHECKPOINT), obstacle_end_m=3.0)
+    assert resumed.env.terrain.obstacle_end_m == 3.0
+    assert resolve_config("teacher", None, None, None, None).env.terrain.obstacle_end_m is None
+
+
+def test_the_cards_terrain_words_name_the_share_the_cap_and_the_end():
+    from pie_deploy.train.export import terrain_text
+
+    cfg = resolve_config("teacher", None, None, None, None, step_share=0.5, max_level=7, obstacle_end_m=2.5)
+    text = terrain_text(cfg.env)
+    assert "curriculum levels 0-7" in text and "up to 0.175 m" in text
+    assert "a share 0.5 of them single steps" in text and "an episode on them ends 2.5 m from the spawn" in text
+    assert "ends" not in terrain_text(resolve_config("teacher", None, None, None, None).env)

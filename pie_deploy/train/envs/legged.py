@@ -376,7 +376,11 @@ class LeggedEnv(VecEnv):
         self._ep_return += reward
         self._ep_track += track_err
         fell = torso | (k["gravity"][:, 2] > cfg.fall_gravity_z) | (height < cfg.min_height)
-        timeout = (self._ep_len >= self.max_episode_length) & ~fell
+        timeout = self._ep_len >= self.max_episode_length
+        if cfg.terrain.obstacle_end_m is not None:  # a climber past its obstacle starts again on a new patch
+            walked = np.linalg.norm(k["pos"][:, :2], axis=1)  # from the spawn at (0, 0)
+            timeout |= self._stairs & (walked > cfg.terrain.obstacle_end_m)
+        timeout &= ~fell
         done = fell | timeout
         resample = (self._ep_len % max(1, round(cfg.commands.resample_s / cfg.policy_dt)) == 0) & ~done
         self._resample(np.flatnonzero(resample))
