@@ -188,7 +188,8 @@ def test_max_level_caps_the_curriculum_of_a_new_or_resumed_run():
     resumed = resolve_config("pie", None, None, None, Path("policies/checkpoints/pie_sim.pt"), max_level=7)
     assert resumed.env.terrain.max_level == 7 and resumed.stage == "pie"
     new = resolve_config("pie", None, None, None, None, teacher=Path(TEACHER_CHECKPOINT))
-    assert new.env.terrain.max_level == 10  # the teacher's own
+    teacher = config_from_dict(load_checkpoint(Path(TEACHER_CHECKPOINT))["config"])
+    assert new.env.terrain.max_level == teacher.env.terrain.max_level  # the teacher's own
 
 
 def test_depth_rendered_on_threads_is_the_serial_rendering():
