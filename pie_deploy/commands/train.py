@@ -38,6 +38,10 @@ def train_command(
         None, "--end-past", help="teacher, pie: metres from the spawn where an episode on a staircase or step ends as "
         "a success (at least 2.5, the curriculum's promotion distance).",
     ),
+    step_spread: int | None = typer.Option(
+        None, "--step-spread", help="teacher, pie: a single step's rise lies 1 to 1 + K tiles (0.5 m each) from the "
+        "spawn, drawn per patch (K 0-2, so that its drop is within the 2.5 m promotion distance).",
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
@@ -47,6 +51,7 @@ def train_command(
     check_number("--step-share", step_share, 0.0, 1.0)
     check_number("--max-level", max_level, 0, MAX_LEVEL)
     check_number("--end-past", end_past, 0.0, 100.0)
+    check_number("--step-spread", step_spread, 0, MAX_LEVEL)
     check_output("--out", out, directory=True)
     try:
         from pie_deploy.train.stages import resolve_config, run_stage
@@ -54,7 +59,7 @@ def train_command(
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
     cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share,
-                         max_level, end_past)
+                         max_level, end_past, step_spread)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

@@ -54,7 +54,8 @@ class TerrainConfig:
     ``level * stair_rise_per_level`` m per ring to a landing and down again, with ``tile`` m treads (level 3:
     0.075 m, the trials' stairs level 3; level 6: 0.15 m, their step level 2). A share ``step_share`` of those
     patches is a single step instead (one rise of the same height, a 1 m top, one drop: the trials' step terrain;
-    level 3 is their step level 1, level 6 their level 2)."""
+    level 3 is their step level 1, level 6 their level 2), its rise ``tile`` m from the spawn or, with
+    ``step_spread`` k, 1 to k + 1 tiles out (drawn per patch)."""
 
     size: float = 6.0
     tile: float = 0.5
@@ -67,6 +68,12 @@ class TerrainConfig:
     stairs_p: float = 0.0
     stair_rise_per_level: float = 0.025
     step_share: float = 0.0
+    #: Tiles: a single step's rise lies 1 + k tiles from the spawn, k drawn per patch in 0..``step_spread``. At 0
+    #: the rise is 0.5 m out and a robot climbs from its first strides, seeing the step from a standstill; the
+    #: trials' step comes after 1.5 m of walking, and of a student trained with the rise at 0.5 m alone, 0.96 of
+    #: the robots that stayed up got past a 0.15 m step there, 0.60 with the rise 1.5 m out (its teacher: 0.96, 0.91). The drop, ``(3 + k) * tile`` m
+    #: out, stays within ``stairs_promote_m``, so that a promoted robot is past it.
+    step_spread: int = 0
     #: On a staircase the command is straight ahead (vx in [``stairs_min_vx``, vx max], no vy, no yaw rate) and
     #: the level follows the distance walked from the spawn (legged_gym's rule): up past ``stairs_promote_m`` (over
     #: the landing), down after a fall or short of ``stairs_demote_m``.

@@ -69,6 +69,8 @@ def terrain_text(e: EnvConfig) -> str:
                 f"{t.stair_rise_per_level:g} m per level up to {t.max_level * t.stair_rise_per_level:g} m")  # fmt: skip
         if t.step_share > 0:
             text = f"{text}; a share {t.step_share:g} of them single steps (one rise, a 1 m top, one drop)"
+            if t.step_spread > 0:
+                text = f"{text}, the rise {t.tile:g}-{(1 + t.step_spread) * t.tile:g} m from the spawn"
         if t.obstacle_end_m is not None:
             text = f"{text}; an episode on them ends {t.obstacle_end_m:g} m from the spawn"
     return text

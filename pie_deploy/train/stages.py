@@ -9,6 +9,7 @@ exported to ``<out>/pie_sim.onnx``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -16,7 +17,15 @@ from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.errors import UserError, check_file
 from pie_deploy.policy.card import PolicyCard, card_from_dict
 from pie_deploy.policy.pie_net import BlindMLP
-from pie_deploy.train.config import BLIND_CHECKPOINT, DaggerConfig, TrainConfig, committed_path, config_from_dict
+from pie_deploy.train.config import (
+    BLIND_CHECKPOINT,
+    DaggerConfig,
+    TerrainConfig,
+    TrainConfig,
+    committed_path,
+    config_from_dict,
+)
+from pie_deploy.train.envs.terrain import STEP_RINGS
 from pie_deploy.train.export import actor_state_dict, blind_card_dict, export_policy
 from pie_deploy.train.student.dagger import load_teacher, student_card_dict, train_student
 from pie_deploy.train.student.parity_log import record_training_log
@@ -44,7 +53,7 @@ class StageReport:
 def resolve_config(
     stage: str, steps: int | None, envs: int | None, seed: int | None, resume: Path | None,
     teacher: Path | None = None, flat_teacher: Path | None = None, step_share: float | None = None,
-    max_level: int | None = None, obstacle_end_m: float | None = None,
+    max_level: int | None = None, obstacle_end_m: float | None = None, step_spread: int | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -52,7 +61,9 @@ def resolve_config(
     ``teacher`` and ``pie``, new or resumed) the share of the staircase patches that are single steps instead;
     ``max_level`` (any stage, new or resumed) the highest terrain curriculum level (a resumed run's robots above it
     go down to it); ``obstacle_end_m`` (stages ``teacher`` and ``pie``, new or resumed) the distance from the spawn
-    at which an episode on a staircase or step ends as a success (``TerrainConfig.obstacle_end_m``)."""
+    at which an episode on a staircase or step ends as a success (``TerrainConfig.obstacle_end_m``); ``step_spread``
+    (stages ``teacher`` and ``pie``, new or resumed) how many tiles farther out a single step's rise may lie
+    (``TerrainConfig.step_spread``)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if teacher is not None and (stage != "pie" or resume is not None):
@@ -90,6 +101,8 @@ def resolve_config(
             raise UserError(f"--end-past {obstacle_end_m:g}: must be between the curriculum's promotion distance "
                             f"{terrain.stairs_promote_m:g} m and the patch size {terrain.size:g} m")  # fmt: skip
         cfg = replace(cfg, env=replace(cfg.env, terrain=replace(terrain, obstacle_end_m=float(obstacle_end_m))))
+    if step_spread is not None:
+        cfg = replace(cfg, env=replace(cfg.env, terrain=spread_steps(cfg.env.terrain, stage, int(step_spread))))
     if max_level is not None:
         cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, max_level=int(max_level))))
     if steps is not None:
@@ -99,6 +112,20 @@ def resolve_config(
     if seed is not None and resume is None:
         cfg = replace(cfg, seed=seed)
     return cfg
+
+
+def spread_steps(terrain: TerrainConfig, stage: str, spread: int) -> TerrainConfig:
+    """``terrain`` with single steps up to ``spread`` tiles farther out, refused where a step's drop would lie
+    beyond the curriculum's promotion distance (a promoted robot would not have to come down)."""
+    if stage == "blind":
+        raise UserError("--step-spread is for train teacher and train pie (the blind walker has no steps)")
+    drop = STEP_RINGS.index(1) + STEP_RINGS.count(1)  # the first flat ring past the step, at spread 0
+    widest = min(len(STEP_RINGS) - drop, math.floor(terrain.stairs_promote_m / terrain.tile + 1e-9) - drop)
+    if not 0 <= spread <= widest:
+        raise UserError(f"--step-spread {spread}: must be 0-{widest}, so that the step's drop "
+                        f"({(drop + spread) * terrain.tile:g} m out) lies within the promotion distance "
+                        f"{terrain.stairs_promote_m:g} m")  # fmt: skip
+    return replace(terrain, step_spread=spread)
 
 
 def run_stage(

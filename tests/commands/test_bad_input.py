@@ -188,6 +188,8 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("train pie", TRAIN, "--max-level", ("-1", "41", "nan", "2.5", "abc")),
     *_row("train pie", TRAIN, "--end-past", ("nan", "inf", "-1", "2", "abc")),
     *_row("train blind", TRAIN, "--end-past", ("3",)),
+    *_row("train pie", TRAIN, "--step-spread", ("-1", "3", "nan", "1.5", "abc")),
+    *_row("train blind", TRAIN, "--step-spread", ("1",)),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--max-s", ("nan", "inf", "0", "-1")),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--iterations", ("0", "-1", "abc")),
     ("sysid missing runs", ["sysid", "missing-dir", "--no-write"]),

@@ -66,6 +66,38 @@ def test_widen_inputs_appends_zero_columns_and_refuses_other_shapes():
         widen_inputs({"w": torch.ones(3, 3), "b": torch.ones(4)}, like)
 
 
+def test_a_step_spread_moves_the_rise_out_by_whole_tiles():
+    """With ``step_spread`` 2 a single step's rise lies 0.5, 1.0 or 1.5 m out (the trials' step comes after 1.5 m of
+    walking), always one 0.15 m rise at level 6, a 1 m top and a drop; at 0 no extra draw is taken."""
+    cfg = TerrainConfig(size=7.0, stairs_p=1.0, stair_rise_per_level=0.025, step_share=1.0, step_spread=2)
+    x = np.arange(0.05, 3.5, 0.1)
+    rises = set()
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        tops, obstacle = draw_patch(6, cfg, rng)
+        h = patch_height(tops[None], np.stack([x, np.zeros_like(x)], axis=-1)[None], cfg)[0]
+        raised = x[h > 0]
+        assert obstacle and np.allclose(h[h > 0], 0.15) and np.ptp(raised) == pytest.approx(0.9)  # a 1 m top
+        rises.add(round(float(raised.min()) - 0.05, 6))
+    assert rises == {0.5, 1.0, 1.5}
+    still = replace(cfg, step_spread=0)
+    rng, reference = np.random.default_rng(4), np.random.default_rng(4)
+    for _ in range(6):
+        draw_patch(6, still, rng)
+        reference.random(), reference.random()  # the staircase draw and the share's, nothing more
+        assert rng.random() == reference.random()
+
+
+def test_step_spread_is_for_climbers_and_keeps_the_drop_within_the_promotion_distance():
+    with pytest.raises(UserError, match="--step-spread is for train teacher and train pie"):
+        resolve_config("blind", None, None, None, None, step_spread=1)
+    with pytest.raises(UserError, match=r"--step-spread 3: must be 0-2, so that the step's drop \(3 m out\)"):
+        resolve_config("teacher", None, None, None, None, step_spread=3)
+    resumed = resolve_config("teacher", None, None, None, Path(TEACHER_CHECKPOINT), step_share=1.0, step_spread=2)
+    assert resumed.env.terrain.step_spread == 2 and resumed.stage == "teacher"
+    assert resolve_config("teacher", None, None, None, None).env.terrain.step_spread == 0
+
+
 def test_teacher_starts_as_the_blind_walker_and_trains(tmp_path: Path):
     cfg = resolve_config("teacher", 16 * 24 * 2, 16, None, None)
     assert cfg.env.height_map and cfg.env.terrain.stairs_p > 0 and cfg.init_from is not None
@@ -159,3 +191,5 @@ def test_the_cards_terrain_words_name_the_share_the_cap_and_the_end():
     assert "curriculum levels 0-7" in text and "up to 0.175 m" in text
     assert "a share 0.5 of them single steps" in text and "an episode on them ends 2.5 m from the spawn" in text
     assert "ends" not in terrain_text(resolve_config("teacher", None, None, None, None).env)
+    spread = resolve_config("teacher", None, None, None, None, step_share=0.5, step_spread=2)
+    assert "single steps (one rise, a 1 m top, one drop), the rise 0.5-1.5 m from the spawn" in terrain_text(spread.env)

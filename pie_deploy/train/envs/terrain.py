@@ -40,7 +40,7 @@ def draw_patch(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> tupl
     """(tile tops (n_tiles,) in m, obstacle patch?) at curriculum ``level`` (0 = flat): tops uniform in
     [0, level * step_per_level], or (probability ``stairs_p``) an obstacle patch of rings of tiles around the
     spawn, ring k at ``rings[k] * level * stair_rise_per_level``: a staircase (:data:`STAIR_RINGS`) or, for a share
-    ``step_share`` of them, a single step (:data:`STEP_RINGS`)."""
+    ``step_share`` of them, a single step (:data:`STEP_RINGS`, moved out by 0 to ``step_spread`` rings)."""
     centres = tile_centres(cfg)
     if level <= 0:
         return np.full(len(centres), FLAT_SINK), False
@@ -49,6 +49,8 @@ def draw_patch(level: int, cfg: TerrainConfig, rng: np.random.Generator) -> tupl
         single = cfg.step_share > 0 and rng.random() < cfg.step_share
         ring = np.floor(np.max(np.abs(centres), axis=-1) / cfg.tile).astype(np.int64)
         rings = np.asarray(STEP_RINGS if single else STAIR_RINGS)
+        if single and cfg.step_spread > 0:  # the draw only when set, as for the share
+            rings = np.roll(rings, int(rng.integers(0, cfg.step_spread + 1)))
         steps = rings[np.clip(ring, 0, len(rings) - 1)]
         return np.where(steps > 0, steps * level * cfg.stair_rise_per_level, FLAT_SINK), True
     top = rng.uniform(0.0, level * cfg.step_per_level, len(centres))
