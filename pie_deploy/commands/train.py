@@ -42,6 +42,10 @@ def train_command(
         None, "--step-spread", help="teacher, pie: a single step's rise lies 1 to 1 + K tiles (0.5 m each) from the "
         "spawn, drawn per patch (K 0-2, so that its drop is within the 2.5 m promotion distance).",
     ),
+    redraw_top: bool | None = typer.Option(
+        None, "--redraw-top/--keep-top", help="A robot promoted from the top curriculum level goes to a random level "
+        "(legged_gym's rule) or stays (default for a new run; a resumed run keeps its own).",
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
@@ -59,7 +63,7 @@ def train_command(
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
     cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share,
-                         max_level, end_past, step_spread)
+                         max_level, end_past, step_spread, redraw_top)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

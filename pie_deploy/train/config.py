@@ -71,8 +71,9 @@ class TerrainConfig:
     #: Tiles: a single step's rise lies 1 + k tiles from the spawn, k drawn per patch in 0..``step_spread``. At 0
     #: the rise is 0.5 m out and a robot climbs from its first strides, seeing the step from a standstill; the
     #: trials' step comes after 1.5 m of walking, and of a student trained with the rise at 0.5 m alone, 0.96 of
-    #: the robots that stayed up got past a 0.15 m step there, 0.60 with the rise 1.5 m out (its teacher: 0.96, 0.91). The drop, ``(3 + k) * tile`` m
-    #: out, stays within ``stairs_promote_m``, so that a promoted robot is past it.
+    #: the robots that stayed up got past a 0.15 m step there, 0.60 with the rise 1.5 m out (its teacher: 0.96,
+    #: 0.91). The drop, ``(3 + k) * tile`` m out, stays within ``stairs_promote_m``, so that a promoted robot is
+    #: past it.
     step_spread: int = 0
     #: On a staircase the command is straight ahead (vx in [``stairs_min_vx``, vx max], no vy, no yaw rate) and
     #: the level follows the distance walked from the spawn (legged_gym's rule): up past ``stairs_promote_m`` (over
@@ -85,6 +86,11 @@ class TerrainConfig:
     #: episode, 2-3 % of a rollout's steps otherwise. None: only the time limit ends a climber's episode. At least
     #: ``stairs_promote_m`` (a robot this far is promoted).
     obstacle_end_m: float | None = None
+    #: A robot promoted from ``max_level`` goes to a level drawn in 0..``max_level`` (legged_gym's rule for robots
+    #: that solve the last level) instead of staying there: with the curriculum at its cap nearly every robot sits
+    #: on the top level, and a student fine-tuned on levels 6-7 alone climbed the trials' 0.075 m step (level 3)
+    #: worse than their 0.15 m one (0.2-0.4 against 0.4-0.6 of 10 robots). False: the top level keeps them.
+    redraw_top: bool = False
 
 
 @dataclass(frozen=True)

@@ -62,8 +62,9 @@ def git_commit(root: Path | None = None) -> str:
 def terrain_text(e: EnvConfig) -> str:
     """The training terrain in words, for the card's provenance."""
     t = e.terrain
+    redraw = ", a robot past the top one sent to a random level" if t.redraw_top else ""
     text = (f"flat and rough box patches, tile tops up to {t.max_level * t.step_per_level:g} m ({t.tile} m tiles, "
-            f"curriculum levels 0-{t.max_level})")  # fmt: skip
+            f"curriculum levels 0-{t.max_level}{redraw})")  # fmt: skip
     if t.stairs_p > 0:
         text = (f"{text}; staircases with probability {t.stairs_p:g}, {t.tile} m treads, rise "
                 f"{t.stair_rise_per_level:g} m per level up to {t.max_level * t.stair_rise_per_level:g} m")  # fmt: skip

@@ -54,6 +54,7 @@ def resolve_config(
     stage: str, steps: int | None, envs: int | None, seed: int | None, resume: Path | None,
     teacher: Path | None = None, flat_teacher: Path | None = None, step_share: float | None = None,
     max_level: int | None = None, obstacle_end_m: float | None = None, step_spread: int | None = None,
+    redraw_top: bool | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -63,7 +64,8 @@ def resolve_config(
     go down to it); ``obstacle_end_m`` (stages ``teacher`` and ``pie``, new or resumed) the distance from the spawn
     at which an episode on a staircase or step ends as a success (``TerrainConfig.obstacle_end_m``); ``step_spread``
     (stages ``teacher`` and ``pie``, new or resumed) how many tiles farther out a single step's rise may lie
-    (``TerrainConfig.step_spread``)."""
+    (``TerrainConfig.step_spread``); ``redraw_top`` (any stage, new or resumed) sends robots promoted from the top
+    level to a random one (``TerrainConfig.redraw_top``)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if teacher is not None and (stage != "pie" or resume is not None):
@@ -105,6 +107,8 @@ def resolve_config(
         cfg = replace(cfg, env=replace(cfg.env, terrain=spread_steps(cfg.env.terrain, stage, int(step_spread))))
     if max_level is not None:
         cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, max_level=int(max_level))))
+    if redraw_top is not None:
+        cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, redraw_top=bool(redraw_top))))
     if steps is not None:
         cfg = replace(cfg, total_steps=steps)
     if envs is not None:

@@ -141,6 +141,36 @@ def test_staircase_robots_climb_straight_and_move_by_distance():
         env.close()
 
 
+def test_with_redraw_top_a_robot_that_solves_the_top_level_goes_to_a_random_one():
+    """legged_gym's rule: promoted from ``max_level``, a robot lands on a level drawn in 0..max_level (rebuilt);
+    below the top, or without ``redraw_top``, promotion is one level up and capped."""
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.card import card_from_dict
+    from pie_deploy.train.envs.legged import LeggedEnv
+    from pie_deploy.train.export import blind_card_dict
+
+    cfg = resolve_config("teacher", None, 64, None, None, max_level=5, redraw_top=True)
+    assert cfg.env.terrain.redraw_top
+    env_cfg = replace(cfg.env, threads=1, terrain=replace(cfg.env.terrain, stairs_p=1.0))
+    env = LeggedEnv(card_from_dict(blind_card_dict(env_cfg, cfg.ppo.actor_hidden)), load_profile(), env_cfg, seed=4)
+    try:
+        ids = np.arange(env.num_envs)
+        env._stairs[:] = True
+        env._kin["pos"][:, :2] = [env_cfg.terrain.stairs_promote_m + 0.1, 0.0]  # every robot walked far enough
+        env.levels[:] = np.where(ids < 32, 5, 2)
+        changed = env._curriculum(ids, np.ones(len(ids), dtype=bool))
+        top, below = env.levels[:32], env.levels[32:]
+        assert np.all(below == 3) and np.all(changed[32:])
+        assert top.min() >= 0 and top.max() <= 5 and len(set(top.tolist())) >= 4  # spread over the levels
+        assert np.array_equal(changed[:32], top != 5)
+        env.cfg = replace(env.cfg, terrain=replace(env.cfg.terrain, redraw_top=False))
+        env.levels[:] = 5
+        env._curriculum(ids, np.ones(len(ids), dtype=bool))
+        assert np.all(env.levels == 5)  # the top keeps them
+    finally:
+        env.close()
+
+
 @pytest.mark.parametrize("end_m", [None, 2.5])
 def test_an_episode_on_an_obstacle_ends_as_a_success_past_end_past(end_m):
     """With ``obstacle_end_m`` a climber this far from its spawn ends its episode as a time-out and is promoted; a
@@ -193,3 +223,6 @@ def test_the_cards_terrain_words_name_the_share_the_cap_and_the_end():
     assert "ends" not in terrain_text(resolve_config("teacher", None, None, None, None).env)
     spread = resolve_config("teacher", None, None, None, None, step_share=0.5, step_spread=2)
     assert "single steps (one rise, a 1 m top, one drop), the rise 0.5-1.5 m from the spawn" in terrain_text(spread.env)
+    redrawn = resolve_config("teacher", None, None, None, Path(TEACHER_CHECKPOINT), max_level=7, redraw_top=True)
+    assert "curriculum levels 0-7, a robot past the top one sent to a random level)" in terrain_text(redrawn.env)
+    assert not resolve_config("teacher", None, None, None, None).env.terrain.redraw_top

@@ -403,7 +403,8 @@ class LeggedEnv(VecEnv):
         )
 
     def _curriculum(self, ids: np.ndarray, timed_out: np.ndarray) -> np.ndarray:
-        """Terrain level up after a time-out with small tracking error, down after a fall (or, with
+        """Terrain level up after a time-out with small tracking error (from the top level, with ``redraw_top``, to a
+        random one), down after a fall (or, with
         ``demote_error``, after an episode tracked worse than that: a robot that stands still where it should climb
         goes back to where it can walk); returns which robots' level changed (their model is rebuilt)."""
         t = self.cfg.terrain
@@ -418,6 +419,9 @@ class LeggedEnv(VecEnv):
             down = np.where(stairs, ~timed_out | (walked < t.stairs_demote_m), down)
             up &= ~down
         new = np.clip(old + up.astype(np.int64) - down.astype(np.int64), 0, t.max_level)
+        if t.redraw_top:  # draws only when set, so that runs without it keep their random stream
+            solved = up & (old >= t.max_level)
+            new[solved] = self._rng.integers(0, t.max_level + 1, int(solved.sum()))
         self.levels[ids] = new
         return new != old
 
