@@ -55,7 +55,7 @@ def train_command(
     check_number("--step-share", step_share, 0.0, 1.0)
     check_number("--max-level", max_level, 0, MAX_LEVEL)
     check_number("--end-past", end_past, 0.0, 100.0)
-    check_number("--step-spread", step_spread, 0, MAX_LEVEL)
+    # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
     check_output("--out", out, directory=True)
     try:
         from pie_deploy.train.stages import resolve_config, run_stage

@@ -93,6 +93,8 @@ def test_step_spread_is_for_climbers_and_keeps_the_drop_within_the_promotion_dis
         resolve_config("blind", None, None, None, None, step_spread=1)
     with pytest.raises(UserError, match=r"--step-spread 3: must be 0-2, so that the step's drop \(3 m out\)"):
         resolve_config("teacher", None, None, None, None, step_spread=3)
+    with pytest.raises(UserError, match=r"--step-spread -1: must be 0-2"):
+        resolve_config("pie", None, None, None, None, step_spread=-1)
     resumed = resolve_config("teacher", None, None, None, Path(TEACHER_CHECKPOINT), step_share=1.0, step_spread=2)
     assert resumed.env.terrain.step_spread == 2 and resumed.stage == "teacher"
     assert resolve_config("teacher", None, None, None, None).env.terrain.step_spread == 0
