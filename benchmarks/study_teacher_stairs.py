@@ -8,11 +8,20 @@ environment with its depth rendered as in training): robots on staircase patches
 of robots that did not fall, their mean distance from the spawn (m) and the share of those standing that got
 2.5 m out (past the landing). ``--patch step``: single-step patches instead (one rise of the same height, a 1 m top,
 a drop); ``--rise-out K`` puts the rise K tiles of 0.5 m from the spawn (default 1; 3 is the trials' 1.5 m of
-walking), and 2.5 m out is then past the drop. Usage::
+walking), and 2.5 m out is then past the drop.
+
+``--patch track --kind KIND``: per terrain kind, the trials' own obstacle (`hal.sim.terrain.chain` with the
+trials' proportions: 1.5 m approach, a 1 m step block, 3 stairs of 0.3 m treads, a 2 m wide track) of KIND at the
+trials' level, the robots starting on the track facing along it (heading within the run's ``track_yaw``, steered by
+the run's heading command where it has one), 0.6 m/s ahead, the deployment's attitude cutoff (the profile's roll and
+pitch limits) as a fall, 500 policy steps (10 s). Figures: the share of robots that crossed the finish line (1 m past
+the obstacle) without a fall first, the share that fell, and the mean progress along the track of the others (m).
+Usage::
 
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_teacher.pt --level 3
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_teacher.pt --level 6 --patch step
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_sim.pt --level 6 --patch step --rise-out 3
+    python benchmarks/study_teacher_stairs.py runs/parkour/checkpoint.pt --patch track --kind gap --level 2
 """
 
 from __future__ import annotations
@@ -37,7 +46,45 @@ from pie_deploy.train.student.dagger import DaggerTrainer, build_student, load_t
 from pie_deploy.train.trainer import load_checkpoint
 
 ROBOTS, STEPS, COMMAND, SEED = 48, 300, (0.6, 0.0, 0.0), 3
+TRACK_STEPS = 500  #: policy steps on a track (10 s: 4-5 m at 0.6 m/s, the longest track is 4.1 m to its finish)
 STEP_TOP_TILES = 2  #: a single step's top (training terrain: 1 m of 0.5 m tiles)
+
+
+def track_terrain(base: TerrainConfig, level: int, kind: str) -> TerrainConfig:
+    """Every robot on a track of ``kind`` at ``level`` with the trials' proportions (see the module docstring)."""
+    tr = training_terrain
+    fixed = {"stair_count": (tr.STAIR_COUNT, tr.STAIR_COUNT), "tread": (tr.STAIR_TREAD, tr.STAIR_TREAD),
+             "block_length": (tr.STEP_LENGTH, tr.STEP_LENGTH), "landing": (1.5, 1.5), "approach": (1.5, 1.5),
+             "width": (2.0, 2.0)}  # fmt: skip
+    return replace(base, track_p=1.0, track_kinds=(kind,), track_columns=False, initial_max_level=level,
+                   max_level=level, redraw_top=False, **fixed)  # fmt: skip
+
+
+def cross(env: LeggedEnv, act: Callable[[], tuple[np.ndarray, np.ndarray]], level: int) -> dict[str, float]:
+    """Put every robot on a fresh track at ``level`` and run ``act`` (policy steps of all robots, returning which
+    ended at each and which of those were time-outs, each (steps, robots)) for `TRACK_STEPS` steps."""
+    n = env.num_envs
+    env.levels[:] = level
+    env._reset(np.arange(n), rebuild=np.ones(n, dtype=bool))
+    env.commands[:] = COMMAND
+    env._obs = env._observe()
+    outcome = np.zeros(n, dtype=np.int64)  # 0 running, 1 crossed, -1 fell (the first end of each robot)
+    progress = np.zeros(n)
+    taken = 0
+    while taken < TRACK_STEPS:
+        x_before = env.kinematics["pos"][:, 0].copy()
+        done, timeout = act()
+        for d, t in zip(done, timeout):
+            first = d & (outcome == 0)
+            outcome[first & t] = 1
+            outcome[first & ~t] = -1
+        running = outcome == 0
+        progress[running] = np.maximum(progress[running], x_before[running])
+        taken += len(done)
+        env.commands[:, :2] = COMMAND[:2]
+    running = outcome == 0
+    return {"crossed": float((outcome == 1).mean()), "fell": float((outcome == -1).mean()),
+            "mean_progress_m": float(progress[running].mean()) if running.any() else 0.0}  # fmt: skip
 
 
 def study_terrain(base: TerrainConfig, level: int, patch: str) -> TerrainConfig:
@@ -66,26 +113,32 @@ def walk(env: LeggedEnv, act: Callable[[], np.ndarray], level: int) -> dict[str,
             "past_landing": float((dist > 2.5).mean()) if len(dist) else 0.0}  # fmt: skip
 
 
-def ppo_figures(checkpoint: Path, level: int, patch: str) -> dict[str, float]:
+def ppo_figures(checkpoint: Path, level: int, patch: str, kind: str | None = None) -> dict[str, float]:
     policy, cfg = load_teacher(checkpoint)
-    base = teacher_config(config_from_dict(load_checkpoint(checkout_path(BLIND_CHECKPOINT))["config"]))
-    env_cfg = replace(base.env, num_envs=ROBOTS, height_map=cfg.env.height_map,
-                      terrain=study_terrain(base.env.terrain, level, patch))  # fmt: skip
-    env = LeggedEnv(card_from_dict(blind_card_dict(env_cfg, cfg.ppo.actor_hidden)), load_profile(), env_cfg, SEED)
+    profile = load_profile()
+    if patch == "track":  # the policy's own training environment (its heading command), on the study's track
+        limits = (profile.safety.max_roll_deg, profile.safety.max_pitch_deg)
+        env_cfg = replace(cfg.env, num_envs=ROBOTS, terrain=track_terrain(cfg.env.terrain, level, kind),
+                          attitude_limits_deg=limits)  # fmt: skip
+    else:
+        base = teacher_config(config_from_dict(load_checkpoint(checkout_path(BLIND_CHECKPOINT))["config"]))
+        env_cfg = replace(base.env, num_envs=ROBOTS, height_map=cfg.env.height_map,
+                          terrain=study_terrain(base.env.terrain, level, patch))  # fmt: skip
+    env = LeggedEnv(card_from_dict(blind_card_dict(env_cfg, cfg.ppo.actor_hidden)), profile, env_cfg, SEED)
     state = {"obs": None}
 
-    def act() -> np.ndarray:
+    def step() -> tuple[np.ndarray, np.ndarray]:
         obs = state["obs"] if state["obs"] is not None else env._obs
         with torch.no_grad():
-            state["obs"], _, done, _ = env.step(policy(obs["policy"]))
-        return done.numpy()[None]
+            state["obs"], _, done, extras = env.step(policy(obs["policy"]))
+        return done.numpy()[None], extras["time_outs"].numpy()[None]
 
-    figures = walk(env, act, level)
+    figures = cross(env, step, level) if patch == "track" else walk(env, lambda: step()[0], level)
     env.close()
     return figures
 
 
-def student_figures(checkpoint: Path, level: int, patch: str) -> dict[str, float]:
+def student_figures(checkpoint: Path, level: int, patch: str, kind: str | None = None) -> dict[str, float]:
     ckpt = load_checkpoint(checkpoint)
     cfg: TrainConfig = config_from_dict(ckpt["config"])
     teacher, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
@@ -116,17 +169,28 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("--level", type=int, default=3)
-    ap.add_argument("--patch", choices=("stairs", "step"), default="stairs")
+    ap.add_argument("--patch", choices=("stairs", "step", "track"), default="stairs")
+    ap.add_argument("--kind", choices=("step", "gap", "stairs", "hurdle"), help="track: the obstacle's kind")
     ap.add_argument("--rise-out", type=int, default=1, choices=range(1, 4), help="single step: tiles to the rise")
     args = ap.parse_args()
+    if (args.patch == "track") != (args.kind is not None):
+        ap.error("--kind goes with --patch track (and --patch track needs it)")
+    if args.patch == "track" and not 1 <= args.level <= 10:
+        ap.error("--patch track: --level 1-10 (the trials' levels)")
     torch.set_num_threads(1)
     # The study's one placement of the step: the training terrain's ring pattern moved out (the run's own spread off).
     rings = training_terrain.STEP_RINGS
     training_terrain.STEP_RINGS = tuple(np.roll(rings, args.rise_out - rings.index(1)).tolist())
     extra = {"rise_out_m": args.rise_out * 0.5} if args.patch == "step" else {}
+    if args.patch == "track":
+        extra = {"kind": args.kind, "size_m": training_terrain.size_for_level(args.kind, args.level)}
     for name, path in (("blind", checkout_path(BLIND_CHECKPOINT)), ("policy", args.checkpoint)):
         stage = load_checkpoint(path)["stage"]
-        figures = (student_figures if stage == "pie" else ppo_figures)(path, args.level, args.patch)
+        if stage == "pie" and args.patch == "track":
+            skipped = "a student on the trials' tracks: sim-check --suite levels"
+            print(json.dumps({"policy": name, "stage": stage, "skipped": skipped}))
+            continue
+        figures = (student_figures if stage == "pie" else ppo_figures)(path, args.level, args.patch, args.kind)
         row = {"policy": name, "stage": stage, "patch": args.patch, "level": args.level, **extra, **figures}
         print(json.dumps(row))
 

@@ -339,7 +339,6 @@ class TrackFile:
         if self.approach < 0 or self.landing < 0:
             raise FieldError("approach", "approach and landing must be >= 0")
 
-
     def shape(self, index: int) -> Shape:
         """Segment ``index``'s proportions: the shapes that apply to it, later ones over earlier ones."""
         merged: dict[str, object] = {}
@@ -456,11 +455,14 @@ def patch_height(tops: np.ndarray, xy: np.ndarray, cfg: PatchConfig) -> np.ndarr
 PARKED = Box((1000.0, 0.0, -10.0), (0.01, 0.01, 0.01))
 
 
-def draw_track_patch(level: int, cfg: PatchConfig, rng: np.random.Generator, n_boxes: int) -> Terrain:
-    """A training track from the trials' generator (`chain`): one obstacle of a kind drawn from
-    ``cfg.track_kinds`` at its size for ``level`` (1-10, the trials' levels), proportions drawn per patch (see
+def draw_track_patch(
+    level: int, cfg: PatchConfig, rng: np.random.Generator, n_boxes: int, kind: str | None = None
+) -> Terrain:
+    """A training track from the trials' generator (`chain`): one obstacle of ``kind`` (None: a kind drawn from
+    ``cfg.track_kinds``) at its size for ``level`` (1-10, the trials' levels), proportions drawn per patch (see
     `PatchConfig`), the robot's start at x = 0 facing +x; padded with `PARKED` boxes to ``n_boxes``."""
-    kind = cfg.track_kinds[int(rng.integers(len(cfg.track_kinds)))]
+    if kind is None:
+        kind = cfg.track_kinds[int(rng.integers(len(cfg.track_kinds)))]
     lv = int(np.clip(level, 1, 10))
     shape = Shape(
         stair_count=int(rng.integers(cfg.stair_count[0], cfg.stair_count[1] + 1)),

@@ -59,6 +59,11 @@ def train_command(
         None, "--tracks", help="teacher, pie: share 0-1 of the patches above level 0 that are tracks from the trials' "
         "generator (a step, gap, staircase or hurdle with its proportions drawn per patch; TerrainConfig.track_p).",
     ),
+    recipe: str | None = typer.Option(
+        None, "--recipe", help="teacher, a new run: stairs (the shipped pie_teacher.pt's, default) or parkour (from "
+        "it: the trials' step, gap, stairs and hurdle tracks with a per-kind curriculum to level 10 and the parkour "
+        "reward terms; see train.stages.parkour_teacher_config).",
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
@@ -77,7 +82,7 @@ def train_command(
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
     cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share,
-                         max_level, end_past, step_spread, redraw_top, tracks)
+                         max_level, end_past, step_spread, redraw_top, tracks, recipe)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

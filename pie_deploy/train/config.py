@@ -10,6 +10,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hal.sim.randomisation import RandomisationRanges
 
 #: The committed checkpoints (relative to the checkout): the blind walker's, and the privileged teacher's.
@@ -108,6 +110,17 @@ class TerrainConfig:
     approach: tuple[float, float] = (0.5, 4.0)
     width: tuple[float, float] = (1.0, 2.0)
     track_yaw: float = 0.1
+    #: Per-kind curriculum (legged_gym's terrain columns): robot i always gets tracks of
+    #: ``track_kinds[i % len(track_kinds)]``, so its level is its level on that kind and each kind climbs at its
+    #: own pace. False: a kind is drawn per patch and one level serves them all.
+    track_columns: bool = False
+    #: On a track the yaw-rate command steers towards the track's heading (+x): wz = clip(``heading_gain`` *
+    #: heading error, the command's wz range), recomputed every policy step (legged_gym's heading command turned into
+    #: a yaw rate, as the robot is commanded). 0: wz = 0, straight ahead whatever the heading.
+    heading_gain: float = 0.0
+    #: m, world z: on a track a base below this has fallen into a gap's pit (the track's surface is at 0, the pit's
+    #: floor 1 m down) and the episode ends as a fall. None: only the falls of every patch.
+    pit_fall_z: float | None = None
 
     def __post_init__(self) -> None:
         from hal.sim.terrain import MAX_STAIR_COUNT, Shape
@@ -132,6 +145,11 @@ class TerrainConfig:
             raise ValueError(f"width must be within [0.2, 10] m, got {self.width}")
         if not 0.0 <= self.track_yaw <= math.pi:
             raise ValueError(f"track_yaw must be within [0, pi], got {self.track_yaw}")
+        if not 0.0 <= self.heading_gain <= 10.0:
+            raise ValueError(f"heading_gain must be within [0, 10] 1/s, got {self.heading_gain}")
+        if self.pit_fall_z is not None and not -1.0 < self.pit_fall_z < 0.0:
+            raise ValueError(f"pit_fall_z must be within (-1, 0) m (between the pit's floor and the track), got "
+                             f"{self.pit_fall_z}")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -159,6 +177,27 @@ class NoiseConfig:
     joint_vel: float = 1.0  #: rad/s
 
 
+#: The reward terms' names, in their order in `pie_deploy.train.envs.rewards.TERMS` (each is a weight field below).
+TERM_NAMES = (
+    "tracking_lin_vel",
+    "tracking_ang_vel",
+    "tracking_yaw_fine",
+    "tracking_progress",
+    "lin_vel_z",
+    "ang_vel_xy",
+    "orientation",
+    "base_height",
+    "torques",
+    "dof_acc",
+    "action_rate",
+    "feet_air_time",
+    "collision",
+    "feet_edge",
+    "feet_clearance",
+    "dof_pos_limits",
+)
+
+
 @dataclass(frozen=True)
 class RewardScales:
     """Weights of the reward terms (see `pie_deploy.train.envs.rewards` for each definition); 0 switches a term
@@ -178,6 +217,17 @@ class RewardScales:
     feet_air_time: float = 1.0
     collision: float = -1.0
     dof_pos_limits: float = -10.0
+    tracking_progress: float = 0.0
+    feet_edge: float = 0.0
+    feet_clearance: float = 0.0
+    #: Weights for the robots on an obstacle track instead of the ones above, as (term, weight) pairs: a climber
+    #: is judged by other terms than a walker (see `pie_deploy.train.envs.rewards`). Empty: every robot alike.
+    on_obstacle: tuple[tuple[str, float], ...] = ()
+    #: m: a foot in contact closer than this (along the track) to an obstacle's edge is on the edge.
+    edge_margin: float = 0.05
+    #: m: a swinging foot should be this far above the highest terrain under it and ``clearance_ahead`` m ahead.
+    clearance_target: float = 0.05
+    clearance_ahead: float = 0.10
     #: Width of the tracking kernels exp(-err^2 / sigma), (m/s)^2 and (rad/s)^2.
     tracking_sigma: float = 0.25
     #: Width of the fine yaw-rate kernel, (rad/s)^2: 0.04 rad/s of error halves it (the wide kernel loses < 1 %).
@@ -189,6 +239,26 @@ class RewardScales:
     #: Soft joint range for the limit penalty: this fraction of the hard range, about its middle.
     soft_dof_pos_limit: float = 0.9
     only_positive: bool = True
+
+    def __post_init__(self) -> None:
+        unknown = [name for name, _ in self.on_obstacle if name not in TERM_NAMES]
+        if unknown:
+            raise ValueError(f"on_obstacle: unknown reward terms {unknown} (known: {', '.join(TERM_NAMES)})")
+        for name, weight in self.on_obstacle:
+            if not math.isfinite(weight):
+                raise ValueError(f"on_obstacle: {name} weight must be finite, got {weight}")
+
+    def weights(self, on_obstacle: np.ndarray) -> dict[str, float | np.ndarray]:
+        """Each term's weight: a float where every robot has the same, else (N,) by ``on_obstacle`` (N,) bool."""
+        override = dict(self.on_obstacle)
+        out: dict[str, float | np.ndarray] = {}
+        for name in TERM_NAMES:
+            weight = getattr(self, name)
+            if name in override and on_obstacle.any():
+                out[name] = np.where(on_obstacle, override[name], weight)
+            else:
+                out[name] = weight
+        return out
 
 
 @dataclass(frozen=True)
@@ -204,6 +274,10 @@ class EnvConfig:
     #: Fall: projected gravity z above this (tilt beyond about 60 deg), or base lower than ``min_height`` m.
     fall_gravity_z: float = -0.5
     min_height: float = 0.12
+    #: deg (roll, pitch): beyond either the episode ends as a fall, as the deployment's attitude cutoff
+    #: (``safety.max_roll_deg``, ``safety.max_pitch_deg``) ends a run: a motion the guard would cut on the robot
+    #: must not be learnt. None: the tilt of ``fall_gravity_z`` alone.
+    attitude_limits_deg: tuple[float, float] | None = None
     #: Actions are clipped to +-this before the action scale (written into the card as ``action_clip``).
     action_clip: float = 10.0
     randomise: bool = True
@@ -365,7 +439,11 @@ def config_from_dict(data: dict) -> TrainConfig:
     env["noise"] = NoiseConfig(**env["noise"])
     if "contact" in env:
         env["contact"] = ContactRanges(**{k: tuple(v) for k, v in env["contact"].items()})
-    env["rewards"] = RewardScales(**env["rewards"])
+    if env.get("attitude_limits_deg") is not None:
+        env["attitude_limits_deg"] = tuple(env["attitude_limits_deg"])
+    rew = dict(env["rewards"])
+    rew["on_obstacle"] = tuple((str(k), float(w)) for k, w in rew.get("on_obstacle", ()))
+    env["rewards"] = RewardScales(**rew)
     ppo = {k: tuple(v) if isinstance(v, list) else v for k, v in data["ppo"].items()}
     rest = {k: v for k, v in data.items() if k not in ("env", "ppo", "dagger")}
     dagger = DaggerConfig(**data.get("dagger", {}))

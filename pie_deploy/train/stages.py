@@ -20,6 +20,7 @@ from pie_deploy.policy.card import PolicyCard, card_from_dict
 from pie_deploy.policy.pie_net import BlindMLP
 from pie_deploy.train.config import (
     BLIND_CHECKPOINT,
+    TEACHER_CHECKPOINT,
     DaggerConfig,
     TerrainConfig,
     TrainConfig,
@@ -40,6 +41,11 @@ PIE_STEPS = 2_000_000
 PIE_ENVS = 32
 #: Default length of a teacher run (env steps): PPO from the blind walker on staircases.
 TEACHER_STEPS = 30_000_000
+#: Training recipes of ``train teacher --recipe``: the staircase teacher (the shipped ``pie_teacher.pt``'s) and
+#: the parkour teacher (`parkour_teacher_config`).
+RECIPES = ("stairs", "parkour")
+#: Default length of a parkour teacher run (env steps); a run this long spans sessions (``--resume``).
+PARKOUR_STEPS = 300_000_000
 
 
 @dataclass
@@ -54,7 +60,8 @@ def resolve_config(
     stage: str, steps: int | None, envs: int | None, seed: int | None, resume: Path | None,
     teacher: Path | None = None, flat_teacher: Path | None = None, step_share: float | None = None,
     max_level: int | None = None, obstacle_end_m: float | None = None, step_spread: int | None = None,
-    redraw_top: bool | None = None, track_p: float | None = None,
+    redraw_top: bool | None = None, track_p: float | None = None, recipe: str | None = None,
+    profile: RobotProfile | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -66,9 +73,14 @@ def resolve_config(
     (stages ``teacher`` and ``pie``, new or resumed) how many tiles farther out a single step's rise may lie
     (``TerrainConfig.step_spread``); ``redraw_top`` (any stage, new or resumed) sends robots promoted from the top
     level to a random one (``TerrainConfig.redraw_top``); ``track_p`` (stages ``teacher`` and ``pie``, new or
-    resumed) the share of the patches above level 0 that are tracks (``TerrainConfig.track_p``)."""
+    resumed) the share of the patches above level 0 that are tracks (``TerrainConfig.track_p``); ``recipe`` (stage
+    ``teacher``, a new run) ``stairs`` (default) or ``parkour`` (`parkour_teacher_config`, with ``profile``'s
+    attitude limits)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
+    if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
+        raise UserError(f"--recipe {recipe}: one of {', '.join(RECIPES)}, for a new train teacher run (a resumed run "
+                        "keeps its own)")  # fmt: skip
     if teacher is not None and (stage != "pie" or resume is not None):
         raise UserError("--teacher is for a new train pie run (a resumed run keeps its teacher)")
     if flat_teacher is not None and stage != "pie":
@@ -88,6 +100,8 @@ def resolve_config(
         teacher_cfg = config_from_dict(load_checkpoint(teacher_path(dagger))["config"])
         cfg = TrainConfig(stage=stage, total_steps=PIE_STEPS, dagger=dagger,
                           env=replace(teacher_cfg.env, num_envs=PIE_ENVS))  # fmt: skip
+    elif stage == "teacher" and recipe == "parkour":
+        cfg = parkour_teacher_config(profile or load_profile())
     elif stage == "teacher":
         cfg = teacher_config(config_from_dict(load_checkpoint(checkout_path(BLIND_CHECKPOINT))["config"]))
     else:
@@ -208,3 +222,47 @@ def teacher_config(blind: TrainConfig) -> TrainConfig:
     env = replace(blind.env, height_map=True, terrain=terrain)
     start = str(checkout_path(BLIND_CHECKPOINT))
     return replace(blind, stage="teacher", total_steps=TEACHER_STEPS, env=env, init_from=start)
+
+
+#: The parkour teacher's weights for the robots on an obstacle track (`RewardScales.on_obstacle`; each weight's
+#: reason is in `pie_deploy.train.envs.rewards`).
+PARKOUR_ON_OBSTACLE = (
+    ("tracking_lin_vel", 0.0),
+    ("tracking_progress", 1.5),
+    ("base_height", 0.0),
+    ("lin_vel_z", -0.5),
+    ("orientation", -0.3),
+    ("collision", -10.0),
+    ("feet_edge", -1.0),
+    ("feet_clearance", -4.0),
+)
+
+
+def parkour_teacher_config(profile: RobotProfile) -> TrainConfig:
+    """The parkour teacher: the staircase teacher's run (``pie_teacher.pt``: its height map, randomisation and
+    weights to start from) on the trials' obstacles, with the terms the parkour lineage found necessary.
+
+    * Terrain: three patches in four above level 0 are tracks from the trials' generator (`hal.sim.terrain.chain`:
+      step, gap, stairs, hurdle at the trials' size for the level, proportions drawn per patch), the rest the
+      teacher's rough boxes and ring staircases. One kind per robot (``track_columns``): a per-kind curriculum from
+      level 1 to 10, promoted over the finish line, demoted short of the obstacle, a robot promoted from level 10
+      sent to a random level.
+    * Commands on a track: straight ahead at 0.3-1 m/s, the yaw rate steering towards the track's heading (gain 1
+      per second; the spawn's heading within +-0.3 rad of it), as a suite holding heading commands it.
+    * Terminations: the deployment's own attitude cutoff (the profile's roll and pitch limits, 30 and 45 deg on the
+      Lite3: a climb that needs more would be cut by the guard on the robot, so training must not learn it), a fall
+      into a gap's pit.
+    * Rewards on a track (`PARKOUR_ON_OBSTACLE`): progress towards the finish instead of body-frame velocity
+      tracking, no base-height term, relaxed vertical-speed and orientation terms, thigh and shank collisions at
+      -10, feet on edges, swing-foot clearance over the terrain ahead.
+    """
+    base = config_from_dict(load_checkpoint(checkout_path(TEACHER_CHECKPOINT))["config"])
+    env = base.env
+    terrain = replace(env.terrain, track_p=0.75, track_kinds=("step", "gap", "stairs", "hurdle"),
+                      track_columns=True, heading_gain=1.0, track_yaw=0.3, pit_fall_z=-0.15, max_level=10,
+                      initial_max_level=1, redraw_top=True)  # fmt: skip
+    limits = (profile.safety.max_roll_deg, profile.safety.max_pitch_deg)
+    rewards = replace(env.rewards, on_obstacle=PARKOUR_ON_OBSTACLE)
+    env = replace(env, terrain=terrain, rewards=rewards, attitude_limits_deg=limits)
+    return replace(base, stage="teacher", total_steps=PARKOUR_STEPS, env=env,
+                   init_from=str(checkout_path(TEACHER_CHECKPOINT)))  # fmt: skip

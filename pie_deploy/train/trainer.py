@@ -51,6 +51,8 @@ class History:
     episode_length_s: list[float] = field(default_factory=list)
     terrain_level: list[float] = field(default_factory=list)
     steps_per_s: list[float] = field(default_factory=list)
+    #: Per-kind curriculum (``track_columns``): each track kind's mean level, per iteration from the first with it.
+    kind_levels: dict[str, list[float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -189,10 +191,14 @@ def plot_curves(history: History, path: Path) -> None:
             (history.terrain_level, "mean terrain level"),
         ],
     ):
-        ax.plot(x, values)
+        ax.plot(x, values, label="all robots")
         ax.set_xlabel("env steps (millions)")
         ax.set_title(label)
         ax.grid(alpha=0.3)
+    for kind, levels in history.kind_levels.items():  # the per-kind curriculum's columns, on the level plot
+        axes[1, 1].plot(x[len(x) - len(levels) :], levels, label=kind)
+    if history.kind_levels:
+        axes[1, 1].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
@@ -277,6 +283,8 @@ def train(
             history.tracking_error.append(float(np.mean(track)) if track else env.step_tracking_error)
             history.episode_length_s.append(float(np.mean(lengths)) if lengths else float("nan"))
             history.terrain_level.append(float(env.levels.mean()))
+            for kind, level in env.column_levels().items():
+                history.kind_levels.setdefault(kind, []).append(level)
             history.steps_per_s.append(sps)
             bar.update(per_iter, sps, history.mean_return[-1], history.tracking_error[-1])
             if iteration % cfg.log_every == 0:
@@ -302,12 +310,14 @@ def _log_line(
     iteration: int, env_steps: int, h: History, stats: Any, losses: dict[str, float], env: LeggedEnv, alg: Any
 ) -> str:
     parts = " ".join(f"{k}={v:+.4f}" for k, v in env.reward_parts.items())
+    kinds = "".join(f" {kind}={levels[-1]:.2f}" for kind, levels in h.kind_levels.items())
     std = float(alg.get_policy().output_std.detach().mean())
     loss = " ".join(f"{k}={v:.4f}" for k, v in losses.items() if v is not None)
     return (
         f"it {iteration} steps {env_steps} sps {h.steps_per_s[-1]:.0f} step_rew {h.step_reward[-1]:.4f} "
         f"return {h.mean_return[-1]:.3f} "
-        f"track_err {h.tracking_error[-1]:.3f} ep_len_s {h.episode_length_s[-1]:.2f} level {h.terrain_level[-1]:.2f} "
+        f"track_err {h.tracking_error[-1]:.3f} ep_len_s {h.episode_length_s[-1]:.2f} "
+        f"level {h.terrain_level[-1]:.2f}{kinds} "
         f"falls {stats.falls} timeouts {stats.timeouts} std {std:.3f} lr {alg.learning_rate:.2e} {loss} | {parts}"
     )
 

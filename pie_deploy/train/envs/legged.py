@@ -109,6 +109,9 @@ class LeggedEnv(VecEnv):
         self._ground = np.zeros(n)
         self._finish = np.full(n, np.inf)
         self._obstacle_start = np.zeros(n)
+        #: Each robot's track kind (index into ``track_kinds``) with a per-kind curriculum, else -1 (drawn per patch).
+        t = cfg.terrain
+        self.columns = np.arange(n) % len(t.track_kinds) if t.track_columns else np.full(n, -1)
         self._rand: list[Randomisation] = [Randomisation()] * n
         self._kp = np.zeros((n, 12))  # per-robot drive numbers of its plant (see Plant), kept as arrays
         self._kd = np.zeros((n, 12))
@@ -138,6 +141,11 @@ class LeggedEnv(VecEnv):
         self._dq_prev = np.zeros((n, 12))
         self._air_time = np.zeros((n, 4))
         self._last_contact = np.zeros((n, 4), dtype=bool)
+        self._feet_prev: np.ndarray | None = None  # (N, 4, 3) world feet of the last step (the clearance term's)
+        rew = cfg.rewards
+        weights = rew.weights(np.ones(n, dtype=bool)), rew.weights(np.zeros(n, dtype=bool))
+        #: The feet terms cost forward kinematics and terrain look-ups: computed only where one has a weight.
+        self._feet_terms = any(np.any(w[name]) for w in weights for name in ("feet_edge", "feet_clearance"))
         self._ep_len = np.zeros(n, dtype=np.int64)
         self.episode_length_buf = torch.from_numpy(self._ep_len)
         self._ep_return = np.zeros(n)
@@ -169,7 +177,8 @@ class LeggedEnv(VecEnv):
         # the track draw only when tracks are on, so that runs without them keep their random stream
         self._track[i] = t.track_p > 0 and self.levels[i] > 0 and self._rng.random() < t.track_p
         if self._track[i]:
-            self.terrains[i] = draw_track_patch(int(self.levels[i]), t, self._rng, self._tops.shape[1])
+            kind = None if self.columns[i] < 0 else t.track_kinds[self.columns[i]]
+            self.terrains[i] = draw_track_patch(int(self.levels[i]), t, self._rng, self._tops.shape[1], kind)
             prof = track_profile(self.terrains[i], self._edges.shape[1])
             self._edges[i], self._heights[i] = prof.edges, prof.heights
             self._half_width[i], self._ground[i] = prof.half_width, prof.ground_z
@@ -232,6 +241,8 @@ class LeggedEnv(VecEnv):
         self._dq_prev[ids] = 0.0
         self._air_time[ids] = 0.0
         self._last_contact[ids] = False
+        if self._feet_prev is not None:
+            self._feet_prev[ids] = np.nan  # no swing speed in a new episode's first step
         self._ep_len[ids] = 0
         self._ep_return[ids] = 0.0
         self._ep_track[ids] = 0.0
@@ -287,7 +298,24 @@ class LeggedEnv(VecEnv):
             "dq": qvel[:, 6:18],
         }
 
+    def feet_world(self, kin: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        """(N, 4, 3) the foot sphere centres in the world (m), SDK leg order, from ``kin`` (default: the
+        `kinematics` behind the current observations)."""
+        k = self._kin if kin is None else kin
+        return k["pos"][:, None, :] + np.einsum("nij,nlj->nli", k["rot"], geometry.foot_positions(k["q"]))
+
+    def _steer(self) -> None:
+        """On tracks, with ``heading_gain``: the yaw-rate command towards the track's heading (+x) for the coming
+        step (see `TerrainConfig.heading_gain`)."""
+        t = self.cfg.terrain
+        if not t.heading_gain or not self._track.any():
+            return
+        ids = np.flatnonzero(self._track)
+        yaw = quat_to_rpy(self.state[ids, 4:8])[:, 2]  # state = (time, qpos, qvel): qpos[3:7] the base's wxyz
+        self.commands[ids, 2] = np.clip(-t.heading_gain * yaw, *self.cfg.commands.wz)
+
     def _observe(self) -> TensorDict:
+        self._steer()
         k = self._kin = self._kinematic_state()
         noise = self.cfg.noise
         rng = self._rng
@@ -356,7 +384,13 @@ class LeggedEnv(VecEnv):
         q_des = self.builder.joint_map.to_sdk(self._stand_pol + action * self._scale_pol)
         # The guard as deployed in POLICY mode: torque feasible over one period of travel at the speed limit.
         target, _, _, _ = clip_targets(
-            self._limits, q_des, self._kp_cmd, self._kd_cmd, before["q"], before["dq"], self.prev_target,
+            self._limits,
+            q_des,
+            self._kp_cmd,
+            self._kd_cmd,
+            before["q"],
+            before["dq"],
+            self.prev_target,
             travel=self._limits.travel,
         )
         sensordata = self.physics(target)
@@ -395,6 +429,11 @@ class LeggedEnv(VecEnv):
             collisions=limbs,
             policy_dt=cfg.policy_dt,
         )
+        if self._track.any():
+            q.on_obstacle = self._track
+            q.track_speed = np.where(self._track, self.state[:, 1 + self._nq], 0.0)  # world vx: along the track
+        if self._feet_terms:
+            q.feet_on_edge, q.clearance_deficit = self._feet_quantities(contact, k)
         reward, parts = rewards.compute(q, cfg.rewards)
         self.reward_parts = {name: float(v.mean()) for name, v in parts.items()}
         self._dq_prev = k["dq"].copy()
@@ -406,6 +445,11 @@ class LeggedEnv(VecEnv):
         self._ep_return += reward
         self._ep_track += track_err
         fell = torso | (k["gravity"][:, 2] > cfg.fall_gravity_z) | (height < cfg.min_height)
+        if cfg.attitude_limits_deg is not None:
+            roll, pitch = np.radians(cfg.attitude_limits_deg)
+            fell |= (np.abs(k["rpy"][:, 0]) > roll) | (np.abs(k["rpy"][:, 1]) > pitch)
+        if cfg.terrain.pit_fall_z is not None:
+            fell |= self._track & (k["pos"][:, 2] < cfg.terrain.pit_fall_z)
         timeout = self._ep_len >= self.max_episode_length
         if cfg.terrain.obstacle_end_m is not None:  # a climber past its obstacle starts again on a new patch
             walked = np.linalg.norm(k["pos"][:, :2], axis=1)  # from the spawn at (0, 0)
@@ -432,6 +476,34 @@ class LeggedEnv(VecEnv):
             torch.from_numpy(done),
             extras,
         )
+
+    def _feet_quantities(self, contact: np.ndarray, kin: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(feet in contact on an obstacle's edge (N,), swing clearance deficit (N,)) for the rewards'
+        ``feet_edge`` and ``feet_clearance``, from the state after the step (``kin``)."""
+        r = self.cfg.rewards
+        feet = self.feet_world(kin)
+        radius = self.foot_radius[:, None]
+        # on an edge: a foot in contact within edge_margin of an edge of its track, within the track's width
+        edge_dist = np.min(np.abs(feet[:, :, 0, None] - self._edges[:, None, :]), axis=2)  # +inf pads: far
+        inside = np.abs(feet[:, :, 1]) <= self._half_width[:, None]
+        on_edge = contact & self._track[:, None] & inside & (edge_dist < r.edge_margin)
+        # clearance of a swinging foot over the highest terrain under it and clearance_ahead m ahead (heading)
+        yaw = kin["rpy"][:, 2]
+        ahead = r.clearance_ahead * np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)[:, None, :]
+        probes = np.concatenate([feet[..., :2], feet[..., :2] + ahead], axis=1)  # (N, 8, 2)
+        ground = self.terrain_height(probes)
+        clearance = feet[..., 2] - radius - np.maximum(ground[:, :4], ground[:, 4:])
+        prev = feet if self._feet_prev is None else self._feet_prev
+        speed = np.nan_to_num(np.linalg.norm(feet[..., :2] - prev[..., :2], axis=2) / self.cfg.policy_dt)
+        self._feet_prev = feet
+        deficit = np.maximum(r.clearance_target - clearance, 0.0) * speed * ~contact
+        return on_edge.sum(axis=1).astype(np.float64), deficit.sum(axis=1)
+
+    def column_levels(self) -> dict[str, float]:
+        """Mean curriculum level of each track kind's robots (per-kind curriculum only; else empty)."""
+        kinds = self.cfg.terrain.track_kinds
+        return {kind: float(self.levels[self.columns == c].mean()) for c, kind in enumerate(kinds)
+                if np.any(self.columns == c)}  # fmt: skip
 
     def _curriculum(self, ids: np.ndarray, timed_out: np.ndarray) -> np.ndarray:
         """Terrain level up after a time-out with small tracking error (from the top level, with ``redraw_top``, to a

@@ -1,4 +1,6 @@
-"""Reward terms of the blind walker, legged_gym's (Rudin et al. 2021) as the extreme-parkour/PIE lineage uses them.
+"""Reward terms of the blind walker, legged_gym's (Rudin et al. 2021) as the extreme-parkour/PIE lineage uses them,
+and the terms that lineage added for parkour (Cheng et al. 2023, "Extreme Parkour"; Zhuang et al. 2023, "Robot
+Parkour Learning"; PIE builds on the first).
 
 Each term is a function of one policy step's `StepQuantities` (N robots) and returns (N,) before its weight.
 The step reward is ``sum(weight * term) * policy_dt`` (weights in `RewardScales`),
@@ -22,6 +24,40 @@ feet_air_time       +1.0      sum over feet touching down this step of (air time
                               planar speed is under 0.1 m/s
 collision           -1.0      number of thighs and shanks touching the terrain
 dof_pos_limits      -10.0     sum of how far (rad) each joint is outside 90 % of its range
+tracking_progress   0         min(v_track, vx_cmd) / vx_cmd: the speed along the track (world +x) towards the next
+                              obstacle, capped at the command; Extreme Parkour's tracking_goal_vel. Progress, not the
+                              body-frame velocity: a robot pitched up a step or turning to line up still earns what
+                              it makes towards the goal, where a body-frame kernel punishes the very motions a climb
+                              needs
+feet_edge           0         number of feet in contact within ``edge_margin`` (0.05 m) of an obstacle's edge along
+                              the track; Extreme Parkour's feet_edge: a foot on an edge slips off it, the commonest
+                              start of a fall on steps and gaps
+feet_clearance      0         sum over swinging feet of max(0, ``clearance_target`` (0.05 m) - clearance) * foot speed,
+                              clearance = foot bottom above the highest terrain under the foot and
+                              ``clearance_ahead`` m ahead of it; a foot that swings into an obstacle's face trips the
+                              robot (Walk These Ways' foot clearance, measured against the terrain ahead)
+==================  ========  ==================================================================================
+
+**On obstacles** (``RewardScales.on_obstacle``): robots on a track patch use other weights for some terms. The
+parkour teacher's (`pie_deploy.train.stages.parkour_teacher_config`), each with why:
+
+==================  ========  ==================================================================================
+term                weight    why
+==================  ========  ==================================================================================
+tracking_lin_vel    0         replaced by tracking_progress: climbing and jumping change the body-frame velocity
+tracking_progress   +1.5      the goal is the finish line (Extreme Parkour's 1.5)
+base_height         0         a nominal height above the terrain under the base is wrong halfway up a step or over a
+                              gap (whose pit is 1 m down): it would punish the climb itself
+lin_vel_z           -0.5      a step up needs vertical speed; -2 (the walker's) makes a 0.3 m climb cost more than
+                              the progress it earns
+orientation         -0.3      the body pitches on a climb (up to the deployment's 45 deg cutoff, which ends the
+                              episode); the walker's -1 holds it level
+collision           -10       thighs and shanks on an edge are how a climber learns to crawl over it with its knees:
+                              Extreme Parkour's -10
+feet_edge           -1        Extreme Parkour's weight
+feet_clearance      -4        -0.2 a second for a foot swinging 5 cm too low at 1 m/s; the staircase teacher's own
+                              swing costs about a quarter of its progress reward at this weight: shaping, not a
+                              term that outweighs the goal
 ==================  ========  ==================================================================================
 
 Terminations (no reward term): torso contact with the terrain, a fall (tilt beyond about 60 deg or the base under
@@ -59,6 +95,14 @@ class StepQuantities:
     air_time: np.ndarray  #: (N, 4) s in the air before this touch-down
     collisions: np.ndarray  #: (N,) thighs + shanks in contact
     policy_dt: float
+    #: (N,) bool: the robot is on an obstacle track (`RewardScales.on_obstacle` weights); None: no robot is.
+    on_obstacle: np.ndarray | None = None
+    #: (N,) m/s: the base's speed along its track (world +x); 0 off a track.
+    track_speed: np.ndarray | None = None
+    #: (N,) feet in contact within ``edge_margin`` of an obstacle's edge (see `feet_edge`).
+    feet_on_edge: np.ndarray | None = None
+    #: (N,) sum over swinging feet of max(0, target - clearance) * foot speed, m * m/s (see `feet_clearance`).
+    clearance_deficit: np.ndarray | None = None
 
 
 def tracking_lin_vel(s: StepQuantities, c: RewardScales) -> np.ndarray:
@@ -115,6 +159,23 @@ def dof_pos_limits(s: StepQuantities, c: RewardScales) -> np.ndarray:
     return np.sum(np.maximum(s.q_soft_lo - s.q, 0.0) + np.maximum(s.q - s.q_soft_hi, 0.0), axis=1)
 
 
+def _zeros_if_none(value: np.ndarray | None, s: StepQuantities) -> np.ndarray:
+    return np.zeros(len(s.command)) if value is None else np.asarray(value, dtype=np.float64)
+
+
+def tracking_progress(s: StepQuantities, c: RewardScales) -> np.ndarray:
+    vx_cmd = np.maximum(s.command[:, 0], 0.1)  # a goal ahead: never divide by a standing command
+    return np.minimum(_zeros_if_none(s.track_speed, s), vx_cmd) / vx_cmd
+
+
+def feet_edge(s: StepQuantities, c: RewardScales) -> np.ndarray:
+    return _zeros_if_none(s.feet_on_edge, s)
+
+
+def feet_clearance(s: StepQuantities, c: RewardScales) -> np.ndarray:
+    return _zeros_if_none(s.clearance_deficit, s)
+
+
 #: Term name (= its weight's field in RewardScales) -> function.
 TERMS: dict[str, Callable[[StepQuantities, RewardScales], np.ndarray]] = {
     fn.__name__: fn
@@ -122,6 +183,7 @@ TERMS: dict[str, Callable[[StepQuantities, RewardScales], np.ndarray]] = {
         tracking_lin_vel,
         tracking_ang_vel,
         tracking_yaw_fine,
+        tracking_progress,
         lin_vel_z,
         ang_vel_xy,
         orientation,
@@ -131,6 +193,8 @@ TERMS: dict[str, Callable[[StepQuantities, RewardScales], np.ndarray]] = {
         action_rate,
         feet_air_time,
         collision,
+        feet_edge,
+        feet_clearance,
         dof_pos_limits,
     )
 }
@@ -143,13 +207,14 @@ def soft_limits(lower: np.ndarray, upper: np.ndarray, fraction: float) -> tuple[
 
 
 def compute(s: StepQuantities, scales: RewardScales) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """(step reward (N,), weighted and dt-scaled value of each active term (N,)) for one policy step."""
+    """(step reward (N,), weighted and dt-scaled value of each active term (N,)) for one policy step; robots
+    ``s.on_obstacle`` take `RewardScales.on_obstacle`'s weights where it names a term."""
     parts: dict[str, np.ndarray] = {}
     total = np.zeros(len(s.command))
-    for name, fn in TERMS.items():
-        weight = getattr(scales, name)
-        if weight:
-            parts[name] = fn(s, scales) * (weight * s.policy_dt)
+    on_obstacle = np.zeros(len(s.command), dtype=bool) if s.on_obstacle is None else s.on_obstacle
+    for name, weight in scales.weights(on_obstacle).items():
+        if np.any(weight):
+            parts[name] = TERMS[name](s, scales) * (np.asarray(weight) * s.policy_dt)
             total += parts[name]
     if scales.only_positive:
         np.maximum(total, 0.0, out=total)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from hal import geometry
 from hal.sim.camera import BatchDepthRenderer, CameraErrors, DepthRenderer
 from hal.types import DepthFrame
 from pie_deploy.control.depth import DepthStack
@@ -101,9 +100,7 @@ class StudentView:
         env, hm = self.env, self.card.height_map
         assert hm is not None
         k = env.kinematics
-        rot = k["rot"]
-        feet_base = geometry.foot_positions(k["q"])  # (N, 4, 3)
-        feet = k["pos"][:, None, :] + np.einsum("nij,nlj->nli", rot, feet_base)
+        feet = env.feet_world()  # (N, 4, 3)
         ground = env.terrain_height(feet[..., :2])
         clearance = feet[..., 2] - env.foot_radius[:, None] - ground
         return {

@@ -1,0 +1,190 @@
+"""The parkour teacher's recipe: the reward terms the parkour lineage added (progress along the track, feet on edges,
+swing clearance), the weights robots on an obstacle take instead of a walker's, a per-kind curriculum, the
+heading command turned into a yaw rate, the deployment's attitude cutoff and a gap's pit as falls; and a CI smoke
+run of ``train teacher --recipe parkour`` with its resume (well under 60 s)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rsl_rl")
+
+from hal.geometry import rpy_to_quat
+from pie_deploy.config.profile import load_profile
+from pie_deploy.errors import UserError
+from pie_deploy.policy.card import card_from_dict
+from pie_deploy.train.config import TERM_NAMES, RewardScales, TerrainConfig, config_from_dict
+from pie_deploy.train.envs import rewards
+from pie_deploy.train.envs.legged import LeggedEnv
+from pie_deploy.train.export import blind_card_dict
+from pie_deploy.train.stages import PARKOUR_ON_OBSTACLE, parkour_teacher_config, resolve_config, run_stage
+from pie_deploy.train.trainer import load_checkpoint
+
+
+def _quantities(n: int, **fields) -> rewards.StepQuantities:
+    z = np.zeros((n, 12))
+    base = dict(command=np.tile([0.5, 0.0, 0.0], (n, 1)), lin_vel=np.zeros((n, 3)), ang_vel=np.zeros((n, 3)),
+                gravity=np.tile([0.0, 0.0, -1.0], (n, 1)), base_height=np.full(n, 0.3), torque=z, dq=z, dq_prev=z,
+                q=z, q_soft_lo=np.full(12, -1.0), q_soft_hi=np.full(12, 1.0), action=z, action_prev=z,
+                first_contact=np.zeros((n, 4), dtype=bool), air_time=np.zeros((n, 4)), collisions=np.zeros(n),
+                policy_dt=0.02)  # fmt: skip
+    base.update(fields)
+    return rewards.StepQuantities(**base)
+
+
+def test_the_terms_are_the_configs_weights_in_order():
+    assert tuple(rewards.TERMS) == TERM_NAMES
+    assert all(hasattr(RewardScales(), name) for name in TERM_NAMES)
+
+
+def test_progress_is_speed_along_the_track_capped_at_the_command():
+    s = _quantities(4, track_speed=np.array([0.0, 0.25, 0.5, 2.0]))
+    np.testing.assert_allclose(rewards.tracking_progress(s, RewardScales()), [0.0, 0.5, 1.0, 1.0])
+    backwards = _quantities(1, track_speed=np.array([-0.5]))
+    assert rewards.tracking_progress(backwards, RewardScales())[0] == pytest.approx(-1.0)
+    off_track = _quantities(2)  # no track speed: nothing earned
+    np.testing.assert_array_equal(rewards.tracking_progress(off_track, RewardScales()), 0.0)
+
+
+def test_robots_on_an_obstacle_take_its_weights_and_the_others_keep_theirs():
+    scales = RewardScales(collision=-1.0, on_obstacle=(("collision", -10.0), ("base_height", 0.0)))
+    on = np.array([True, False])
+    s = _quantities(2, collisions=np.array([2.0, 2.0]), base_height=np.array([0.1, 0.1]), on_obstacle=on)
+    _, parts = rewards.compute(s, scales)
+    np.testing.assert_allclose(parts["collision"], [-10.0 * 2 * 0.02, -1.0 * 2 * 0.02])
+    np.testing.assert_allclose(parts["base_height"], [0.0, -10.0 * 0.2**2 * 0.02])
+    # without robots on an obstacle the sum is the walker's, term for term
+    plain = _quantities(2, collisions=np.array([2.0, 2.0]), base_height=np.array([0.1, 0.1]))
+    total_with, _ = rewards.compute(plain, scales)
+    total_without, _ = rewards.compute(plain, RewardScales(collision=-1.0))
+    np.testing.assert_array_equal(total_with, total_without)
+
+
+@pytest.mark.parametrize("bad", [(("no_such_term", 1.0),), (("collision", float("nan")),),
+                                 (("collision", float("inf")),)])  # fmt: skip
+def test_an_unknown_term_or_a_non_finite_weight_is_refused(bad):
+    with pytest.raises(ValueError, match="on_obstacle"):
+        RewardScales(on_obstacle=bad)
+
+
+@pytest.mark.parametrize(("field", "value"), [("heading_gain", -1.0), ("heading_gain", math.nan),
+                                              ("pit_fall_z", 0.5), ("pit_fall_z", -2.0)])  # fmt: skip
+def test_terrain_fields_of_the_recipe_are_range_checked(field, value):
+    with pytest.raises(ValueError, match=field):
+        TerrainConfig(**{field: value})
+
+
+def _env(n: int, seed: int = 5, level: int | None = None, **terrain) -> LeggedEnv:
+    """``n`` robots in the recipe's environment (``terrain`` fields replaced), all at ``level`` when given."""
+    cfg = parkour_teacher_config(load_profile())
+    env_cfg = replace(cfg.env, num_envs=n, threads=1, terrain=replace(cfg.env.terrain, **terrain))
+    env = LeggedEnv(card_from_dict(blind_card_dict(env_cfg, cfg.ppo.actor_hidden)), load_profile(), env_cfg, seed)
+    if level is not None:
+        env.set_levels(np.full(n, level))
+    return env
+
+
+def test_each_robot_keeps_its_kind_and_climbs_its_own_levels():
+    env = _env(8, track_p=1.0, initial_max_level=3)
+    try:
+        env.set_levels(np.array([1, 2, 3, 4, 5, 6, 7, 8]))
+        kinds = env.cfg.terrain.track_kinds
+        for i, t in enumerate(env.terrains):
+            assert t.segments[0].kind == kinds[i % len(kinds)]
+            assert t.segments[0].level == env.levels[i]
+        assert env.column_levels() == {"step": 3.0, "gap": 4.0, "stairs": 5.0, "hurdle": 6.0}
+    finally:
+        env.close()
+
+
+def test_the_heading_command_steers_towards_the_track_in_the_yaw_rate():
+    env = _env(4, level=2, track_p=1.0)
+    try:
+        assert env._track.all()
+        yaws = np.array([0.3, -0.3, 0.0, 2.0])
+        env.state[:, 4:8] = rpy_to_quat(np.stack([np.zeros(4), np.zeros(4), yaws], axis=-1))
+        env._obs = env._observe()
+        lo, hi = env.cfg.commands.wz
+        np.testing.assert_allclose(env.commands[:, 2], np.clip(-env.cfg.terrain.heading_gain * yaws, lo, hi))
+        assert env.commands[0, 2] < 0 < env.commands[1, 2] and env.commands[3, 2] == lo
+        # the policy sees it: o_t's command term carries the steered yaw rate
+        assert not np.allclose(env._obs["policy"][:, :45].numpy()[0], env._obs["policy"][:, :45].numpy()[2])
+    finally:
+        env.close()
+
+
+def test_the_attitude_cutoff_and_a_gaps_pit_end_an_episode_as_a_fall():
+    cfg = parkour_teacher_config(load_profile())
+    assert cfg.env.attitude_limits_deg == (load_profile().safety.max_roll_deg, load_profile().safety.max_pitch_deg)
+    env = _env(3, level=2, track_p=1.0)
+    try:
+        import torch
+
+        pitch = math.radians(cfg.env.attitude_limits_deg[1] + 5)
+        env.state[0, 4:8] = rpy_to_quat(np.array([0.0, pitch, 0.0]))
+        env.state[1, 3] = cfg.env.terrain.pit_fall_z - 0.2  # base below the pit line
+        falls_before = env._stats.falls
+        _, _, done, extras = env.step(torch.zeros(3, 12))
+        assert done[0] and done[1] and not extras["time_outs"][0] and not extras["time_outs"][1]
+        assert env._stats.falls - falls_before >= 2
+    finally:
+        env.close()
+
+
+def test_a_foot_on_an_edge_and_a_low_swinging_foot_are_counted():
+    env = _env(2, level=4, track_p=1.0)
+    try:
+        env._kin = env._kinematic_state()
+        feet = env.feet_world()
+        edges = env._edges[0][np.isfinite(env._edges[0])]
+        # move robot 0 along x so that its first foot sits 1 cm from the obstacle's first edge
+        shift = edges[0] - 0.01 - feet[0, 0, 0]
+        env.state[0, 1] += shift
+        k = env._kinematic_state()
+        contact = np.zeros((2, 4), dtype=bool)
+        contact[0, 0] = True
+        env._feet_prev = None
+        on_edge, _ = env._feet_quantities(contact, k)
+        assert on_edge[0] == 1.0 and on_edge[1] == 0.0
+        # all feet swinging fast and at the stand height's few cm: a deficit; in contact: none
+        env._feet_prev = env.feet_world(k) - np.array([0.02, 0.0, 0.0])  # 1 m/s along x
+        _, deficit = env._feet_quantities(np.zeros((2, 4), dtype=bool), k)
+        assert np.all(deficit > 0)
+        _, none = env._feet_quantities(np.ones((2, 4), dtype=bool), k)
+        np.testing.assert_array_equal(none, 0.0)
+    finally:
+        env.close()
+
+
+def test_the_recipe_round_trips_through_a_checkpoints_config():
+    cfg = parkour_teacher_config(load_profile())
+    assert config_from_dict(cfg.to_dict()) == cfg
+    assert dict(cfg.env.rewards.on_obstacle) == dict(PARKOUR_ON_OBSTACLE)
+    t = cfg.env.terrain
+    assert t.track_columns and t.max_level == 10 and t.heading_gain > 0 and t.track_p > 0
+
+
+def test_the_recipe_is_for_a_new_teacher_run():
+    for stage, resume, recipe in (("pie", None, "parkour"), ("teacher", None, "bogus"),
+                                  ("teacher", Path("runs/x"), "parkour")):  # fmt: skip
+        with pytest.raises(UserError, match="--recipe"):
+            resolve_config(stage, None, None, None, resume, recipe=recipe)
+
+
+def test_a_parkour_teacher_trains_and_resumes(tmp_path: Path):
+    cfg = resolve_config("teacher", 4 * 24, 4, None, None, recipe="parkour")
+    cfg = replace(cfg, env=replace(cfg.env, threads=1), log_every=1)
+    run_stage(cfg, tmp_path, progress=False)
+    first = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert first["iteration"] == 1 and set(first["history"]["kind_levels"]) == {"step", "gap", "stairs", "hurdle"}
+    log = (tmp_path / "train.log").read_text()
+    assert "tracking_progress=" in log and "feet_clearance=" in log and "hurdle=" in log
+    resumed = replace(config_from_dict(first["config"]), total_steps=2 * 4 * 24)
+    run_stage(resumed, tmp_path, resume=tmp_path, progress=False)
+    second = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert second["iteration"] == 2 and len(second["history"]["kind_levels"]["gap"]) == 2
