@@ -64,6 +64,14 @@ def train_command(
         "it: the trials' step, gap, stairs and hurdle tracks with a per-kind curriculum to level 10 and the parkour "
         "reward terms; see train.stages.parkour_teacher_config).",
     ),
+    kinds: str | None = typer.Option(
+        None, "--kinds", help="teacher, pie: the track kinds drawn, comma-separated of step, gap, stairs, hurdle "
+        "(default: all four; one kind trains a specialist).",
+    ),
+    no_next_obs: bool = typer.Option(
+        False, "--no-next-obs", help="pie, a new run: no successor-state estimate (the paper's PIE w/o o_hat_{t+1} "
+        "ablation: the next-observation head is never trained); the card is named pie-sim-no-next-obs.",
+    ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Train (or resume) a policy; checkpoints survive a kill; exports <out>/<policy>.onnx with its card."""
@@ -82,7 +90,8 @@ def train_command(
         hint = "pip install 'pie-deploy[train]'"
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
     cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share,
-                         max_level, end_past, step_spread, redraw_top, tracks, recipe)
+                         max_level, end_past, step_spread, redraw_top, tracks, recipe, no_next_obs=no_next_obs,
+                         kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")))
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

@@ -61,7 +61,7 @@ def resolve_config(
     teacher: Path | None = None, flat_teacher: Path | None = None, step_share: float | None = None,
     max_level: int | None = None, obstacle_end_m: float | None = None, step_spread: int | None = None,
     redraw_top: bool | None = None, track_p: float | None = None, recipe: str | None = None,
-    profile: RobotProfile | None = None,
+    profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -75,12 +75,17 @@ def resolve_config(
     level to a random one (``TerrainConfig.redraw_top``); ``track_p`` (stages ``teacher`` and ``pie``, new or
     resumed) the share of the patches above level 0 that are tracks (``TerrainConfig.track_p``); ``recipe`` (stage
     ``teacher``, a new run) ``stairs`` (default) or ``parkour`` (`parkour_teacher_config`, with ``profile``'s
-    attitude limits)."""
+    attitude limits); ``no_next_obs`` (stage ``pie``, a new run) trains the student without its successor-state
+    estimate (``DaggerConfig.w_next_obs`` 0: the paper's "PIE w/o o_hat_{t+1}" ablation); ``kinds`` (stages
+    ``teacher`` and ``pie``, new or resumed) the track kinds drawn (``TerrainConfig.track_kinds``: a specialist on
+    one kind, say)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
         raise UserError(f"--recipe {recipe}: one of {', '.join(RECIPES)}, for a new train teacher run (a resumed run "
                         "keeps its own)")  # fmt: skip
+    if no_next_obs and (stage != "pie" or resume is not None):
+        raise UserError("--no-next-obs is for a new train pie run (a resumed run keeps its own)")
     if teacher is not None and (stage != "pie" or resume is not None):
         raise UserError("--teacher is for a new train pie run (a resumed run keeps its teacher)")
     if flat_teacher is not None and stage != "pie":
@@ -97,6 +102,8 @@ def resolve_config(
     elif stage == "pie":
         # The student trains on the teacher's own environment (terrain, randomisation, noise), with fewer robots.
         dagger = DaggerConfig() if teacher is None else DaggerConfig(teacher=str(teacher))
+        if no_next_obs:
+            dagger = replace(dagger, w_next_obs=0.0)
         teacher_cfg = config_from_dict(load_checkpoint(teacher_path(dagger))["config"])
         cfg = TrainConfig(stage=stage, total_steps=PIE_STEPS, dagger=dagger,
                           env=replace(teacher_cfg.env, num_envs=PIE_ENVS))  # fmt: skip
@@ -128,6 +135,14 @@ def resolve_config(
         if stage == "blind":
             raise UserError("--tracks is for train teacher and train pie (the blind walker has no obstacles)")
         cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, track_p=float(track_p))))
+    if kinds is not None:
+        if stage == "blind":
+            raise UserError("--kinds is for train teacher and train pie (the blind walker has no obstacles)")
+        try:
+            terrain = replace(cfg.env.terrain, track_kinds=tuple(kinds))
+        except ValueError as exc:
+            raise UserError(f"--kinds {','.join(kinds)}: {exc}") from None
+        cfg = replace(cfg, env=replace(cfg.env, terrain=terrain))
     if steps is not None:
         cfg = replace(cfg, total_steps=steps)
     if envs is not None:
@@ -169,7 +184,8 @@ def run_stage(
     if cfg.stage == "pie":
         teacher, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
         flat = None if cfg.dagger.flat_teacher is None else load_flat_teacher(cfg.dagger.flat_teacher)
-        card_data = student_card_dict(teacher_cfg, profile.safety.max_target_step)
+        next_obs = cfg.dagger.w_next_obs > 0
+        card_data = student_card_dict(teacher_cfg, profile.safety.max_target_step, next_obs=next_obs)
         card = card_from_dict(card_data, "student card")
         result, trainer = train_student(cfg, card, profile, teacher, out, resume=resume, progress=progress,
                                         flat_teacher=flat)  # fmt: skip

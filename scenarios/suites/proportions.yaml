@@ -3,6 +3,8 @@
 # Each track file's level is a placeholder (1) until a policy succeeds at that terrain's level in `levels` (at
 # least 0.8); then each file is set to that level. 40 robots per track, Table II randomisation; a trial succeeds
 # when the robot crosses the track's finish line (1 m past the last obstacle) without a fall or a body collision.
+# The operator holds the track's heading (heading_gain, as in paper-table3): the 8-step stairs and the 4 m approach
+# are long enough for a yaw drift to matter.
 name: proportions
 description: Obstacles of other proportions (long stairs, short and long steps, gaps with short landings, a long approach).
 seed: 0
@@ -12,7 +14,7 @@ groups:
              prop_approach4]
     robots: 40
     phases:
-      - {name: track, command: [0.8, 0.0, 0.0], duration_s: 25.0, goal: finish}
+      - {name: track, command: [0.8, 0.0, 0.0], duration_s: 25.0, goal: finish, heading_gain: 1.0}
     termination: {stuck_window_s: 5.0, stuck_distance_m: 0.1}
 thresholds:
   min_success_rate: 0.8

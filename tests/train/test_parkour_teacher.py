@@ -188,3 +188,11 @@ def test_a_parkour_teacher_trains_and_resumes(tmp_path: Path):
     run_stage(resumed, tmp_path, resume=tmp_path, progress=False)
     second = load_checkpoint(tmp_path / "checkpoint.pt")
     assert second["iteration"] == 2 and len(second["history"]["kind_levels"]["gap"]) == 2
+
+
+def test_kinds_make_a_specialist_and_an_unknown_kind_is_one_line():
+    cfg = resolve_config("teacher", None, None, None, None, recipe="parkour", kinds=("gap",))
+    assert cfg.env.terrain.track_kinds == ("gap",)
+    for stage, kinds in (("teacher", ("jump",)), ("teacher", ()), ("blind", ("gap",))):
+        with pytest.raises(UserError, match="--kinds"):
+            resolve_config(stage, None, None, None, None, kinds=kinds)

@@ -237,3 +237,17 @@ def test_the_student_may_see_depth_as_a_realsense_gives_it():
     assert all((d[:, 0] > 0).any() for d in firsts[0.0])  # the ideal camera sees the ground at the left edge
     assert all((d[:, 0] == 0).all() for d in firsts[1.0])
     assert all((d > 0).sum() > 1000 for d in firsts[1.0])
+
+
+def test_the_ablation_without_the_successor_state_estimate_trains_no_next_obs_head(tmp_path: Path):
+    cfg = resolve_config("pie", None, None, None, None, no_next_obs=True)
+    assert cfg.dagger.w_next_obs == 0.0 and resolve_config("pie", None, None, None, None).dagger.w_next_obs > 0
+    for stage, resume in (("teacher", None), ("pie", tmp_path)):
+        with pytest.raises(UserError, match="--no-next-obs"):
+            resolve_config(stage, None, None, None, resume, no_next_obs=True)
+    tiny = tiny_pie_config(1)
+    report = run_stage(replace(tiny, dagger=replace(tiny.dagger, w_next_obs=0.0)), tmp_path, progress=False)
+    assert report.card is not None and report.card.name == "pie-sim-no-next-obs"
+    assert "w/o o_hat_{t+1}" in report.card.description
+    teacher_cfg = config_from_dict(load_checkpoint(teacher_path(tiny.dagger))["config"])
+    assert student_card_dict(teacher_cfg)["name"] == "pie-sim"

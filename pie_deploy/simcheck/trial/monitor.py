@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import Any
 
 from pie_deploy.simcheck.trial.results import ErrorStats, PhaseResult, TrialResult
-from pie_deploy.simcheck.trial.spec import CONTACT_LINKS, Phase, TrialSpec, trial_id
+from pie_deploy.simcheck.trial.spec import CONTACT_LINKS, HOLD_MAX_WZ, Phase, TrialSpec, trial_id
 from pie_deploy.simcheck.trial.terrain import Track
 from pie_deploy.simcheck.trial.tracking import TrackingStats
 
@@ -261,7 +261,12 @@ class TrialObserver:
     def command(self) -> tuple[float, float, float]:
         if not self.started or self.robot.clock.now() - self.t0 < self.settle_end:
             return (0.0, 0.0, 0.0)
-        return self.monitor.command
+        command = self.monitor.command
+        gain = self.monitor.phase.heading_gain
+        if gain and self.prev_truth is not None:  # the phase holds the track's heading (Phase.heading_gain)
+            hold = min(max(-gain * float(self.prev_truth.rpy[2]), -HOLD_MAX_WZ), HOLD_MAX_WZ)
+            command = (command[0], command[1], command[2] + hold)
+        return command
 
     def true_height_map(self, truth: Any) -> Any:
         """The card's height-map grid around the base (yaw frame), in metres: clip(base_z - offset - h, +-clip)."""

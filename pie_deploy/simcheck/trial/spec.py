@@ -41,6 +41,8 @@ TERMINATION_REASONS: tuple[str, ...] = (
 )
 TERRAIN_KINDS = ("flat", "step", "gap", "stairs", "hurdle", "ramp")
 NUM_LEVELS = 10
+#: rad/s: the largest yaw rate a phase's heading hold adds (the training commands' yaw-rate range).
+HOLD_MAX_WZ = 1.0
 #: The kind of a terrain given by a track file (its whole content travels in the spec).
 TRACK_KIND = "track"
 #: Robot links whose contact with the terrain a suite may count or terminate on (body name -> link: ``TORSO`` is
@@ -55,6 +57,11 @@ class Phase:
     ``goal``: ``survive`` succeeds when ``duration_s`` passes without a termination; ``distance`` when the base
     has moved ``distance_m`` forward (world x) since the phase began; ``finish`` when the base crosses the
     terrain's finish line. ``duration_s`` is the phase's time limit for the last two.
+
+    ``heading_gain`` (1/s): the trial's operator holds the track's heading (world +x), as legged_gym's heading
+    command does and a person steering along a long column would: the robot is still commanded in yaw rate,
+    wz = the command's wz + clip(``heading_gain`` * (0 - yaw), +-`HOLD_MAX_WZ`), yaw the base's true yaw at the
+    period before. 0 (the default): the command as it is, whatever the heading.
     """
 
     name: str
@@ -62,10 +69,13 @@ class Phase:
     duration_s: float
     goal: Literal["survive", "distance", "finish"] = "survive"
     distance_m: float = 0.0
+    heading_gain: float = 0.0
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0:
             raise FieldError("duration_s", "must be positive")
+        if not 0.0 <= self.heading_gain <= 10.0:  # also refuses NaN
+            raise FieldError("heading_gain", f"must be within [0, 10] 1/s, got {self.heading_gain}")
         if self.goal == "distance" and self.distance_m <= 0:
             raise FieldError("distance_m", "a distance goal needs a positive distance")
 

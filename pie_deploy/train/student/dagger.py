@@ -66,17 +66,25 @@ def load_teacher(path: Path) -> tuple[BlindMLP, TrainConfig]:
     return model.eval(), cfg
 
 
-def student_card_dict(teacher: TrainConfig, max_target_step: float | None = None) -> dict[str, Any]:
+def student_card_dict(
+    teacher: TrainConfig, max_target_step: float | None = None, next_obs: bool = True
+) -> dict[str, Any]:
     """The PIE card (``policies/README.md``'s contract) with the teacher's control, observation terms and command
     ranges, so that both read the same o_t and their actions mean the same joint targets (``max_target_step``: the
-    training profile's, as in `blind_card_dict`)."""
+    training profile's, as in `blind_card_dict`); ``next_obs`` False: the ablation without the successor-state
+    estimate (`DaggerConfig.w_next_obs` 0), named so."""
     blind = blind_card_dict(teacher.env, teacher.ppo.actor_hidden, max_target_step)
     data = reference_pie_card_dict()
-    data["name"] = "pie-sim"
+    data["name"] = "pie-sim" if next_obs else "pie-sim-no-next-obs"
     data["description"] = (
         "PIE network trained by pie-deploy in its own MuJoCo Lite3: actor by DAgger from the blind walker, "
         "estimator heads on simulator ground truth, depth from the trials' ray-casting camera."
     )
+    if not next_obs:
+        data["description"] += (
+            " Ablation: no successor-state estimate (the paper's PIE w/o o_hat_{t+1}): the next_obs head is never "
+            "trained, so the latent z is not shaped by predicting o_{t+1}."
+        )
     data["control"] = dict(blind["control"])
     data["command_ranges"] = blind["command_ranges"]
     data["observation"]["terms"] = [dict(t) for t in blind["observation"]["terms"]]

@@ -164,3 +164,40 @@ def test_a_suite_that_terminates_on_shanks_ends_the_same_trial_by_collision(edge
     strict = replace(edge_spec.termination, terminate_on=("base", "shank"))
     result = run_trial(replace(edge_spec, termination=strict))
     assert result.outcome == "fail" and result.reason == "body_collision" and result.sim_time_s < 0.2
+
+
+def test_a_phase_that_holds_heading_steers_back_to_the_track_in_yaw_rate():
+    from hal.sim.robot import SimRobot, Spawn
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.card import card_from_dict, pie_reference_card_dict
+    from pie_deploy.simcheck.trial.spec import HOLD_MAX_WZ
+
+    card = card_from_dict(pie_reference_card_dict())
+    ref = TerrainRef(kind="step", level=1)
+    track = build_terrain(ref)
+    for yaw, gain, base_wz, expected in ((0.3, 1.0, 0.0, -0.3), (-0.2, 2.0, 0.1, 0.5), (2.5, 1.0, 0.0, -HOLD_MAX_WZ),
+                                         (0.3, 0.0, 0.0, 0.0)):  # fmt: skip
+        phases = [Phase("track", (0.5, 0.0, base_wz), 5.0, goal="finish", heading_gain=gain)]
+        robot = SimRobot(load_profile(), track.terrain, spawn=Spawn("standing", yaw=yaw))
+        observer = TrialObserver(_spec(terrain=ref, phases=phases), card, robot, track)
+        observer.started, observer.prev_truth = True, robot.ground_truth()
+        vx, vy, wz = observer.command
+        assert (vx, vy) == (0.5, 0.0) and wz == pytest.approx(expected, abs=1e-6)
+
+
+def test_the_long_column_suites_hold_heading_and_the_others_do_not():
+    holding = {"paper-table3", "paper-table3-full", "proportions"}
+    for name in ("smoke", "smoke-randomised", "levels", "levels-realsense", "camera-errors", *holding):
+        gains = {p.heading_gain for g in load_suite(name).groups for p in g.phases}
+        assert gains == ({1.0} if name in holding else {0.0}), name
+    # a held phase travels in the trial id and comes back from it
+    spec = expand(with_overrides(load_suite("paper-table3"), robots=1))[0]
+    assert spec_from_id(trial_id(spec)).phases[0].heading_gain == 1.0
+
+
+@pytest.mark.parametrize("gain", [-0.1, 11.0, float("nan")])
+def test_a_heading_gain_out_of_range_is_refused(gain):
+    from hal.errors import FieldError
+
+    with pytest.raises(FieldError, match="heading_gain"):
+        Phase("track", (0.5, 0.0, 0.0), 5.0, heading_gain=gain)
