@@ -37,7 +37,8 @@ DATA = Path(__file__).resolve().parent / "data" / "result_identity_3f931ab.json"
 CHANGED: dict[str, str] = {}
 LEVELS_POINT = ("stairs", 3)
 #: Spec fields added after the recording -> the value that leaves a trial as it was (compared only otherwise).
-ADDED_OFF: dict[str, dict[str, Any]] = {"camera_errors": {"realsense": 0.0}}
+#: A group that is a list (the phases) has the fields of each of its items.
+ADDED_OFF: dict[str, dict[str, Any]] = {"camera_errors": {"realsense": 0.0}, "phases": {"heading_gain": 0.0}}
 
 
 #: The blind walker's card override: the guard as it was at the recording (the travel check for every policy).
@@ -84,11 +85,17 @@ def without_policy_hash(figures: dict[str, Any]) -> dict[str, Any]:
     out = {**figures, "trial_id": match_key(figures["trial_id"]), "spec": dict(figures["spec"])}
     out["spec"].pop("policy_sha256", None)
     for group, fields in ADDED_OFF.items():
-        if isinstance(out["spec"].get(group), dict):
-            sub = out["spec"][group] = dict(out["spec"][group])
+        value = out["spec"].get(group)
+        items = [value] if isinstance(value, dict) else value if isinstance(value, list) else []
+        kept = []
+        for item in items:
+            sub = dict(item)
             for name, off in fields.items():
                 if name in sub and sub[name] == off:
                     del sub[name]
+            kept.append(sub)
+        if kept:
+            out["spec"][group] = kept[0] if isinstance(value, dict) else kept
     return out
 
 
