@@ -263,6 +263,8 @@ def parkour_teacher_config(profile: RobotProfile) -> TrainConfig:
       teacher's rough boxes and ring staircases. One kind per robot (``track_columns``): a per-kind curriculum from
       level 1 to 10, promoted over the finish line, demoted short of the obstacle, a robot promoted from level 10
       sent to a random level.
+    * Approaches of 0.5-2 m (the trials' 1.5 m within them; the teacher sees the obstacle in its height map from
+      the start, so a longer run-up is only walking, which the other patches teach).
     * Commands on a track: straight ahead at 0.3-1 m/s, the yaw rate steering towards the track's heading (gain 1
       per second; the spawn's heading within +-0.3 rad of it), as a suite holding heading commands it.
     * Terminations: the deployment's own attitude cutoff (the profile's roll and pitch limits, 30 and 45 deg on the
@@ -276,7 +278,7 @@ def parkour_teacher_config(profile: RobotProfile) -> TrainConfig:
     env = base.env
     terrain = replace(env.terrain, track_p=0.75, track_kinds=("step", "gap", "stairs", "hurdle"),
                       track_columns=True, heading_gain=1.0, track_yaw=0.3, pit_fall_z=-0.15, max_level=10,
-                      initial_max_level=1, redraw_top=True)  # fmt: skip
+                      initial_max_level=1, redraw_top=True, approach=(0.5, 2.0))  # fmt: skip
     limits = (profile.safety.max_roll_deg, profile.safety.max_pitch_deg)
     rewards = replace(env.rewards, on_obstacle=PARKOUR_ON_OBSTACLE)
     env = replace(env, terrain=terrain, rewards=rewards, attitude_limits_deg=limits)
