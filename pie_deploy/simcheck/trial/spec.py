@@ -43,6 +43,9 @@ TERRAIN_KINDS = ("flat", "step", "gap", "stairs", "hurdle", "ramp")
 NUM_LEVELS = 10
 #: rad/s: the largest yaw rate a phase's heading hold adds (the training commands' yaw-rate range).
 HOLD_MAX_WZ = 1.0
+#: Field metadata key: a field of a list item (a phase) added after trial ids existed, left out of the id at its
+#: default (list items are otherwise encoded whole, defaults included, as the first ids were).
+OMIT_AT_DEFAULT = "omit_at_default"
 #: The kind of a terrain given by a track file (its whole content travels in the spec).
 TRACK_KIND = "track"
 #: Robot links whose contact with the terrain a suite may count or terminate on (body name -> link: ``TORSO`` is
@@ -69,7 +72,9 @@ class Phase:
     duration_s: float
     goal: Literal["survive", "distance", "finish"] = "survive"
     distance_m: float = 0.0
-    heading_gain: float = 0.0
+    #: Added after trial ids existed: left out of an id at its default (`OMIT_AT_DEFAULT`), so that every trial that
+    #: does not hold heading keeps its id.
+    heading_gain: float = field(default=0.0, metadata={OMIT_AT_DEFAULT: True})
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0:
@@ -250,7 +255,20 @@ def _without_defaults(obj: Any) -> Any:
                 continue
             out[f.name] = _without_defaults(value)
         return out
+    if isinstance(obj, list) and obj and all(dataclasses.is_dataclass(item) for item in obj):
+        return [_without_added_defaults(item) for item in obj]
     return to_dict(obj)
+
+
+def _without_added_defaults(item: Any) -> dict[str, Any]:
+    """``item`` whole (defaults included), less its `OMIT_AT_DEFAULT` fields at their defaults."""
+    import dataclasses
+
+    data = to_dict(item)
+    for f in dataclasses.fields(item):
+        if f.metadata.get(OMIT_AT_DEFAULT) and getattr(item, f.name) == f.default:
+            data.pop(f.name, None)
+    return data
 
 
 def spec_from_id(token: str) -> TrialSpec:

@@ -61,11 +61,20 @@ def test_every_recorded_terrain_compiles_to_the_same_geoms(recorded):
         np.testing.assert_array_equal(now[key], geoms, err_msg=key)  # bit for bit
 
 
+#: Suites changed on purpose since the recording, and how: they hold the track's heading over their long columns
+#: (``Phase.heading_gain``); with the hold taken out again their ids are the recorded ones.
+HOLD_HEADING = ("paper-table3", "paper-table3-full")
+
+
 def test_the_shipped_suites_keep_their_trial_ids():
     """A deliberate change to a shipped suite changes its ids: re-record with data/record_trial_ids.py (its
-    docstring) and say so; a terrain change must not."""
+    docstring) and say so, or name the change here; a terrain change must not."""
     expected = json.loads((DATA / "trial_ids_3f931ab.json").read_text())
-    assert _script("record_trial_ids").digests() == expected
+    script = _script("record_trial_ids")
+    now = script.digests()
+    changed = sorted(name for name in expected if now[name] != expected[name])
+    assert changed == sorted(HOLD_HEADING)
+    assert script.digests(heading_hold=False) == expected  # only the heading hold differs, terrains and all else not
 
 
 def _top_profile(terrain, x: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ included). Run at the commit the file names (3f931ab) with that checkout first o
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import sys
@@ -29,11 +30,20 @@ def track_suite() -> Suite:
     return Suite(name="tracks", groups=[group])
 
 
-def digests() -> dict[str, str]:
+def without_heading_hold(spec):
+    """``spec`` with no phase holding heading (``Phase.heading_gain`` 0, where the field exists): the trial as it
+    was before a suite was told to hold heading on purpose."""
+    if not any(f.name == "heading_gain" for f in dataclasses.fields(Phase)):
+        return spec
+    return dataclasses.replace(spec, phases=[dataclasses.replace(p, heading_gain=0.0) for p in spec.phases])
+
+
+def digests(heading_hold: bool = True) -> dict[str, str]:
+    """Digest of each suite's trial ids; ``heading_hold`` False: every trial's phases without a heading hold."""
     suites = {name: load_suite(name) for name in SUITES} | {"tracks": track_suite()}
     out = {}
     for name, suite in suites.items():
-        ids = [trial_id(spec) for spec in expand(suite)]
+        ids = [trial_id(spec if heading_hold else without_heading_hold(spec)) for spec in expand(suite)]
         out[name] = f"{len(ids)}:" + hashlib.sha256("\n".join(ids).encode()).hexdigest()
     return out
 
