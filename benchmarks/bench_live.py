@@ -15,18 +15,35 @@ sender as a thread of the loop's process (sharing its GIL) for comparison.
 server's and the client's processes start, so they stay at normal priority) and ``--cpu C`` pins it to CPU C.
 
 Run: ``python benchmarks/bench_live.py [--seconds 6] [--writer process|thread] [--rt-priority 80] [--cpu 1]``.
+
+``--short`` (CI) runs the loop for 1 s with a client in this process and checks that it ran what it names: the
+loop's periods (half of them live) and every message served reached the client (per topic, against the ``write_*``
+calls, and in all, against what the server counted), none dropped. It prints no timing; exit 1 and a FAILED line
+when a check fails.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import struct
+import sys
 import threading
 import time
+from collections import Counter
 from typing import Any
 
 import numpy as np
-from bench_recorder import NAMES, _workload, loop  # the sibling benchmark: the same loop and feed
+from bench_recorder import (  # the sibling benchmark: the same loop and feed, and its short mode's checks
+    NAMES,
+    SHORT_S,
+    Timings,
+    _workload,
+    count_writes,
+    delivery_problems,
+    loop,
+    loop_problems,
+)
 
 from pie_deploy.control.loop import SchedulingState, apply_realtime
 from pie_deploy.recording.live import LiveView
@@ -41,6 +58,8 @@ class Client:
 
         self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
         self.messages = self.bytes = 0
+        self.channels: dict[int, str] = {}  #: channel id -> topic, as advertised
+        self.subscribed = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
@@ -56,16 +75,35 @@ class Client:
             if isinstance(msg, str):
                 doc = json.loads(msg)
                 if doc.get("op") == "advertise":
+                    self.channels.update({c["id"]: c["topic"] for c in doc["channels"]})
                     subs = [{"id": c["id"], "channelId": c["id"]} for c in doc["channels"]]
                     self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    self.subscribed.set()
             else:
-                self.messages += 1
-                self.bytes += len(msg)
+                self._message(msg)
+
+    def _message(self, msg: bytes) -> None:
+        self.messages += 1
+        self.bytes += len(msg)
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(1.0)
         self.ws.close()
+
+
+class TopicClient(Client):
+    """A `Client` that also counts the messages per topic (``topics``; the short mode's)."""
+
+    def __init__(self, port: int) -> None:
+        self.topics: Counter = Counter()
+        super().__init__(port)
+
+    def _message(self, msg: bytes) -> None:
+        super()._message(msg)
+        if msg[:1] == b"\x01":  # message data: opcode, then the subscription id (here the channel's id)
+            (sub,) = struct.unpack_from("<I", msg, 1)
+            self.topics[self.channels.get(sub, f"channel {sub}")] += 1
 
 
 def _client_process(port: int, stop: Any, counts: Any) -> None:
@@ -91,13 +129,56 @@ def start_client(port: int) -> tuple[Any, Any, Any]:
     return proc, stop, counts
 
 
-def main() -> None:
+def _wait(done: Any, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < end:
+        time.sleep(0.05)
+    return bool(done())
+
+
+def short_check(writer: str) -> int:
+    """`SHORT_S` of the loop with a `TopicClient` subscribed; then one last loop timing as an end mark: once the
+    client has it, it has everything logged before it (one connection, in order)."""
+    work = _workload()
+    live = LiveView(NAMES, port=0, config=RecorderConfig(writer=writer)).open()
+    client = TopicClient(live.port)
+    problems = []
+    if not client.subscribed.wait(10.0):
+        problems.append("the client saw no channel advertised")
+    time.sleep(1.0)  # the server takes the subscription before the loop starts
+    calls = count_writes(live)
+    r = loop(SHORT_S, live, work)
+    live.write_loop_timing(r["recording_compute"].size * 0.02 + 1.0, Timings)  # the end mark
+    live.end_period()
+    timings = calls["write_loop_timing"]
+    if not _wait(lambda: client.topics["/pie/loop_timing"] >= timings, 30.0):
+        problems.append(f"the client read {client.topics['/pie/loop_timing']} of {timings} loop timings in 30 s")
+    client.close()
+    stats = live.close()
+    calls["end_period"] -= 1  # the end mark's
+    problems += loop_problems(f"live view, {writer} sender", r, calls)
+    problems += delivery_problems(f"live view, {writer} sender", calls, client.topics, stats)
+    for p in problems:
+        print(f"FAILED: {p}")
+    if problems:
+        return 1
+    read = sum(client.topics.values())
+    print(f"short: {len(r['baseline_compute'])} baseline / {len(r['recording_compute'])} live periods, "
+          f"{calls['write_depth']} depth frames; the client read all {read} messages the {writer} sender served, "
+          f"none dropped: ok")  # fmt: skip
+    return 0
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=6.0, help="loop seconds per case")
     ap.add_argument("--writer", choices=["process", "thread"], default="process", help="where the server runs")
     ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the loop thread")
     ap.add_argument("--cpu", type=int, action="append", default=[], help="pin the loop thread to this CPU")
+    ap.add_argument("--short", action="store_true", help="CI: 1 s, checks what ran and arrived (no timing)")
     args = ap.parse_args()
+    if args.short:
+        return short_check(args.writer)
     work = _workload()
     for _ in range(50):
         work()
@@ -133,7 +214,8 @@ def main() -> None:
         print(f"  loop thread {what}: {b:.2f} baseline / {o:.2f} live view times per period")
     print(f"  served {stats.written} messages ({stats.bytes / 1e6:.1f} MB), dropped {stats.dropped}; "
           f"the client read {counts[0]} messages ({counts[1] / 1e6:.1f} MB)")  # fmt: skip
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -9,7 +9,12 @@
 2. Throughput: seconds of recorded data written per second of wall time (headroom) for 1 kHz state, 50 Hz policy
    steps, 10 Hz 848x480 depth, and all of them together, each pushed as fast as the writer drains.
 
-Run: ``python benchmarks/bench_recorder.py [--seconds 6]``.
+Run: ``python benchmarks/bench_recorder.py [--seconds 6] [--short]``.
+
+``--short`` (CI) runs the loop for 1 s per case with each writer and every throughput stream for 0.5 s of data,
+and checks that they ran what they name: the loop's periods (half of them recording), and every message fed is
+in the bag read back (per topic, against the ``write_*`` calls; in all, against what the writer counted), none
+dropped. It prints no timing; exit 1 and a FAILED line when a check fails.
 """
 
 from __future__ import annotations
@@ -17,8 +22,11 @@ from __future__ import annotations
 import argparse
 import resource
 import shutil
+import sys
 import tempfile
 import time
+from collections import Counter
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -113,10 +121,9 @@ def loop(seconds: float, rec: Recorder, work, block: int = 25, settle: int = 10)
     return out
 
 
-def throughput(kind: str, seconds: float, tmp: Path, writer: str = "thread") -> tuple[float, float, float]:
-    """(data seconds per wall second, MB/s written, dropped fraction) for one stream kind pushed flat out (the
-    writer's start-up is not counted)."""
-    rec = Recorder(tmp / f"tp-{kind}-{writer}", NAMES, RecorderConfig(queue_size=10**6, writer=writer))
+def push(rec: Recorder, kind: str, seconds: float) -> float:
+    """Wall s for ``seconds`` of one stream kind pushed flat out into ``rec`` (opened and closed here; the writer's
+    start-up is not counted)."""
     state = RobotState()
     action = np.zeros(12, np.float32)
     depth = np.random.default_rng(2).integers(300, 4000, (480, 848)).astype(np.uint16)
@@ -138,17 +145,121 @@ def throughput(kind: str, seconds: float, tmp: Path, writer: str = "thread") -> 
                 rec.write_depth_input(t, np.zeros((58, 87), np.float32))
     finally:
         rec.close()
-    wall = time.perf_counter() - start
+    return time.perf_counter() - start
+
+
+def _push_recorder(path: Path, writer: str) -> Recorder:
+    return Recorder(path, NAMES, RecorderConfig(queue_size=10**6, writer=writer))
+
+
+def throughput(kind: str, seconds: float, tmp: Path, writer: str = "thread") -> tuple[float, float, float]:
+    """(data seconds per wall second, MB/s written, dropped fraction) for one stream kind pushed flat out."""
+    rec = _push_recorder(tmp / f"tp-{kind}-{writer}", writer)
+    wall = push(rec, kind, seconds)
     total = rec.stats.queued + rec.stats.dropped
     return seconds / wall, rec.stats.bytes / wall / 1e6, rec.stats.dropped / max(1, total)
 
 
-def main() -> None:
+# ---- the short mode (CI): what ran, never a timing -------------------------------------------------------------
+
+#: The topic each ``write_*`` call puts exactly one message on (the one-to-one ones; see `Recorder`).
+ONE_MESSAGE = {
+    "write_state": "/joint_states",
+    "write_policy_step": "/pie/policy_step",
+    "write_command": "/pie/joint_command",
+    "write_cmd_vel": "/cmd_vel",
+    "write_loop_timing": "/pie/loop_timing",
+    "write_depth": "/camera/depth/image_raw",
+    "write_depth_input": "/pie/depth_input",
+}
+SHORT_S = 1.0  #: the short mode's loop seconds per case
+#: The throughput measurements: (stream kind, writer).
+THROUGHPUT = (("state", "thread"), ("policy", "thread"), ("depth", "thread"), ("all", "thread"), ("all", "process"))
+
+
+def count_writes(rec: Recorder) -> Counter:
+    """Calls of each of ``rec``'s ``write_*`` methods in `ONE_MESSAGE` and of ``end_period`` from now on (the
+    methods wrapped on this instance: the short mode only, never timed)."""
+    calls: Counter = Counter()
+    for name in (*ONE_MESSAGE, "end_period"):
+        method = getattr(rec, name)
+
+        def counted(*args, _method=method, _name=name, **kwargs):
+            calls[_name] += 1
+            return _method(*args, **kwargs)
+
+        setattr(rec, name, counted)
+    return calls
+
+
+def delivery_problems(what: str, calls: Counter, got: Mapping[str, int], stats) -> list[str]:
+    """Where ``got`` (messages per topic that arrived) misses what ``calls`` fed, or its total what the writer
+    counted (``stats.written``); a drop is a problem too."""
+    problems = [f"{what}: {topic} {got.get(topic, 0)} messages, {calls[name]} written"
+                for name, topic in ONE_MESSAGE.items() if got.get(topic, 0) != calls[name]]  # fmt: skip
+    if sum(got.values()) != stats.written:
+        problems.append(f"{what}: {sum(got.values())} messages arrived, the writer counted {stats.written}")
+    if stats.dropped:
+        problems.append(f"{what}: {stats.dropped} items dropped")
+    return problems
+
+
+def loop_problems(what: str, r: Mapping[str, np.ndarray], calls: Counter, seconds: float = SHORT_S) -> list[str]:
+    """Where `loop` did not run its periods: ``seconds * 50`` each without and with recording, the first 10 of
+    each baseline block of 25 left out, and one ``end_period`` per recording period."""
+    half = int(seconds * 50)
+    kept = half - 10 * -(-half // 25)
+    problems = []
+    if len(r["recording_compute"]) != half or calls["end_period"] != half:
+        problems.append(f"{what}: {len(r['recording_compute'])} recording periods ({calls['end_period']} ended), "
+                        f"expected {half}")  # fmt: skip
+    if len(r["baseline_compute"]) != kept:
+        problems.append(f"{what}: {len(r['baseline_compute'])} baseline periods kept, expected {kept}")
+    return problems
+
+
+def bag_counts(path: Path) -> dict[str, int]:
+    from pie_deploy.recording.bag import open_bag
+
+    return {topic: info.count for topic, info in open_bag(path).topics.items() if info.count}
+
+
+def short_check(tmp: Path) -> int:
+    work = _workload()
+    problems, lines = [], []
+    for writer in ("thread", "process"):
+        rec = Recorder(tmp / f"loop-{writer}", NAMES, RecorderConfig(writer=writer))
+        calls = count_writes(rec)
+        with rec:
+            r = loop(SHORT_S, rec, work)
+        what = f"loop, {writer} writer"
+        found = loop_problems(what, r, calls) + delivery_problems(what, calls, bag_counts(rec.path), rec.stats)
+        problems += found
+        lines.append(f"{what}: {len(r['baseline_compute'])} baseline / {len(r['recording_compute'])} recording "
+                     f"periods, {rec.stats.written} messages in the bag, {calls['write_depth']} depth frames")
+    for kind, writer in THROUGHPUT:
+        rec = _push_recorder(tmp / f"tp-{kind}-{writer}", writer)
+        calls = count_writes(rec)
+        push(rec, kind, 0.5)
+        problems += delivery_problems(f"throughput {kind}, {writer} writer", calls, bag_counts(rec.path), rec.stats)
+    lines.append(f"throughput: {', '.join(f'{k} ({w} writer)' for k, w in THROUGHPUT)} 0.5 s each, all in the bag")
+    if problems:
+        for p in problems:
+            print(f"FAILED: {p}")
+        return 1
+    print("short: " + "; ".join(lines) + ": ok")
+    return 0
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=6.0, help="loop seconds per case")
+    ap.add_argument("--short", action="store_true", help="CI: 1 s per case, checks what ran (no timing)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench-recorder-"))
     try:
+        if args.short:
+            return short_check(tmp)
         work = _workload()
         for _ in range(50):
             work()
@@ -180,7 +291,8 @@ def main() -> None:
         print(f"  all, process writer {headroom:6.1f}x real time  {mbps:6.1f} MB/s  dropped {dropped:.1%}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

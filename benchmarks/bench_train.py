@@ -18,7 +18,12 @@ ratios' median over the repeats is printed (this machine is shared and noisy: co
 same ratios are also given in CPU time (the process's, all threads): env steps per CPU-second, which a loaded
 machine distorts far less than wall time (wall-time ratios also count the serial phases that leave a core idle)::
 
-    python benchmarks/bench_train.py [--stage teacher|pie|blind] [--envs 512] [--threads 2] [--repeats 3]
+    python benchmarks/bench_train.py [--stage teacher|pie|blind] [--envs 512] [--threads 2] [--repeats 3] [--short]
+
+``--short`` (CI) runs each measured phase once on 4 robots, for every stage (or the one ``--stage`` names), and
+checks that it ran what it names: the bare physics advanced every robot one policy period per step, the rollout
+took the iteration's steps of every robot, the update changed the learner's weights and left them finite. It prints
+no figure; exit 1 and a FAILED line when a check fails.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -87,6 +93,7 @@ class PpoBench:
         self.alg.train_mode()
         self.steps = cfg.ppo.num_steps_per_env
         self.obs = self.env.get_observations()
+        self.learner: torch.nn.Module = self.alg.actor  #: what the update trains (the short mode's check)
 
     def iteration(self) -> tuple[float, float, float, float]:
         """(rollout wall s, update wall s, rollout CPU s, update CPU s) of one PPO iteration."""
@@ -122,6 +129,7 @@ class DaggerBench:
         self.env = self.tr.env
         _set_levels(self.env, student["levels"])
         self.steps = cfg.dagger.steps_per_iter
+        self.learner: torch.nn.Module = self.tr.model
         self.tr.rollout(0.0, steps=5)  # warm up: the first renderers, the first frames
 
     def iteration(self) -> tuple[float, float, float, float]:
@@ -132,18 +140,79 @@ class DaggerBench:
         return t1 - t0, time.perf_counter() - t1, c1 - c0, time.process_time() - c1
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
+STAGES = ("teacher", "pie", "blind")
+SHORT_ROBOTS = 4
+
+
+def make_bench(stage: str, envs: int, threads: int) -> PpoBench | DaggerBench:
+    return DaggerBench(envs, threads) if stage == "pie" else PpoBench(stage, envs, threads)
+
+
+def count_steps(env: LeggedEnv) -> list[int]:
+    """[env.step calls, robot steps] from now on (``env.step`` wrapped: the short mode only, never timed)."""
+    counts = [0, 0]
+    step = env.step
+
+    def counted(actions: torch.Tensor) -> Any:
+        counts[0] += 1
+        counts[1] += len(actions)
+        return step(actions)
+
+    env.step = counted  # type: ignore[method-assign]
+    return counts
+
+
+def short_stage(stage: str, threads: int) -> list[str]:
+    """One repeat of ``stage``'s measured phases on `SHORT_ROBOTS` robots; what did not run as named."""
+    bench = make_bench(stage, SHORT_ROBOTS, threads)
+    env, steps = bench.env, bench.steps
+    problems = []
+    clock = env.state[:, 0].copy()  # each robot's simulated time (MuJoCo state: time, qpos, qvel)
+    bare(env, steps)
+    advanced = env.state[:, 0] - clock
+    if not np.allclose(advanced, steps * env.cfg.policy_dt, atol=1e-9):
+        problems.append(f"{stage}: the bare physics advanced {advanced.min():.4f}-{advanced.max():.4f} s, "
+                        f"expected {steps} periods ({steps * env.cfg.policy_dt:.4f} s)")  # fmt: skip
+    before = [p.detach().clone() for p in bench.learner.parameters()]
+    calls = count_steps(env)
+    bench.iteration()
+    if calls != [steps, steps * env.num_envs]:
+        problems.append(f"{stage}: the rollout took {calls[0]} steps of {calls[1]} robot steps, expected {steps} "
+                        f"of {steps * env.num_envs}")  # fmt: skip
+    after = list(bench.learner.parameters())
+    if not any(not torch.equal(a, b) for a, b in zip(after, before)):
+        problems.append(f"{stage}: the update left the {type(bench.learner).__name__}'s weights as they were")
+    if not all(bool(torch.isfinite(a).all()) for a in after):
+        problems.append(f"{stage}: the update left weights that are not finite")
+    env.close()
+    if not problems:
+        print(f"short: {stage}: {env.num_envs} robots, bare physics {steps} periods, rollout {steps} steps of every "
+              f"robot, update changed the {type(bench.learner).__name__}'s weights: ok")  # fmt: skip
+    return problems
+
+
+def short_check(stages: tuple[str, ...], threads: int) -> int:
+    problems = [p for stage in stages for p in short_stage(stage, threads)]
+    for p in problems:
+        print(f"FAILED: {p}")
+    return 1 if problems else 0
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any] | int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--stage", choices=("teacher", "pie", "blind"), default="teacher")
+    ap.add_argument("--stage", choices=STAGES, help="default: teacher (--short: every stage)")
     ap.add_argument("--envs", type=int, default=512)
     ap.add_argument("--threads", type=int, default=2, help="rollout threads (EnvConfig.threads)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--torch-threads", type=int, help="torch's intra-op threads (default: the trainer's)")
     ap.add_argument("--json", type=Path, help="also write the figures to this file")
+    ap.add_argument("--short", action="store_true", help="CI: each phase once on 4 robots, checks only, no timing")
     args = ap.parse_args(argv)
     _configure_threads(args.torch_threads)
-    bench = DaggerBench(args.envs, args.threads) if args.stage == "pie" else PpoBench(args.stage, args.envs,
-                                                                                       args.threads)  # fmt: skip
+    if args.short:
+        return short_check((args.stage,) if args.stage else STAGES, args.threads)
+    args.stage = args.stage or "teacher"
+    bench = make_bench(args.stage, args.envs, args.threads)
     env, steps = bench.env, bench.steps
     n = env.num_envs * steps
     runs: dict[str, list[float]] = {k: [] for k in ("bare", "rollout", "iteration", "bare_cpu", "rollout_cpu",
@@ -186,4 +255,5 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main()
+    done = main()
+    sys.exit(done if isinstance(done, int) else 0)

@@ -17,7 +17,11 @@ Runs on the robot's own computer as well (it needs only pie-deploy and its polic
 ``--stress N``, which starts ``stress-ng --cpu N`` when it is installed). Exit 0 when every check holds, 1 when
 one fails.
 
-    python benchmarks/soak.py [--duration 600] [--stress 1] [--keep DIR]
+    python benchmarks/soak.py [--duration 600] [--stress 1] [--keep DIR] [--short]
+
+``--short`` (CI) soaks for 10 s and checks that its checks ran: the run ended clean and entered POLICY, the bag's
+counts as above, and the memory sampler read the run's processes (a 10 s run has no settled window to judge the
+growth in); it prints no timing.
 """
 
 from __future__ import annotations
@@ -79,7 +83,10 @@ def _bag_counts(bag: Path) -> dict[str, int]:
     return {topic: info.count for topic, info in open_bag(bag).topics.items()}
 
 
-def soak(duration_s: float, stress: int, keep: Path | None, max_growth_mb: float) -> int:
+SHORT_S = 10.0  #: the short mode's run (s)
+
+
+def soak(duration_s: float, stress: int, keep: Path | None, max_growth_mb: float, short: bool = False) -> int:
     work = Path(tempfile.mkdtemp(prefix="pie-soak-"))
     ports = {"command_port": _free_port(), "state_port": _free_port(), "state_bind_host": "127.0.0.1",
              "state_source_port": _free_port()}  # fmt: skip
@@ -152,34 +159,49 @@ def soak(duration_s: float, stress: int, keep: Path | None, max_growth_mb: float
     offset = (samples[-1][0] if samples else 0.0) - t_end - 3.0
     settled = [rss for t, rss in samples if t_policy is not None and t_policy + 5.0 <= t - offset <= t_end - 1.0]
     growth = (max(settled[-10:]) - settled[0]) if len(settled) > 10 else float("nan")
-    checks.append((f"resident memory growth <= {max_growth_mb:g} MB", growth <= max_growth_mb,
-                   f"{growth:+.1f} MB ({settled[0]:.0f} -> {settled[-1]:.0f} MB, run and its children)"
-                   if settled else "no samples"))  # fmt: skip
+    if short:  # what it judges needs minutes; here: that it measured the run's processes at all
+        read = [rss for _, rss in samples if rss > 0]
+        checks.append(("entered POLICY", t_policy is not None,
+                       f"at {t_policy:.1f} s" if t_policy is not None else "never"))  # fmt: skip
+        last = read[-1] if read else 0.0
+        checks.append(("resident memory sampled (run and its children)", len(read) >= 5,
+                       f"{len(read)} of {len(samples)} samples read, {last:.0f} MB at the end"))  # fmt: skip
+    else:
+        checks.append((f"resident memory growth <= {max_growth_mb:g} MB", growth <= max_growth_mb,
+                       f"{growth:+.1f} MB ({settled[0]:.0f} -> {settled[-1]:.0f} MB, run and its children)"
+                       if settled else "no samples"))  # fmt: skip
     counts = _bag_counts(bag)
     policy_s = t_end - t_policy if t_policy is not None else 0.0
     expected = {**dict.fromkeys(PER_PERIOD, 50.0 * duration_s), **dict.fromkeys(PER_FRAME, 10.0 * duration_s),
                 **dict.fromkeys(PER_POLICY_STEP, 50.0 * policy_s)}  # fmt: skip
     for topic, want in expected.items():
-        got = counts.get(topic, 0)
+        got, off = counts.get(topic, 0), (counts.get(topic, 0) - want) / max(want, 1.0) * 100
         checks.append((f"bag {topic} within 1 % of rate x duration", abs(got - want) <= 0.01 * want,
-                       f"{got} messages, expected {want:.0f} ({(got - want) / want * 100:+.2f} %)"))  # fmt: skip
-    print(f"soak: {duration_s:g} s run ({wall_s:.0f} s wall), stress-ng --cpu {stress}" if stress else
-          f"soak: {duration_s:g} s run ({wall_s:.0f} s wall), no added load")  # fmt: skip
-    print(f"worst state gap (receiver, in control): {link['max_state_gap_ms']:.1f} ms; "
-          f"{link['state_gaps']} gaps and {link['sender_stalls']} sender stalls past the robot's timeout")
-    print(f"loop: compute p99 {timing['compute_p99_ms']:.2f} ms (max {timing['compute_max_ms']:.1f}), period error "
-          f"p99 {timing['period_error_p99_ms']:.2f} ms (max {timing['period_error_max_ms']:.1f}), "
-          f"{timing['overruns']} overruns, {timing['missed']} missed, {timing['rate_hz']:.2f} Hz")
+                       f"{got} messages, expected {want:.0f} ({off:+.2f} %)"))  # fmt: skip
+    if short:
+        print(f"soak --short: {duration_s:g} s run, no timing figures")
+    else:
+        print(f"soak: {duration_s:g} s run ({wall_s:.0f} s wall), stress-ng --cpu {stress}" if stress else
+              f"soak: {duration_s:g} s run ({wall_s:.0f} s wall), no added load")  # fmt: skip
+        print(f"worst state gap (receiver, in control): {link['max_state_gap_ms']:.1f} ms; "
+              f"{link['state_gaps']} gaps and {link['sender_stalls']} sender stalls past the robot's timeout")
+        print(f"loop: compute p99 {timing['compute_p99_ms']:.2f} ms (max {timing['compute_max_ms']:.1f}), period "
+              f"error p99 {timing['period_error_p99_ms']:.2f} ms (max {timing['period_error_max_ms']:.1f}), "
+              f"{timing['overruns']} overruns, {timing['missed']} missed, {timing['rate_hz']:.2f} Hz")
     print(f"link: {link['valid_states']} states used, {link['dropped']} datagrams dropped")
     for w in summary.get("warnings", []):
         print(f"warning before the stand-up (not a fault): {w}")
     for name, ok, detail in checks:
         print(f"{'PASS' if ok else 'FAIL'}  {name}: {detail}")
+    failed = [name for name, ok, _ in checks if not ok]
+    if short:
+        print(f"FAILED: {len(failed)} of {len(checks)} checks: {'; '.join(failed)}" if failed else
+              f"short: all {len(checks)} checks ran and held: ok")  # fmt: skip
     if keep is not None:
         shutil.copytree(work, keep, dirs_exist_ok=True)
         print(f"kept: {keep}")
     shutil.rmtree(work, ignore_errors=True)
-    return 0 if all(ok for _, ok, _ in checks) else 1
+    return 1 if failed else 0
 
 
 def main() -> None:
@@ -188,9 +210,12 @@ def main() -> None:
     ap.add_argument("--stress", type=int, default=0, help="Start stress-ng --cpu N beside it (0: none).")
     ap.add_argument("--max-growth-mb", type=float, default=50.0)
     ap.add_argument("--keep", type=Path, help="Copy the bag and the profile here.")
+    ap.add_argument("--short", action="store_true", help="CI: a 10 s soak, checks that its checks ran (no timing)")
     args = ap.parse_args()
     if not (10.0 <= args.duration <= 86400.0 and 0 <= args.stress <= 64):
         ap.error("--duration must be 10-86400 s and --stress 0-64")
+    if args.short:
+        sys.exit(soak(SHORT_S, args.stress, args.keep, args.max_growth_mb, short=True))
     sys.exit(soak(args.duration, args.stress, args.keep, args.max_growth_mb))
 
 

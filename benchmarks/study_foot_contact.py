@@ -11,6 +11,12 @@ condim, torsional/rolling friction, solref/solimp of foot and ground, integrator
 only. Usage::
 
     python benchmarks/study_foot_contact.py policies/lite3_blind_sim.onnx [--variants baseline,r018,...]
+    python benchmarks/study_foot_contact.py [POLICY] --short
+
+``--short`` (CI) walks 2 s instead of 20 s, for the baseline and one variant (default policy: the shipped
+``lite3_blind_sim.onnx``), and checks that the study ran what it names: each trial completed and walked its
+seconds, the figures are finite and forward, the variant's edit was in force for its trial (and gone after it) and
+changed the walk. Exit 1 and a FAILED line when a check fails.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import argparse
 import contextlib
 import json
 import math
+import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -142,13 +149,64 @@ def spec_variant(edit: SpecEdit | None) -> Iterator[None]:
         sim_model._base_spec = original  # type: ignore[assignment]
 
 
-def main() -> None:
+ROOT = Path(__file__).resolve().parents[1]
+SHORT_WALK_S = 2.0
+SHORT_VARIANT, SHORT_RADIUS = "radius_0.026", 0.026  #: the short mode's variant and the foot radius it sets (m)
+
+
+def _foot_radius() -> float:
+    """The first foot sphere's radius (m) in the spec the trials are built from now."""
+    return float(sim_model._base_spec().geom(FOOT_GEOMS[0]).size[0])
+
+
+def short_check(policy: Path) -> int:
+    """The baseline and `SHORT_VARIANT` for `SHORT_WALK_S` (see the module docstring)."""
+    problems = []
+    base_radius = _foot_radius()
+    rows = {}
+    for name in ("baseline", SHORT_VARIANT):
+        with spec_variant(VARIANTS[name]):
+            radius = _foot_radius()
+            rows[name] = f = walk_figures(policy, seconds=SHORT_WALK_S)
+        want = SHORT_RADIUS if name == SHORT_VARIANT else base_radius
+        if radius != want:
+            problems.append(f"{name}: the trial's foot radius was {radius} m, expected {want} m")
+        if f.outcome != "completed":
+            problems.append(f"{name}: the trial ended {f.outcome}")
+        if not SHORT_WALK_S - 0.2 <= f.walked_s <= SHORT_WALK_S:
+            problems.append(f"{name}: walked {f.walked_s:.2f} s of the trajectory, expected {SHORT_WALK_S:g} s")
+        figures = (f.mean_speed, f.speed_error, f.lateral_speed, f.yaw_drift_deg)
+        if not all(math.isfinite(v) for v in figures):
+            problems.append(f"{name}: figures not finite: {figures}")
+        elif f.mean_speed <= 0.0:
+            problems.append(f"{name}: mean forward speed {f.mean_speed:.3f} m/s, the robot did not walk forward")
+    if _foot_radius() != base_radius:
+        problems.append("the variant's edit outlived its trials")
+    walks = [(f.mean_speed, f.lateral_speed, f.yaw_drift_deg) for f in rows.values()]
+    if walks[0] == walks[1]:
+        problems.append(f"{SHORT_VARIANT} gave the baseline's figures exactly: its edit did not reach the trial")
+    for p in problems:
+        print(f"FAILED: {p}")
+    if problems:
+        return 1
+    print(f"short: baseline and {SHORT_VARIANT} walked {SHORT_WALK_S:g} s at {SPEED} m/s, trials completed, "
+          f"figures finite (mean speed {rows['baseline'].mean_speed:.2f} and {rows[SHORT_VARIANT].mean_speed:.2f} "
+          f"m/s), the variant in force for its trial only: ok")  # fmt: skip
+    return 0
+
+
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("policy", type=Path)
+    parser.add_argument("policy", type=Path, nargs="?", help="the policy (.onnx); --short: lite3_blind_sim.onnx")
     parser.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated names")
     parser.add_argument("--seeds", type=int, default=1, help="trials per variant (spawn and noise seeds)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
+    parser.add_argument("--short", action="store_true", help="CI: 2 s walks of two variants, checks only")
     args = parser.parse_args()
+    if args.short:
+        return short_check(args.policy or ROOT / "policies" / "lite3_blind_sim.onnx")
+    if args.policy is None:
+        parser.error("the policy is required (or --short)")
     rows = {}
     print(f"{'variant':34s} {'speed m/s':>9s} {'err m/s':>8s} {'lateral':>8s} {'yaw deg':>8s}  outcome")
     for name in args.variants.split(","):
@@ -164,7 +222,8 @@ def main() -> None:
               f"{mean['yaw_drift_deg']:8.1f}  {f.outcome}")  # fmt: skip
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

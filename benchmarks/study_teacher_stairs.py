@@ -22,13 +22,22 @@ Usage::
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_teacher.pt --level 6 --patch step
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_sim.pt --level 6 --patch step --rise-out 3
     python benchmarks/study_teacher_stairs.py runs/parkour/checkpoint.pt --patch track --kind gap --level 2
+    python benchmarks/study_teacher_stairs.py --short
+
+``--short`` (CI): 4 robots for 50 policy steps at level 3, the blind walker and the shipped teacher
+(``pie_teacher.pt``) on staircases, the teacher on single steps and on the trials' stairs track, the shipped student
+(``pie_sim.pt``) on staircases; it checks that each ran what it names (every robot stepped the steps) and that the
+figures are finite, the shares within [0, 1] and the distances not negative. Exit 1 and a FAILED line when not.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-from collections.abc import Callable
+import math
+import sys
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -38,7 +47,7 @@ import torch
 from hal.sim import terrain as training_terrain
 from pie_deploy.config.profile import load_profile
 from pie_deploy.policy.card import card_from_dict
-from pie_deploy.train.config import TerrainConfig, TrainConfig, config_from_dict
+from pie_deploy.train.config import TEACHER_CHECKPOINT, TerrainConfig, TrainConfig, committed_path, config_from_dict
 from pie_deploy.train.envs.legged import LeggedEnv
 from pie_deploy.train.export import blind_card_dict
 from pie_deploy.train.stages import BLIND_CHECKPOINT, checkout_path, teacher_config, teacher_path
@@ -165,22 +174,96 @@ def student_figures(checkpoint: Path, level: int, patch: str, kind: str | None =
     return figures
 
 
-def main() -> None:
+def place_step(rise_out: int) -> None:
+    """The study's one placement of the step: the training terrain's ring pattern moved out (the run's own spread
+    off), the rise ``rise_out`` tiles from the spawn."""
+    rings = training_terrain.STEP_RINGS
+    training_terrain.STEP_RINGS = tuple(np.roll(rings, rise_out - rings.index(1)).tolist())
+
+
+SHARES = ("survived", "past_landing", "crossed", "fell")
+DISTANCES = ("mean_distance_m", "mean_progress_m")
+
+
+@contextlib.contextmanager
+def robot_steps() -> Iterator[list[int]]:
+    """[robot steps] taken by every `LeggedEnv` inside (its ``step`` wrapped: the short mode only)."""
+    counts = [0]
+    step = LeggedEnv.step
+
+    def counted(env: LeggedEnv, actions: torch.Tensor) -> tuple:
+        counts[0] += env.num_envs
+        return step(env, actions)
+
+    LeggedEnv.step = counted  # type: ignore[method-assign]
+    try:
+        yield counts
+    finally:
+        LeggedEnv.step = step  # type: ignore[method-assign]
+
+
+def figure_problems(what: str, figures: dict[str, float]) -> list[str]:
+    """Figures that are not finite, shares outside [0, 1], negative distances."""
+    problems = [f"{what}: {k} = {v}" for k, v in figures.items() if not math.isfinite(v)]
+    problems += [f"{what}: share {k} = {figures[k]} outside [0, 1]" for k in SHARES
+                 if k in figures and not 0.0 <= figures[k] <= 1.0]  # fmt: skip
+    problems += [f"{what}: {k} = {figures[k]} m" for k in DISTANCES if k in figures and figures[k] < 0.0]
+    if figures.get("crossed", 0.0) + figures.get("fell", 0.0) > 1.0:
+        problems.append(f"{what}: crossed + fell = {figures['crossed'] + figures['fell']} > 1")
+    return problems
+
+
+def short_check() -> int:
+    """See the module docstring (``--short``)."""
+    global ROBOTS, STEPS, TRACK_STEPS
+    ROBOTS, STEPS, TRACK_STEPS = 4, 50, 50
+    level = 3
+    place_step(1)
+    teacher, student = committed_path(TEACHER_CHECKPOINT), committed_path("policies/checkpoints/pie_sim.pt")
+    runs = [("blind", checkout_path(BLIND_CHECKPOINT), "stairs", None), ("teacher", teacher, "stairs", None),
+            ("teacher", teacher, "step", None), ("teacher", teacher, "track", "stairs"),
+            ("student", student, "stairs", None)]  # fmt: skip
+    problems, done = [], []
+    for name, path, patch, kind in runs:
+        what = f"{name} on {patch}" + (f" ({kind})" if kind else "")
+        with robot_steps() as steps:
+            if name == "student":
+                figures = student_figures(path, level, patch)
+            else:
+                figures = ppo_figures(path, level, patch, kind)
+        want = ROBOTS * (TRACK_STEPS if patch == "track" else STEPS)
+        if steps[0] != want:
+            problems.append(f"{what}: {steps[0]} robot steps, expected {want}")
+        problems += figure_problems(what, figures)
+        done.append(f"{what} " + " ".join(f"{k} {v:.2f}" for k, v in figures.items()))
+    for p in problems:
+        print(f"FAILED: {p}")
+    if problems:
+        return 1
+    print(f"short: {ROBOTS} robots x {STEPS} steps at level {level}, figures finite, shares in [0, 1]: "
+          + "; ".join(done) + ": ok")
+    return 0
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint", type=Path)
+    ap.add_argument("checkpoint", type=Path, nargs="?", help="a PPO or DAgger checkpoint (.pt)")
     ap.add_argument("--level", type=int, default=3)
     ap.add_argument("--patch", choices=("stairs", "step", "track"), default="stairs")
     ap.add_argument("--kind", choices=("step", "gap", "stairs", "hurdle"), help="track: the obstacle's kind")
     ap.add_argument("--rise-out", type=int, default=1, choices=range(1, 4), help="single step: tiles to the rise")
+    ap.add_argument("--short", action="store_true", help="CI: 4 robots, 50 steps, the shipped policies; checks only")
     args = ap.parse_args()
+    torch.set_num_threads(1)
+    if args.short:
+        return short_check()
+    if args.checkpoint is None:
+        ap.error("the checkpoint is required (or --short)")
     if (args.patch == "track") != (args.kind is not None):
         ap.error("--kind goes with --patch track (and --patch track needs it)")
     if args.patch == "track" and not 1 <= args.level <= 10:
         ap.error("--patch track: --level 1-10 (the trials' levels)")
-    torch.set_num_threads(1)
-    # The study's one placement of the step: the training terrain's ring pattern moved out (the run's own spread off).
-    rings = training_terrain.STEP_RINGS
-    training_terrain.STEP_RINGS = tuple(np.roll(rings, args.rise_out - rings.index(1)).tolist())
+    place_step(args.rise_out)
     extra = {"rise_out_m": args.rise_out * 0.5} if args.patch == "step" else {}
     if args.patch == "track":
         extra = {"kind": args.kind, "size_m": training_terrain.size_for_level(args.kind, args.level)}
@@ -193,7 +276,8 @@ def main() -> None:
         figures = (student_figures if stage == "pie" else ppo_figures)(path, args.level, args.patch, args.kind)
         row = {"policy": name, "stage": stage, "patch": args.patch, "level": args.level, **extra, **figures}
         print(json.dumps(row))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
