@@ -103,7 +103,7 @@ def test_sigkill_mid_trial_loses_at_most_one_second(tmp_path: Path) -> None:
     last_s = recovered.last_stamp_ns() * 1e-9
     loss_s = produced_s - last_s
     print(f"produced up to {produced_s:.3f} s, recovered up to {last_s:.3f} s: lost {loss_s:.3f} s")
-    assert 0.0 <= loss_s <= 1.0
+    assert -1e-9 <= loss_s <= 1.0  # 0 within the stamps' nanosecond (see the writer-process test below)
     # What comes back is an unbroken prefix of what the loop produced.
     np.testing.assert_array_equal([s.position[0] for s in states], np.arange(len(states)))
     assert len(states) >= 1500
@@ -140,7 +140,9 @@ def test_sigkill_with_the_writer_process_still_closes_the_bag(tmp_path: Path) ->
     print(f"writer process: produced up to {produced_s:.3f} s, closed bag up to {states[-1] * 1e-3:.3f} s")
     # Only the last batch (<= 20 ms) and what the pipe held; on a loaded 2-core machine the producer can run ahead of
     # the writer by a few batches before the kill, so the bound is the recorder's promise (well under 1 s), not 20 ms.
-    assert 0.0 <= loss_s <= 0.5
+    # Nothing lost is a loss of 0 within the stamps' nanosecond (seconds as a float minus nanoseconds times 1e-9 came
+    # out -2.2e-16 s when the writer had every message).
+    assert -1e-9 <= loss_s <= 0.5
 
 
 def test_ctrl_c_finalises_the_bag(tmp_path: Path) -> None:
