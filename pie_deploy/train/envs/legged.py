@@ -304,19 +304,18 @@ class LeggedEnv(VecEnv):
         k = self._kin if kin is None else kin
         return k["pos"][:, None, :] + np.einsum("nij,nlj->nli", k["rot"], geometry.foot_positions(k["q"]))
 
-    def _steer(self) -> None:
+    def _steer(self, yaw: np.ndarray) -> None:
         """On tracks, with ``heading_gain``: the yaw-rate command towards the track's heading (+x) for the coming
-        step (see `TerrainConfig.heading_gain`)."""
+        step from each robot's ``yaw`` (N,) rad (see `TerrainConfig.heading_gain`)."""
         t = self.cfg.terrain
         if not t.heading_gain or not self._track.any():
             return
         ids = np.flatnonzero(self._track)
-        yaw = quat_to_rpy(self.state[ids, 4:8])[:, 2]  # state = (time, qpos, qvel): qpos[3:7] the base's wxyz
-        self.commands[ids, 2] = np.clip(-t.heading_gain * yaw, *self.cfg.commands.wz)
+        self.commands[ids, 2] = np.clip(-t.heading_gain * yaw[ids], *self.cfg.commands.wz)
 
     def _observe(self) -> TensorDict:
-        self._steer()
         k = self._kin = self._kinematic_state()
+        self._steer(k["rpy"][:, 2])  # before o_t is built: it carries the command
         noise = self.cfg.noise
         rng = self._rng
         n = self.num_envs
