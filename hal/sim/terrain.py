@@ -237,13 +237,17 @@ def chain(
     approach: float = 1.5,
     landing: float = 1.5,
     name: str = "track",
+    pit_depth: float = PIT_DEPTH,
 ) -> Terrain:
     """A track of segments ``(kind, level, size)`` or ``(kind, level, size, shape)`` one after another from x = 0
-    (see the module conventions); a `Shape` sets the segment's proportions."""
+    (see the module conventions); a `Shape` sets the segment's proportions; ``pit_depth`` (m) how far below the
+    track a gap's floor lies (the trials': `PIT_DEPTH`)."""
     if not pieces:
         raise ValueError("a track needs at least one segment")
     if width <= 0 or approach < 0 or landing < 0:
         raise ValueError("width must be positive, approach and landing >= 0")
+    if not 0.05 <= pit_depth <= 10.0:
+        raise ValueError(f"pit_depth must be within [0.05, 10] m, got {pit_depth}")
     segments: list[Segment] = []
     x = 0.0
     for piece in pieces:
@@ -260,10 +264,10 @@ def chain(
     boxes = [b for s in segments for b in s.boxes]
     ground_z = 0.0
     if pits:
-        ground_z = -PIT_DEPTH
+        ground_z = -pit_depth
         edges = [start, *[e for p in pits for e in p], stop]
         floor = [
-            Box(((a + b) / 2, 0.0, -PIT_DEPTH / 2), ((b - a) / 2, width / 2, PIT_DEPTH / 2))
+            Box(((a + b) / 2, 0.0, -pit_depth / 2), ((b - a) / 2, width / 2, pit_depth / 2))
             for a, b in zip(edges[::2], edges[1::2])
             if b > a
         ]
@@ -365,7 +369,8 @@ class PatchConfig(Protocol):
     obstacle patch with probability ``stairs_p`` (rises ``level * stair_rise_per_level`` m), a share ``step_share``
     of them single steps, moved out by up to ``step_spread`` tiles. Track patches (`draw_track_patch`): one
     obstacle of ``track_kinds`` at the trials' size for the level, its proportions drawn uniformly in the ranges
-    ``stair_count`` (integers, inclusive), ``tread``, ``block_length``, ``landing``, ``approach`` and ``width`` (m)."""
+    ``stair_count`` (integers, inclusive), ``tread``, ``block_length``, ``landing``, ``approach`` and ``width`` (m),
+    a gap's floor ``pit_depth`` (m) below the track."""
 
     size: float
     tile: float
@@ -381,6 +386,7 @@ class PatchConfig(Protocol):
     landing: tuple[float, float]
     approach: tuple[float, float]
     width: tuple[float, float]
+    pit_depth: tuple[float, float]
 
 
 #: Depth of every tile below z = 0 (m): tiles are slabs from -BASE_DEPTH up to their top.
@@ -471,7 +477,11 @@ def draw_track_patch(
         approach=float(rng.uniform(*cfg.approach)),
         landing=float(rng.uniform(*cfg.landing)),
     )
-    t = chain([(kind, lv, size_for_level(kind, lv), shape)], width=float(rng.uniform(*cfg.width)), name=f"{kind}_{lv}")
+    width = float(rng.uniform(*cfg.width))
+    # a gap's depth drawn only where the range is not one value, so that runs without it keep their random stream
+    low, high = cfg.pit_depth
+    depth = float(rng.uniform(low, high)) if kind == "gap" and high > low else float(high)
+    t = chain([(kind, lv, size_for_level(kind, lv), shape)], width=width, name=f"{kind}_{lv}", pit_depth=depth)
     if len(t.boxes) > n_boxes:
         raise ValueError(f"a {kind} track of {len(t.boxes)} boxes does not fit a patch of {n_boxes}")
     t.boxes = t.boxes + [PARKED] * (n_boxes - len(t.boxes))

@@ -68,6 +68,10 @@ def train_command(
         None, "--kinds", help="teacher, pie: the track kinds drawn, comma-separated of step, gap, stairs, hurdle "
         "(default: all four; one kind trains a specialist).",
     ),
+    init_from: Path | None = typer.Option(
+        None, "--init-from", help="blind, teacher, a new run: the actor and critic start from this PPO checkpoint "
+        "(default: the stage's own start; inputs it lacks at zero weight).",
+    ),
     no_next_obs: bool = typer.Option(
         False, "--no-next-obs", help="pie, a new run: no successor-state estimate (the paper's PIE w/o o_hat_{t+1} "
         "ablation: the next-observation head is never trained); the card is named pie-sim-no-next-obs.",
@@ -91,7 +95,8 @@ def train_command(
         raise UserError(f"train needs the train extra ({exc.name} is missing): {hint}") from None
     cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share,
                          max_level, end_past, step_spread, redraw_top, tracks, recipe, no_next_obs=no_next_obs,
-                         kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")))
+                         kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
+                         init_from=init_from)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

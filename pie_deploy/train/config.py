@@ -121,6 +121,14 @@ class TerrainConfig:
     #: m, world z: on a track a base below this has fallen into a gap's pit (the track's surface is at 0, the pit's
     #: floor 1 m down) and the episode ends as a fall. None: only the falls of every patch.
     pit_fall_z: float | None = None
+    #: m: a training gap's floor this far below the track, drawn per patch (the paper randomises gap depth, so that
+    #: a gap is not read as a step down and up; a shallow pit also lets a foot that slips in be recovered, which a
+    #: 1 m pit never does). (1, 1): the trials' 1 m, and the random stream of the runs before it.
+    pit_depth: tuple[float, float] = (1.0, 1.0)
+    #: With ``track_columns``: a robot's level never goes below this, so that a kind's robots keep meeting their kind
+    #: (at level 0 a robot gets the rough patches, which hold no gap or hurdle: a gap robot demoted there learnt
+    #: nothing of gaps). 0: down to the rough patches, as without columns.
+    column_min_level: int = 0
 
     def __post_init__(self) -> None:
         from hal.sim.terrain import MAX_STAIR_COUNT, Shape
@@ -147,6 +155,11 @@ class TerrainConfig:
             raise ValueError(f"track_yaw must be within [0, pi], got {self.track_yaw}")
         if not 0.0 <= self.heading_gain <= 10.0:
             raise ValueError(f"heading_gain must be within [0, 10] 1/s, got {self.heading_gain}")
+        if not 0.05 <= self.pit_depth[0] <= self.pit_depth[1] <= 10.0:
+            raise ValueError(f"pit_depth must be 0.05 <= low <= high <= 10 m, got {self.pit_depth}")
+        if not 0 <= self.column_min_level <= self.max_level:
+            raise ValueError(f"column_min_level must be within 0..max_level ({self.max_level}), got "
+                             f"{self.column_min_level}")  # fmt: skip
         if self.pit_fall_z is not None and not -1.0 < self.pit_fall_z < 0.0:
             raise ValueError(f"pit_fall_z must be within (-1, 0) m (between the pit's floor and the track), got "
                              f"{self.pit_fall_z}")  # fmt: skip

@@ -62,6 +62,7 @@ def resolve_config(
     max_level: int | None = None, obstacle_end_m: float | None = None, step_spread: int | None = None,
     redraw_top: bool | None = None, track_p: float | None = None, recipe: str | None = None,
     profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
+    init_from: Path | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -78,12 +79,20 @@ def resolve_config(
     attitude limits); ``no_next_obs`` (stage ``pie``, a new run) trains the student without its successor-state
     estimate (``DaggerConfig.w_next_obs`` 0: the paper's "PIE w/o o_hat_{t+1}" ablation); ``kinds`` (stages
     ``teacher`` and ``pie``, new or resumed) the track kinds drawn (``TerrainConfig.track_kinds``: a specialist on
-    one kind, say)."""
+    one kind, say); ``init_from`` (stages ``blind`` and ``teacher``, a new run) starts the actor and critic from
+    another PPO run's checkpoint instead of the stage's default (a recipe's new terrain from a run's weights)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
         raise UserError(f"--recipe {recipe}: one of {', '.join(RECIPES)}, for a new train teacher run (a resumed run "
                         "keeps its own)")  # fmt: skip
+    if init_from is not None:
+        if stage == "pie" or resume is not None:
+            raise UserError("--init-from is for a new train blind or train teacher run (a student starts from its "
+                            "teacher; a resumed run from its own checkpoint)")  # fmt: skip
+        source = config_from_dict(load_checkpoint(checkout_path(str(init_from)))["config"])
+        if source.stage not in ("blind", "teacher"):
+            raise UserError(f"--init-from {init_from}: a checkpoint of stage {source.stage!r}, not a PPO run's")
     if no_next_obs and (stage != "pie" or resume is not None):
         raise UserError("--no-next-obs is for a new train pie run (a resumed run keeps its own)")
     if teacher is not None and (stage != "pie" or resume is not None):
@@ -143,6 +152,8 @@ def resolve_config(
         except ValueError as exc:
             raise UserError(f"--kinds {','.join(kinds)}: {exc}") from None
         cfg = replace(cfg, env=replace(cfg.env, terrain=terrain))
+    if init_from is not None:
+        cfg = replace(cfg, init_from=str(checkout_path(str(init_from))))
     if steps is not None:
         cfg = replace(cfg, total_steps=steps)
     if envs is not None:
@@ -263,6 +274,9 @@ def parkour_teacher_config(profile: RobotProfile) -> TrainConfig:
       teacher's rough boxes and ring staircases. One kind per robot (``track_columns``): a per-kind curriculum from
       level 1 to 10, promoted over the finish line, demoted short of the obstacle, a robot promoted from level 10
       sent to a random level.
+    * Gap floors 0.3-1 m below the track (the paper randomises gap depth; a foot slipping into a shallow pit can
+      be recovered, into the trials' 1 m pit never), and a column's robots never below level 1 (at level 0 they
+      would walk the rough patches, which hold no gap or hurdle).
     * Approaches of 0.5-2 m (the trials' 1.5 m within them; the teacher sees the obstacle in its height map from
       the start, so a longer run-up is only walking, which the other patches teach).
     * Commands on a track: straight ahead at 0.3-1 m/s, the yaw rate steering towards the track's heading (gain 1
@@ -278,7 +292,8 @@ def parkour_teacher_config(profile: RobotProfile) -> TrainConfig:
     env = base.env
     terrain = replace(env.terrain, track_p=0.75, track_kinds=("step", "gap", "stairs", "hurdle"),
                       track_columns=True, heading_gain=1.0, track_yaw=0.3, pit_fall_z=-0.15, max_level=10,
-                      initial_max_level=1, redraw_top=True, approach=(0.5, 2.0))  # fmt: skip
+                      initial_max_level=1, redraw_top=True, approach=(0.5, 2.0), pit_depth=(0.3, 1.0),
+                      column_min_level=1)  # fmt: skip
     limits = (profile.safety.max_roll_deg, profile.safety.max_pitch_deg)
     rewards = replace(env.rewards, on_obstacle=PARKOUR_ON_OBSTACLE)
     env = replace(env, terrain=terrain, rewards=rewards, attitude_limits_deg=limits)

@@ -196,3 +196,43 @@ def test_kinds_make_a_specialist_and_an_unknown_kind_is_one_line():
     for stage, kinds in (("teacher", ("jump",)), ("teacher", ()), ("blind", ("gap",))):
         with pytest.raises(UserError, match="--kinds"):
             resolve_config(stage, None, None, None, None, kinds=kinds)
+
+
+def test_a_columns_robots_stay_at_its_lowest_level_or_above():
+    env = _env(8, level=1, track_p=1.0)
+    try:
+        assert env.cfg.terrain.column_min_level == 1 and np.all(env.levels >= 1)
+        env.set_levels(np.zeros(8, dtype=np.int64))  # asked for level 0: the column's lowest instead
+        assert np.all(env.levels == 1) and env._track.all()
+        fell = np.zeros(8, dtype=bool)  # every episode a fall: demoted, but not below the column's lowest
+        env._kin = env._kinematic_state()
+        env._curriculum(np.arange(8), fell)
+        assert np.all(env.levels == 1)
+    finally:
+        env.close()
+
+
+def test_training_gaps_have_floors_drawn_in_the_recipes_depths_and_the_trials_keep_1_m():
+    from hal.sim.terrain import PIT_DEPTH, draw_track_patch
+
+    t = parkour_teacher_config(load_profile()).env.terrain
+    rng = np.random.default_rng(0)
+    depths = [-draw_track_patch(2, t, rng, 196, "gap").ground_z for _ in range(20)]
+    assert min(depths) >= t.pit_depth[0] and max(depths) <= t.pit_depth[1] and np.std(depths) > 0.1
+    trials = replace(t, pit_depth=(PIT_DEPTH, PIT_DEPTH))
+    assert {-draw_track_patch(2, trials, rng, 196, "gap").ground_z for _ in range(5)} == {PIT_DEPTH}
+    for bad in ((0.5, 0.2), (0.0, 1.0), (1.0, 20.0)):
+        with pytest.raises(ValueError, match="pit_depth"):
+            TerrainConfig(pit_depth=bad)
+
+
+def test_init_from_starts_a_new_ppo_run_from_another_runs_weights(tmp_path: Path):
+    from pie_deploy.train.config import TEACHER_CHECKPOINT
+
+    cfg = resolve_config("teacher", None, None, None, None, recipe="parkour", init_from=Path(TEACHER_CHECKPOINT))
+    assert cfg.init_from.endswith("pie_teacher.pt") and cfg.env.terrain.track_columns
+    for stage, resume, source in (("pie", None, TEACHER_CHECKPOINT), ("teacher", tmp_path, TEACHER_CHECKPOINT),
+                                  ("teacher", None, "policies/checkpoints/pie_sim.pt"),
+                                  ("teacher", None, "no/such.pt")):  # fmt: skip
+        with pytest.raises(UserError, match="--init-from|no checkpoint"):
+            resolve_config(stage, None, None, None, resume, init_from=Path(source))

@@ -112,6 +112,9 @@ class LeggedEnv(VecEnv):
         #: Each robot's track kind (index into ``track_kinds``) with a per-kind curriculum, else -1 (drawn per patch).
         t = cfg.terrain
         self.columns = np.arange(n) % len(t.track_kinds) if t.track_columns else np.full(n, -1)
+        #: Each robot's lowest curriculum level (`TerrainConfig.column_min_level` in a column, else 0).
+        self._min_level = np.where(self.columns >= 0, t.column_min_level, 0)
+        self.levels = np.maximum(self.levels, self._min_level)
         self._rand: list[Randomisation] = [Randomisation()] * n
         self._kp = np.zeros((n, 12))  # per-robot drive numbers of its plant (see Plant), kept as arrays
         self._kd = np.zeros((n, 12))
@@ -162,7 +165,7 @@ class LeggedEnv(VecEnv):
         """Put the robots on curriculum ``levels`` (a resumed run's, one per robot), clipped to the terrain's
         ``max_level``: every robot's patch is drawn anew at its level and its episode restarts (spread over the time
         limit as at the start), so that no robot walks a patch of a level it is not on."""
-        self.levels[:] = np.clip(np.asarray(levels, dtype=np.int64), 0, self.cfg.terrain.max_level)
+        self.levels[:] = np.clip(np.asarray(levels, dtype=np.int64), self._min_level, self.cfg.terrain.max_level)
         n = self.num_envs
         self._reset(np.arange(n), rebuild=np.ones(n, dtype=bool))
         self._ep_len[:] = self._rng.integers(0, self.max_episode_length, n)
@@ -526,10 +529,11 @@ class LeggedEnv(VecEnv):
                 up = np.where(track, x > self._finish[ids], up)
                 down = np.where(track, ~timed_out | (x < self._obstacle_start[ids]), down)
             up &= ~down
-        new = np.clip(old + up.astype(np.int64) - down.astype(np.int64), 0, t.max_level)
+        new = np.clip(old + up.astype(np.int64) - down.astype(np.int64), self._min_level[ids], t.max_level)
         if t.redraw_top:  # draws only when set, so that runs without it keep their random stream
             solved = up & (old >= t.max_level)
             new[solved] = self._rng.integers(0, t.max_level + 1, int(solved.sum()))
+            new = np.maximum(new, self._min_level[ids])
         self.levels[ids] = new
         return new != old
 
