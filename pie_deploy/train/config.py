@@ -119,7 +119,8 @@ class TerrainConfig:
     #: a yaw rate, as the robot is commanded). 0: wz = 0, straight ahead whatever the heading.
     heading_gain: float = 0.0
     #: m, world z: on a track a base below this has fallen into a gap's pit (the track's surface is at 0, the pit's
-    #: floor 1 m down) and the episode ends as a fall. None: only the falls of every patch.
+    #: floor ``pit_depth`` down; over solid track the base-height rule already ends an episode below 0.12 m, over a
+    #: pit it measures from the pit's floor) and the episode ends as a fall. None: only the falls of every patch.
     pit_fall_z: float | None = None
     #: m: a training gap's floor this far below the track, drawn per patch (the paper randomises gap depth, so that
     #: a gap is not read as a step down and up; a shallow pit also lets a foot that slips in be recovered, which a
@@ -160,9 +161,9 @@ class TerrainConfig:
         if not 0 <= self.column_min_level <= self.max_level:
             raise ValueError(f"column_min_level must be within 0..max_level ({self.max_level}), got "
                              f"{self.column_min_level}")  # fmt: skip
-        if self.pit_fall_z is not None and not -1.0 < self.pit_fall_z < 0.0:
-            raise ValueError(f"pit_fall_z must be within (-1, 0) m (between the pit's floor and the track), got "
-                             f"{self.pit_fall_z}")  # fmt: skip
+        if self.pit_fall_z is not None and not -1.0 < self.pit_fall_z < 0.3:
+            raise ValueError(f"pit_fall_z must be within (-1, 0.3) m (above the deepest pit's floor, below a standing "
+                             f"base), got {self.pit_fall_z}")  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -291,7 +291,7 @@ def parkour_teacher_config(profile: RobotProfile) -> TrainConfig:
     base = config_from_dict(load_checkpoint(checkout_path(TEACHER_CHECKPOINT))["config"])
     env = base.env
     terrain = replace(env.terrain, track_p=0.75, track_kinds=("step", "gap", "stairs", "hurdle"),
-                      track_columns=True, heading_gain=1.0, track_yaw=0.3, pit_fall_z=-0.15, max_level=10,
+                      track_columns=True, heading_gain=1.0, track_yaw=0.3, pit_fall_z=0.05, max_level=10,
                       initial_max_level=1, redraw_top=True, approach=(0.5, 2.0), pit_depth=(0.3, 1.0),
                       column_min_level=1)  # fmt: skip
     limits = (profile.safety.max_roll_deg, profile.safety.max_pitch_deg)
