@@ -234,5 +234,5 @@ def test_init_from_starts_a_new_ppo_run_from_another_runs_weights(tmp_path: Path
     for stage, resume, source in (("pie", None, TEACHER_CHECKPOINT), ("teacher", tmp_path, TEACHER_CHECKPOINT),
                                   ("teacher", None, "policies/checkpoints/pie_sim.pt"),
                                   ("teacher", None, "no/such.pt")):  # fmt: skip
-        with pytest.raises(UserError, match="--init-from|no checkpoint"):
+        with pytest.raises(UserError, match=r"--init-from|no checkpoint"):
             resolve_config(stage, None, None, None, resume, init_from=Path(source))
