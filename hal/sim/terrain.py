@@ -34,6 +34,7 @@ proportions drawn per patch (`draw_track_patch`).
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field, fields
 from typing import Literal, Protocol
 
@@ -146,6 +147,58 @@ class Shape:
 DEFAULT_SHAPE = Shape()
 
 
+#: `Terrain.height_at` looks at all boxes at once up to this many box-point pairs (a trial's height map over its
+#: track: 31 boxes x 187 points), box by box beyond.
+_TABLE_MAX_ELEMENTS = 1 << 16
+
+
+@dataclass(frozen=True)
+class _BoxTable:
+    """The boxes' parameters as (B, 1) columns, with each box's constants as `Box.top_height_at` computes them."""
+
+    boxes: tuple[Box, ...]
+    cx: np.ndarray
+    cy: np.ndarray
+    cz: np.ndarray
+    hz_s: np.ndarray  # hz * sin(pitch)
+    hz_c: np.ndarray  # hz * cos(pitch)
+    c: np.ndarray
+    s: np.ndarray
+    hx_tol: np.ndarray  # hx + 1e-12
+    hy_tol: np.ndarray  # hy + 1e-12
+
+    @classmethod
+    def of(cls, boxes: list[Box]) -> _BoxTable:
+        def column(values: list[float]) -> np.ndarray:
+            return np.array(values, dtype=np.float64).reshape(-1, 1)
+
+        c = [math.cos(b.pitch) for b in boxes]
+        s = [math.sin(b.pitch) for b in boxes]
+        return cls(
+            boxes=tuple(boxes),
+            cx=column([b.center[0] for b in boxes]),
+            cy=column([b.center[1] for b in boxes]),
+            cz=column([b.center[2] for b in boxes]),
+            hz_s=column([b.half_size[2] * si for b, si in zip(boxes, s)]),
+            hz_c=column([b.half_size[2] * ci for b, ci in zip(boxes, c)]),
+            c=column(c),
+            s=column(s),
+            hx_tol=column([b.half_size[0] + 1e-12 for b in boxes]),
+            hy_tol=column([b.half_size[1] + 1e-12 for b in boxes]),
+        )
+
+    def built_from(self, boxes: list[Box]) -> bool:
+        return len(boxes) == len(self.boxes) and all(map(operator.is_, boxes, self.boxes))
+
+    def tops(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(B, N): each box's top-face height above the N points (flattened ``x``, ``y``), -inf off its top."""
+        x, y = x.reshape(1, -1), y.reshape(1, -1)
+        a = (x - self.cx - self.hz_s) / self.c  # position along the box's own x axis on its top face
+        z = self.cz - a * self.s + self.hz_c
+        inside = (np.abs(a) <= self.hx_tol) & (np.abs(y - self.cy) <= self.hy_tol)
+        return np.where(inside, z, -np.inf)
+
+
 @dataclass
 class Terrain:
     """Box terrain. ``ground_z`` is the plane's height; ``boxes`` the geoms; ``segments`` the level boundaries."""
@@ -156,13 +209,27 @@ class Terrain:
     finish_x: float = math.inf
     width: float = 2.0
     name: str = "flat"
+    _table: _BoxTable | None = field(default=None, init=False, repr=False, compare=False)
 
     def height_at(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         """Surface height (m) at world points (vectorised over any matching shapes of ``x`` and ``y``)."""
         x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
         height = np.full(x.shape, self.ground_z)
-        for box in self.boxes:
-            np.maximum(height, box.top_height_at(x, y), out=height)
+        boxes = self.boxes
+        if not boxes:
+            return height
+        if len(boxes) * x.size > _TABLE_MAX_ELEMENTS:  # a large grid over many boxes: box by box, in bounded memory
+            for box in boxes:
+                np.maximum(height, box.top_height_at(x, y), out=height)
+            return height
+        # Every box at once (a trial's track has up to 31 and is asked every period for the base, the feet and the
+        # height map: box by box that cost more than the physics). `_BoxTable.tops` is each box's
+        # `Box.top_height_at`, element by element the same operations; the maximum over boxes is exact in any
+        # order, so the heights are the loop's to the bit.
+        table = self._table
+        if table is None or not table.built_from(boxes):
+            table = self._table = _BoxTable.of(boxes)
+        np.maximum(height, table.tops(x, y).max(axis=0).reshape(x.shape), out=height)
         return height
 
     def heights(self, points_xy: np.ndarray) -> np.ndarray:

@@ -185,3 +185,32 @@ def test_camera_scene_is_the_collision_terrain(profile):
     assert rays.ngeom == len(ids)
     for name in ("geom_type", "geom_size", "geom_pos", "geom_quat"):
         np.testing.assert_array_equal(getattr(full, name)[ids], getattr(rays, name))
+
+
+def _box_by_box(terrain, x, y):
+    """The surface height as one box at a time gives it (`Box.top_height_at`, the reference)."""
+    x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+    height = np.full(x.shape, terrain.ground_z)
+    for box in terrain.boxes:
+        np.maximum(height, box.top_height_at(x, y), out=height)
+    return height
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_all_boxes_at_once_give_the_box_by_box_heights_to_the_bit(kind):
+    """height_at looks at every box at once: the same heights as box by box, on edges and off the track too,
+    for one point, a (4, 2) foot array and a height-map grid, and after the boxes change."""
+    terrain = build_column(kind)
+    rng = np.random.default_rng(7)
+    edges = np.array([b.center[0] + sign * b.half_size[0] for b in terrain.boxes for sign in (-1, 1)])
+    xs = np.concatenate([rng.uniform(-2.0, terrain.finish_x + 2.0, 2000), edges, np.nextafter(edges, np.inf)])
+    ys = rng.uniform(-1.5, 1.5, xs.size)
+    got = terrain.height_at(xs, ys)
+    assert np.array_equal(got, _box_by_box(terrain, xs, ys))
+    feet = rng.uniform(0.0, 10.0, (4, 2))
+    assert np.array_equal(terrain.heights(feet), _box_by_box(terrain, feet[:, 0], feet[:, 1]))
+    assert terrain.height_at(3.0, 0.0).shape == ()
+    grid_x, grid_y = rng.uniform(0, 10, (11, 17)), rng.uniform(-1, 1, (11, 17))
+    assert np.array_equal(terrain.height_at(grid_x, grid_y), _box_by_box(terrain, grid_x, grid_y))
+    terrain.boxes = terrain.boxes[: len(terrain.boxes) // 2]  # a new box list is looked at anew
+    assert np.array_equal(terrain.height_at(xs, ys), _box_by_box(terrain, xs, ys))
