@@ -214,7 +214,9 @@ class TrialMonitor:
 
 
 #: Estimates compared with the simulator's truth.
-_COMPARED = frozenset({"v_hat", "foot_clearance", "height_map"})
+_COMPARED = ("v_hat", "foot_clearance", "height_map")
+#: Periods of estimates compared at once at a trial's end (bounds the arrays: a height map is ~200 values a period).
+_BATCH_PERIODS = 256
 
 
 class TrialObserver:
@@ -236,6 +238,7 @@ class TrialObserver:
         self.traj: dict[str, list[float]] = {k: [] for k in ("t", "x", "y", "z", "roll", "pitch", "yaw")}
         self.traj_every = max(1, round(TRAJECTORY_DT_S / card.control.period_s))
         self.estimates: dict[str, ErrorStats] = {name: ErrorStats() for name in card.io.estimates}
+        self._kept: dict[str, list[tuple[Any, Any]]] = {name: [] for name in _COMPARED if name in card.io.estimates}
         self.prev_truth: Any = None
         self.max_roll = self.max_pitch = self.max_torque = 0.0
         self.min_height = float("inf")
@@ -307,7 +310,7 @@ class TrialObserver:
         if record.action is not None:
             self.policy_steps += 1
         if record.estimates and self.prev_truth is not None:
-            self._add_estimates(record.estimates, self.prev_truth)
+            self._keep_estimates(record.estimates, self.prev_truth)
         self.prev_truth = truth
         # Python floats from here on: the same IEEE arithmetic as on numpy scalars, without their per-operation cost
         rpy = truth.rpy.tolist()
@@ -352,19 +355,60 @@ class TrialObserver:
             fault = getattr(fault, "value", fault)
         self.monitor.update(t, base[0], rpy, height, terminal_contact, safety, fault)
 
-    def _add_estimates(self, estimates: dict[str, Any], truth: Any) -> None:
+    def _keep_estimates(self, estimates: dict[str, Any], truth: Any) -> None:
+        """This period's compared estimates with the truth they are compared to, kept for `estimate_errors` (at
+        the trial's end, many periods at once: compared period by period they cost a PIE trial more than its guard).
+        Both are the period's own arrays (the policy step's copies, a fresh ground truth), so holding them is safe."""
+        kept = self._kept
+        value = estimates.get("v_hat")
+        if value is not None and value.size >= 3:
+            kept["v_hat"].append((value, truth.lin_vel_body))
+        value = estimates.get("foot_clearance")
+        if value is not None and value.size == 4 and self.foot_order is not None:
+            kept["foot_clearance"].append((value, truth.foot_clearance))
+        value = estimates.get("height_map")
+        if value is not None and self.grid is not None and value.size == len(self.grid):
+            kept["height_map"].append((value, truth))
+
+    def estimate_errors(self) -> dict[str, ErrorStats]:
+        """The estimator errors of the periods seen so far, by estimate (adds what `_keep_estimates` kept)."""
+        for name, kept in self._kept.items():
+            for start in range(0, len(kept), _BATCH_PERIODS):
+                self._add_errors(name, kept[start : start + _BATCH_PERIODS])
+            kept.clear()
+        return self.estimates
+
+    def _add_errors(self, name: str, kept: list[tuple[Any, Any]]) -> None:
+        """Estimate - truth for a batch of periods, each period's error added in order (`ErrorStats.add_rows`).
+        Element by element the arithmetic of one period at a time: estimates in float64, v_hat's first three
+        values against the body-frame velocity, the foot clearances in the model's foot order, the height map
+        in metres (the network's value over the card's scale) against the grid around each period's base."""
         import numpy as np
 
-        for name, value in estimates.items():
-            if name not in _COMPARED:  # the policy's other outputs (latent, next observation) have no truth here
-                continue
-            v = np.asarray(value, dtype=np.float64).ravel()
-            if name == "v_hat" and v.size >= 3:
-                self.estimates[name].add(v[:3] - truth.lin_vel_body)
-            elif name == "foot_clearance" and v.size == 4 and self.foot_order is not None:
-                self.estimates[name].add(v - truth.foot_clearance[self.foot_order])
-            elif name == "height_map" and self.grid is not None and v.size == len(self.grid):
-                self.estimates[name].add(v / self.card.height_map.scale - self.true_height_map(truth))
+        estimate = np.array([value.ravel() for value, _ in kept], dtype=np.float64)
+        if name == "v_hat":
+            error = estimate[:, :3] - np.array([truth for _, truth in kept])
+        elif name == "foot_clearance":
+            error = estimate - np.array([truth for _, truth in kept])[:, self.foot_order]
+        else:
+            error = estimate / self.card.height_map.scale - self._true_height_maps([truth for _, truth in kept])
+        self.estimates[name].add_rows(error)
+
+    def _true_height_maps(self, truths: list[Any]) -> Any:
+        """`true_height_map` of each truth, (periods, grid points): its expressions, element by element."""
+        import numpy as np
+
+        hm = self.card.height_map
+        yaw = [float(truth.rpy[2]) for truth in truths]
+        c = np.array([np.cos(v) for v in yaw])[:, None]  # per period, as true_height_map takes them
+        s = np.array([np.sin(v) for v in yaw])[:, None]
+        base = np.array([truth.base_pos for truth in truths])
+        gx, gy = self._grid_x, self._grid_y
+        x = gx * c - gy * s + base[:, 0:1]
+        y = gx * s + gy * c + base[:, 1:2]
+        terrain = self.robot.terrain
+        heights = np.zeros(x.shape) if terrain is None else terrain.height_at(x, y)
+        return np.minimum(np.maximum((base[:, 2:3] - hm.offset) - heights, -hm.clip), hm.clip)
 
     def done(self, record: Any) -> bool:
         return self.monitor.done
@@ -414,7 +458,7 @@ def trial_result(spec: TrialSpec, w: TrialObserver, robot: Any, wall_s: float) -
         phases=mon.phase_results,
         terminated_level=mon.terminated_level(),
         metrics=metrics,
-        estimates={k: v for k, v in w.estimates.items() if v.n},
+        estimates={k: v for k, v in w.estimate_errors().items() if v.n},
         trajectory=traj,
         detail=w.safety_detail,
         wall_s=wall_s,

@@ -31,6 +31,24 @@ class ErrorStats:
         self.total += float(e.sum())
         self.total_sq += sq
 
+    def add_rows(self, errors: Any) -> None:
+        """`add` of each row of ``errors`` (periods, elements) in order: the same sums, without a period's call
+        overhead where a batch of rows is finite (each row's dot product and sum are still taken one by one, as
+        `add` takes them, so the totals are the same to the bit)."""
+        import numpy as np
+
+        if not np.isfinite(errors).all():
+            for row in errors:
+                self.add(row)
+            return
+        total, total_sq = self.total, self.total_sq
+        dot = np.dot
+        for row in errors:
+            total_sq += float(dot(row, row))
+            total += float(row.sum())
+        self.n += int(errors.size)
+        self.total, self.total_sq = total, total_sq
+
     def merge(self, other: ErrorStats) -> ErrorStats:
         return ErrorStats(self.n + other.n, self.total + other.total, self.total_sq + other.total_sq)
 

@@ -82,6 +82,10 @@ class TrackingStats:
     _yaw: float | None = None
     _tau_limit: np.ndarray | None = None
     _saturation: np.ndarray | None = None
+    #: Per period since the last `_settle`: (tau, saturation threshold), foot positions, foot clearances.
+    _kept_tau: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    _kept_feet: list[np.ndarray] = field(default_factory=list)
+    _kept_clearance: list[np.ndarray] = field(default_factory=list)
 
     def add(
         self,
@@ -100,7 +104,9 @@ class TrackingStats:
     ) -> None:
         """One period: the command (vx, vy, wz) in force, the truth after it (body velocity m/s, yaw rate rad/s,
         yaw rad, base height m, foot positions (4, 3) m and clearances (4,) m, torques and limits (12,) N m) and
-        the guard's counts of joints moved by (step limit, soft limit, torque clip)."""
+        the guard's counts of joints moved by (step limit, soft limit, torque clip). The arrays are kept, not
+        copied, until `figures` (their arithmetic is done many periods at once): hand in arrays nothing
+        overwrites later."""
         self.periods += 1
         self.errors.append(
             (abs(lin_vel_body[0] - command[0]), abs(lin_vel_body[1] - command[1]), abs(yaw_rate - command[2]))
@@ -114,22 +120,48 @@ class TrackingStats:
         self.joint_periods += len(tau)
         if tau_limit is not self._tau_limit:  # the same limits every period of a trial: their threshold once
             self._tau_limit, self._saturation = tau_limit, SATURATION_FRACTION * tau_limit
-        self.saturated += int(np.count_nonzero(np.abs(tau) >= self._saturation))
-        grounded = foot_clearance <= CONTACT_CLEARANCE_M
-        if self._feet is not None and self._grounded is not None:
-            both = grounded & self._grounded
-            if np.count_nonzero(both):  # no foot on the ground in both periods adds 0.0
-                # np.linalg.norm(axis=1) is sqrt(add.reduce(x * x, axis=1)) for real x: the same, without its checks
-                step = (foot_pos - self._feet)[both, :2]
-                self.slip_m += float(np.sqrt(np.add.reduce(step * step, axis=1)).sum())
-        self._feet, self._grounded = foot_pos.copy(), grounded
+        self._kept_tau.append((tau, self._saturation))  # type: ignore[arg-type]
+        self._kept_feet.append(foot_pos)
+        self._kept_clearance.append(foot_clearance)
         if self._yaw is not None:
             self.yaw_change += math.remainder(yaw - self._yaw, 2 * math.pi)  # unwrapped, period by period
             self.commanded_yaw += command[2] * dt
             self.time_s += dt
         self._yaw = yaw
 
+    def _settle(self) -> None:
+        """The kept periods' torque saturation and foot slip, added. Element by element the arithmetic of one
+        period at a time, and each period's slip summed over its feet on its own, in order, so the figures are the
+        same to the bit as if every period had been added as it came."""
+        if self._kept_tau:
+            tau = np.array([t for t, _ in self._kept_tau])
+            threshold = np.array([limit for _, limit in self._kept_tau])
+            self.saturated += int(np.count_nonzero(np.abs(tau) >= threshold))
+            self._kept_tau.clear()
+        if not self._kept_feet:
+            return
+        feet = np.array(self._kept_feet)  # (periods, 4, 3)
+        grounded = np.array(self._kept_clearance) <= CONTACT_CLEARANCE_M  # (periods, 4)
+        self._kept_feet.clear()
+        self._kept_clearance.clear()
+        if self._feet is not None and self._grounded is not None:  # the last period before these
+            feet = np.concatenate([self._feet[None], feet])
+            grounded = np.concatenate([self._grounded[None], grounded])
+        self._feet, self._grounded = feet[-1], grounded[-1]
+        both = grounded[1:] & grounded[:-1]  # on the ground at both ends of the period
+        moving = np.flatnonzero(both.any(axis=1)).tolist()  # a period with no such foot adds nothing
+        if not moving:
+            return
+        step = (feet[1:] - feet[:-1])[..., :2]
+        # np.linalg.norm(axis=-1) is sqrt(add.reduce(x * x, axis=-1)) for real x: the same, without its checks
+        distance = np.sqrt(np.add.reduce(step * step, axis=-1))  # (periods - 1, 4)
+        slip = self.slip_m
+        for i in moving:
+            slip += float(distance[i][both[i]].sum())
+        self.slip_m = slip
+
     def figures(self) -> dict[str, float]:
+        self._settle()
         nan = float("nan")
         out = dict.fromkeys(FIGURES, nan)
         if not self.periods:
