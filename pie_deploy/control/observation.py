@@ -75,6 +75,8 @@ class JointMap:
 
     def to_policy(self, sdk_values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """SDK-order values (last axis) in policy order."""
+        if isinstance(sdk_values, np.ndarray):  # the array's method: np.take without its dispatch (every period)
+            return sdk_values.take(self.sdk_index, axis=-1, out=out)
         return np.take(sdk_values, self.sdk_index, axis=-1, out=out)
 
     def to_sdk(self, policy_values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -251,7 +253,9 @@ class ObservationBuilder:
     def _scale_and_clip(self, raw: np.ndarray) -> np.ndarray:
         """Each term times its scale, clipped to its own and the global clip, in place (any leading axes)."""
         np.multiply(raw, self._scale, out=raw)
-        np.clip(raw, self._lo, self._hi, out=raw)
+        # np.minimum(np.maximum()) is np.clip without its per-call dispatch overhead (the same values, NaN kept)
+        np.maximum(raw, self._lo, out=raw)
+        np.minimum(raw, self._hi, out=raw)
         return raw
 
     def build(self, state: RobotState, command: np.ndarray, last_action: np.ndarray) -> np.ndarray:

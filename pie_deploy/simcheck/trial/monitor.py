@@ -241,6 +241,7 @@ class TrialObserver:
         self._kept: dict[str, list[tuple[Any, Any]]] = {name: [] for name in _COMPARED if name in card.io.estimates}
         self.prev_truth: Any = None
         self.max_roll = self.max_pitch = self.max_torque = 0.0
+        self._torques: list[Any] = []
         self.min_height = float("inf")
         self.vx_err_sq = 0.0
         self.vx_n = 0
@@ -293,7 +294,6 @@ class TrialObserver:
     def observe(self, record: Any) -> None:
         import math
 
-        import numpy as np
 
         truth = record.ground_truth
         if truth is None:
@@ -320,7 +320,7 @@ class TrialObserver:
         height = base[2] - ground
         self.max_roll = max(self.max_roll, abs(math.degrees(rpy[0])))
         self.max_pitch = max(self.max_pitch, abs(math.degrees(rpy[1])))
-        self.max_torque = max(self.max_torque, float(np.abs(truth.tau).max()))
+        self._torques.append(truth.tau)  # a fresh array each period: its peak is taken at the end (`peak_torque`)
         self.min_height = min(self.min_height, height)
         command = None if record.velocity_command is None else record.velocity_command.tolist()
         if command is not None and command[0] > 0:
@@ -369,6 +369,20 @@ class TrialObserver:
         value = estimates.get("height_map")
         if value is not None and self.grid is not None and value.size == len(self.grid):
             kept["height_map"].append((value, truth))
+
+    def peak_torque(self) -> float:
+        """The largest |torque| of any joint in any period seen so far (N m). A period with a NaN torque is left
+        out, as Python's max() of the running peak and that period's NaN peak leaves it out."""
+        import numpy as np
+
+        if self._torques:
+            peaks = np.abs(np.array(self._torques)).max(axis=1)  # per period, NaN where any joint's is
+            peak = self.max_torque
+            for value in peaks.tolist():
+                peak = max(peak, value)
+            self.max_torque = peak
+            self._torques.clear()
+        return self.max_torque
 
     def estimate_errors(self) -> dict[str, ErrorStats]:
         """The estimator errors of the periods seen so far, by estimate (adds what `_keep_estimates` kept)."""
@@ -442,7 +456,7 @@ def trial_result(spec: TrialSpec, w: TrialObserver, robot: Any, wall_s: float) -
         "vx_rmse": round((w.vx_err_sq / w.vx_n) ** 0.5, 6) if w.vx_n else float("nan"),
         "max_roll_deg": round(w.max_roll, 4),
         "max_pitch_deg": round(w.max_pitch, 4),
-        "max_torque_nm": round(w.max_torque, 4),
+        "max_torque_nm": round(w.peak_torque(), 4),
         "min_base_height_m": round(w.min_height, 6) if w.min_height != float("inf") else float("nan"),
         "policy_steps": float(w.policy_steps),
         **w.contacts.metrics(distance),
