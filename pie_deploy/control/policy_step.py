@@ -105,9 +105,10 @@ class PolicyStep:
             # JointMap.to_sdk's take(), as indexing (the same values, without np.take's dispatch)
             q_sdk=(self._stand_pol + clipped * self._scale_pol)[self._to_sdk],
             command=cmd,
-            observation=obs.copy(),
-            action=np.array(action, dtype=np.float32),
-            estimates={k: np.array(v) for k, v in out.estimates.items()},
+            observation=obs.copy(),  # the builder's buffer, overwritten next period
+            # the step's own arrays (`PolicyOutput`: fresh every step), kept without a copy
+            action=action if action.dtype == np.float32 else action.astype(np.float32),
+            estimates=out.estimates,
             latency_s=out.latency_s,
             step=self._step,
         )

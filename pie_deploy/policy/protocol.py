@@ -20,6 +20,7 @@ class PolicyOutput:
     clip and scale). ``estimates``: estimate name (``card.io.estimates``, e.g. ``v_hat`` (3,) m/s in the base frame,
     ``foot_clearance`` (4,) m, ``height_map`` (187,) m) -> 1-D float32 array. ``latency_s``: wall time of the call (s).
     ``outputs``: the graph outputs the card feeds back into the next observation (``source`` of its terms), by name.
+    Every array is this step's own (a later step never writes into it): callers keep them without copying.
     """
 
     action: np.ndarray
