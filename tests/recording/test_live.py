@@ -49,7 +49,9 @@ def test_a_client_decodes_joint_states_and_the_robot_description(writer: str) ->
             state.stamp = 0.001 * i
             state.q[:] = i
             live.observe(SimpleNamespace(stamp=state.stamp, state=state))  # as the controller hands each period
-        client.read(lambda c: len(c.messages["/joint_states"]) >= 10 and c.messages["/robot_description"])
+        # every message asserted on below (the latched /robot_description and /tf_static may come after the states)
+        client.read(lambda c: len(c.messages["/joint_states"]) >= 10 and c.messages["/robot_description"]
+                    and c.messages["/tf_static"])  # fmt: skip
     finally:
         live.close()
         client.close()
