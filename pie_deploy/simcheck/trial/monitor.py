@@ -274,22 +274,11 @@ class TrialObserver:
 
     def true_height_map(self, truth: Any) -> Any:
         """The card's height-map grid around the base (yaw frame), in metres: clip(base_z - offset - h, +-clip)."""
-        import numpy as np
-
         hm = self.card.height_map
         if self._grid_x is None:
             pts = hm.world_points(truth.base_pos[:2], float(truth.rpy[2]))
             return hm.metres(truth.base_pos[2], self.robot.terrain_heights(pts))
-        # hm.world_points with the grid computed once: the same expressions, element by element
-        yaw = float(truth.rpy[2])
-        c, s = np.cos(yaw), np.sin(yaw)
-        gx, gy = self._grid_x, self._grid_y
-        x = gx * c - gy * s + truth.base_pos[0]
-        y = gx * s + gy * c + truth.base_pos[1]
-        terrain = self.robot.terrain
-        heights = np.zeros(x.shape) if terrain is None else terrain.height_at(x, y)
-        # hm.metres: clip(base_z - offset - h, -clip, clip), with minimum(maximum()) for np.clip (the same values)
-        return np.minimum(np.maximum(truth.base_pos[2] - hm.offset - heights, -hm.clip), hm.clip)
+        return self._true_height_maps([truth])[0]  # hm.world_points and hm.metres with the grid computed once
 
     def observe(self, record: Any) -> None:
         import math
@@ -409,7 +398,8 @@ class TrialObserver:
         self.estimates[name].add_rows(error)
 
     def _true_height_maps(self, truths: list[Any]) -> Any:
-        """`true_height_map` of each truth, (periods, grid points): its expressions, element by element."""
+        """`true_height_map` of each truth, (periods, grid points): hm.world_points with the grid computed once, then
+        hm.metres with minimum(maximum()) for np.clip (the same values, element by element)."""
         import numpy as np
 
         hm = self.card.height_map
