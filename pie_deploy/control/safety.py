@@ -137,8 +137,14 @@ class _Derived:
     #: Thresholds of |gyro| (3), |dq| (12), |q - range_centre| (12, a hair inside the range), |temperature| (12)
     screen: np.ndarray
     #: Python float lists of tau, kp_travel_cap and the limits' travel, max_target_step, q_lower and q_upper (the
-    #: float path of `clip_targets`)
+    #: float path of `clip_targets`), and of `_usual_period`'s per-joint thresholds: ``speed`` (the lower of the
+    #: speed limit and the one-sample hard limit), ``range_lower``, ``range_upper``
     floats: dict[str, list[float]] = field(default_factory=dict)
+    #: `_usual_period` may judge a period at all: a previous sample can never fault alone
+    #: (``joint_speed_samples`` >= 1), every tau and travel > 0
+    usual: bool = False
+    #: deg C: a motor above this is derated or faults (the lower of the warning and the maximum temperature)
+    temp_screen: float = math.inf
 
     @classmethod
     def of(cls, limits: GuardLimits) -> _Derived:
@@ -171,7 +177,12 @@ class _Derived:
                     name: np.broadcast_to(np.asarray(getattr(limits, name), dtype=np.float64), (NUM_JOINTS,)).tolist()
                     for name in ("travel", "max_target_step", "q_lower", "q_upper")
                 },
+                "speed": np.broadcast_to(np.minimum(limits.velocity, hard_speed), (NUM_JOINTS,)).tolist(),
+                "range_lower": np.broadcast_to(lower, (NUM_JOINTS,)).tolist(),
+                "range_upper": np.broadcast_to(upper, (NUM_JOINTS,)).tolist(),
             },
+            usual=limits.joint_speed_samples >= 1 and bool(np.all(tau > 0)) and bool(np.all(limits.travel > 0)),
+            temp_screen=min(limits.temp_warn_c, limits.temp_max_c),
         )
 
 
@@ -201,11 +212,18 @@ class GuardResult:
         return self.fault is None
 
 
+#: `overspeed_counts`' answer when no joint is over its speed limit: one read-only array for every such period (the
+#: guard's usual-period path recognises it by identity).
+NO_OVERSPEED = np.zeros(NUM_JOINTS, dtype=np.int64)
+NO_OVERSPEED.flags.writeable = False
+
+
 def overspeed_counts(limits: GuardLimits, dq: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
-    """Per joint, how many consecutive samples (this one included) were over the speed limit."""
+    """Per joint, how many consecutive samples (this one included) were over the speed limit (read-only
+    `NO_OVERSPEED` when none is)."""
     fast = ~(np.abs(dq) <= limits.velocity)  # NaN counts as fast (the non-finite fault comes first anyway)
-    if not np.count_nonzero(fast):  # the usual period: every count back to 0 (what the where() below gives)
-        return np.zeros(NUM_JOINTS, dtype=np.int64)
+    if not fast.any():  # the usual period: every count back to 0 (what the where() below gives)
+        return NO_OVERSPEED
     prev = np.zeros(NUM_JOINTS, dtype=np.int64) if previous is None else previous
     return np.where(fast, prev + 1, 0)
 
@@ -285,6 +303,11 @@ def check_faults(
         if out.any():
             i = int(np.argmax(out))
             return Fault.JOINT_RANGE, f"joint {i} reads {state.q[i]:.2f} rad, outside its range", False
+    return depth_check(depth)
+
+
+def depth_check(depth: DepthStatus | None) -> tuple[Fault | None, str, bool]:
+    """`check_faults`' last check, the depth's age against the card's rule: ``(fault, reason, depth_fallback)``."""
     if depth is not None and not depth.age_s <= depth.max_age_s:
         what = "no depth yet" if math.isinf(depth.age_s) else f"depth is {depth.age_s * 1e3:.0f} ms old"
         if depth.fallback == "damp":
@@ -475,7 +498,7 @@ def _tie() -> float:
 
 
 def _is_joint_vector(x: object) -> bool:
-    return isinstance(x, np.ndarray) and x.dtype == np.float64 and x.shape == (NUM_JOINTS,)
+    return _is_vector(x, NUM_JOINTS)
 
 
 def _clip_targets_floats(
@@ -496,7 +519,20 @@ def _clip_targets_floats(
     arrays = (q_target, kp, kd, q, dq, prev_target)
     if not all(_is_joint_vector(a) for a in arrays):
         return None
-    floats = limits.derived.floats
+    return _clip_joints(limits.derived.floats, *(a.tolist() for a in arrays), with_travel=with_travel)
+
+
+def _clip_joints(
+    floats: dict[str, list[float]],
+    targets: list[float],
+    kps: list[float],
+    kds: list[float],
+    qs: list[float],
+    dqs: list[float],
+    prevs: list[float],
+    with_travel: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int, int]] | None:
+    """`_clip_targets_floats` on the twelve joints' values as Python floats (``floats``: `_Derived.floats`)."""
     tau_l, cap_l = floats["tau"], floats["kp_travel_cap"]
     travel_l = floats["travel"] if with_travel else None
     step_l, lo_l, hi_l = floats["max_target_step"], floats["q_lower"], floats["q_upper"]
@@ -504,7 +540,7 @@ def _clip_targets_floats(
     n_step = n_torque = 0
     # Each min/max as its usual case first (strictly inside: the value itself), _fclip for the rest.
     try:
-        for i, (t, kp_i, kd_i, q_i, dq_i, p) in enumerate(zip(*(a.tolist() for a in arrays))):
+        for i, (t, kp_i, kd_i, q_i, dq_i, p) in enumerate(zip(targets, kps, kds, qs, dqs, prevs)):
             tau = tau_l[i]
             speed = abs(dq_i)
             cap = tau / speed if speed > 0.0 else math.inf  # tau > 0: the array path's tau / 0 is +inf
@@ -571,6 +607,11 @@ def guard(
     stand-up keeps the check at the sampled state: its spline is slow by construction, and the travel check would
     cap its kp 100 on the hips at tau / (velocity * period) = 46.
     """
+    with_travel = over_travel and limits.travel_check
+    if not dry_run:
+        usual = _usual_period(limits, state, now, q_target, kp, kd, prev_target, depth, overspeed, with_travel)
+        if usual is not None:
+            return usual
     fault, reason, depth_fallback = check_faults(limits, state, now, depth, overspeed)
     kp_arr, kd_arr = _per_joint(kp), _per_joint(kd)
     q_req = np.asarray(q_target, dtype=np.float64)
@@ -586,7 +627,7 @@ def guard(
     prev = _clip(prev, limits.q_lower, limits.q_upper)
     target, kp_out, kd_out, (n_step, n_torque, n_limit) = clip_targets(
         limits, q_req, kp_arr, kd_arr, state.q, state.dq, prev, derated_torque(limits, state.temperature),
-        limits.travel if over_travel and limits.travel_check else None,
+        limits.travel if with_travel else None,
     )
     if dry_run:
         return GuardResult(
@@ -601,6 +642,72 @@ def guard(
         )
     cmd = JointCommand(stamp=now, q=target, kp=kp_out, kd=kd_out)
     return GuardResult(cmd, None, reason, False, n_limit, n_step, n_torque, depth_fallback)
+
+
+def _usual_period(
+    limits: GuardLimits,
+    state: RobotState,
+    now: float,
+    q_target: np.ndarray,
+    kp: np.ndarray | float,
+    kd: np.ndarray | float,
+    prev_target: np.ndarray | None,
+    depth: DepthStatus | None,
+    overspeed: np.ndarray | None,
+    with_travel: bool,
+) -> GuardResult | None:
+    """`guard` on the usual period, in one pass on Python floats: a finite, fresh state inside every limit (attitude,
+    body rate, each joint's speed under both its speed limits, its position inside its range, its motor below the
+    derating temperature), the caller's over-speed counts `NO_OVERSPEED` or None, finite float64 (12,) targets,
+    gains and previous target, no depth fault. There `check_faults` finds no fault and `derated_torque` leaves the
+    torque as it is, by the same comparisons on the same floats, and the clip is `_clip_joints`, the float path
+    `clip_targets` takes: the result is the general code's. None for any other period (the general code then
+    judges it). Why: some forty numpy calls on twelve values each cost more than the work, most of all right
+    after the policy's inference has taken the caches. A property test checks this path against the general one."""
+    derived = limits.derived
+    if not derived.usual or prev_target is None or (overspeed is not None and overspeed is not NO_OVERSPEED):
+        return None
+    imu = state.imu
+    joints = (state.dq, state.q, q_target, kp, kd, prev_target, state.temperature)
+    if not (_is_vector(imu.gyro, 3) and _is_vector(imu.rpy, 3) and all(_is_joint_vector(a) for a in joints)):
+        return None
+    values = np.concatenate((imu.gyro, imu.rpy, *joints)).tolist()
+    n = NUM_JOINTS
+    # Everything but the temperatures finite (a sum of finite values that overflows goes to the general code too).
+    if not (math.isfinite(state.stamp) and math.isfinite(sum(values[: 6 + 6 * n]))):
+        return None
+    if now - state.stamp >= limits.state_max_age_s - 1e-9:
+        return None
+    g0, g1, g2, roll, pitch = values[:5]
+    rate = limits.max_angular_rate
+    if abs(roll) > limits.max_roll or abs(pitch) > limits.max_pitch or max(abs(g0), abs(g1), abs(g2)) > rate:
+        return None
+    dq, q = values[6 : 6 + n], values[6 + n : 6 + 2 * n]
+    f, hot = derived.floats, derived.temp_screen
+    speed, lower, upper, q_lo, q_hi = f["speed"], f["range_lower"], f["range_upper"], f["q_lower"], f["q_upper"]
+    prev = values[6 + 5 * n : 6 + 6 * n]
+    try:
+        for i, temperature in enumerate(values[6 + 6 * n :]):
+            if not (abs(dq[i]) <= speed[i] and lower[i] <= q[i] <= upper[i]) or temperature > hot:
+                return None  # NaN temperature compares False: a missing sensor, as derated_torque and check_faults
+            if not q_lo[i] < prev[i] < q_hi[i]:
+                prev[i] = _fclip(prev[i], q_lo[i], q_hi[i])  # guard's clip of the previous target into the limits
+    except _Tie:
+        return None
+    fault, reason, depth_fallback = depth_check(depth)
+    if fault is not None:
+        return None
+    clipped = _clip_joints(f, values[6 + 2 * n : 6 + 3 * n], values[6 + 3 * n : 6 + 4 * n],
+                           values[6 + 4 * n : 6 + 5 * n], q, dq, prev, with_travel)  # fmt: skip
+    if clipped is None:
+        return None
+    target, kp_out, kd_out, (n_step, n_torque, n_limit) = clipped
+    cmd = JointCommand(stamp=now, q=target, kp=kp_out, kd=kd_out)
+    return GuardResult(cmd, None, reason, False, n_limit, n_step, n_torque, depth_fallback)
+
+
+def _is_vector(x: object, size: int) -> bool:
+    return isinstance(x, np.ndarray) and x.dtype == np.float64 and x.shape == (size,)
 
 
 def not_following(
