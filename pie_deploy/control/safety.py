@@ -722,16 +722,49 @@ def not_following(
     and half of them do not follow (one noisy torque reading is not enough). Non-finite readings count as
     following (the non-finite state fault covers them). Returns ``(not_following, reason)``.
     """
-    with np.errstate(all="ignore"):
-        expected = _clip(pd_torque(cmd, state.q, state.dq), -torque, torque)
-        magnitude = np.abs(expected)
-        loaded = magnitude > min_torque
-        off = loaded & (np.abs(state.tau - expected) > deviation * magnitude)
-    n_loaded, n_off = int(np.count_nonzero(loaded)), int(np.count_nonzero(off))
+    counts = _following_floats(cmd, state, torque, min_torque, deviation)
+    if counts is None:
+        with np.errstate(all="ignore"):
+            expected = _clip(pd_torque(cmd, state.q, state.dq), -torque, torque)
+            magnitude = np.abs(expected)
+            loaded = magnitude > min_torque
+            off = loaded & (np.abs(state.tau - expected) > deviation * magnitude)
+        counts = int(np.count_nonzero(loaded)), int(np.count_nonzero(off))
+    n_loaded, n_off = counts
     if n_loaded >= 2 and 2 * n_off >= n_loaded:
         return True, f"robot not following: {n_off} of {n_loaded} loaded joints report a torque more than " \
                      f"{deviation:.0%} off the commanded"  # fmt: skip
     return False, "ok"
+
+
+def _following_floats(
+    cmd: JointCommand, state: RobotState, torque: np.ndarray, min_torque: float, deviation: float
+) -> tuple[int, int] | None:
+    """`not_following`'s counts ``(loaded, off)`` on Python floats, joint by joint: the same IEEE operations in
+    the same order as its array code (which runs every period of a walking robot: a dozen numpy calls on twelve
+    values cost more than the work). None unless every array is float64 (12,) and the torque limits finite (the
+    array code then counts); a property test checks the two against each other."""
+    arrays = (cmd.kp, cmd.q, state.q, cmd.kd, cmd.dq, state.dq, cmd.tau_ff, state.tau, torque)
+    if not all(_is_joint_vector(a) for a in arrays):
+        return None
+    values = np.concatenate(arrays).tolist()
+    n = NUM_JOINTS
+    limit = values[8 * n :]
+    if not math.isfinite(sum(limit)):
+        return None
+    loaded = off = 0
+    for kp, q_t, q, kd, dq_t, dq, tau_ff, tau, t in zip(*(values[k * n : (k + 1) * n] for k in range(9))):
+        e = kp * (q_t - q) + kd * (dq_t - dq) + tau_ff  # pd_torque's order
+        if e != e:
+            continue  # NaN: the clip keeps it, and NaN is never loaded
+        e = e if e > -t else -t
+        e = e if e < t else t
+        magnitude = abs(e)
+        if magnitude > min_torque:
+            loaded += 1
+            if abs(tau - e) > deviation * magnitude:
+                off += 1
+    return loaded, off
 
 
 def not_at_rest(dq: np.ndarray, rest_speed: float, names: tuple[str, ...] | list[str]) -> str | None:

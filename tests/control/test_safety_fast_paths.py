@@ -184,3 +184,30 @@ def test_the_usual_period_path_judges_the_usual_period():
     hot = RobotState(stamp=1.0, imu=state.imu, q=q, dq=state.dq, temperature=np.full(12, 80.0))  # derating
     assert safety._usual_period(LIMITS, hot, 1.0, q, np.full(12, 30.0), np.full(12, 1.0), q, None, counts,
                                 True) is None  # fmt: skip
+
+
+torques = st.lists(st.floats(-60.0, 60.0) | st.sampled_from([0.0, -0.0, math.nan, math.inf, -math.inf]), min_size=12,
+                   max_size=12).map(np.array)  # fmt: skip
+
+
+@settings(max_examples=400, deadline=None)
+@given(joint_q, joint_dq, torques, st.lists(st.floats(0.0, 200.0), min_size=12, max_size=12).map(np.array),
+       st.lists(st.floats(0.0, 10.0), min_size=12, max_size=12).map(np.array),
+       st.lists(st.floats(-0.5, 0.5) | st.just(math.nan), min_size=12, max_size=12).map(np.array),
+       st.sampled_from([0.0, 1.0, 5.0]), st.sampled_from([0.0, 0.5, 1.0]))  # fmt: skip
+def test_the_float_path_counts_the_loaded_joints_as_the_array_path(q, dq, tau, kp, kd, offset, min_torque,
+                                                                   deviation):  # fmt: skip
+    """`not_following` on Python floats against its array code (NaN and infinite readings, zero torques)."""
+    from hal.types import JointCommand
+
+    cmd = JointCommand(stamp=1.0, q=q + offset, kp=kp, kd=kd)
+    state = RobotState(stamp=1.0, imu=ImuReading(1.0, np.zeros(3), np.zeros(3), np.zeros(3)), q=q, dq=dq, tau=tau)
+    fast = safety.not_following(cmd, state, LIMITS.torque, min_torque, deviation)
+    original = safety._following_floats
+    safety._following_floats = lambda *a: None
+    try:
+        general = safety.not_following(cmd, state, LIMITS.torque, min_torque, deviation)
+    finally:
+        safety._following_floats = original
+    assert fast == general
+    assert safety._following_floats(cmd, state, LIMITS.torque, min_torque, deviation) is not None  # it answered
