@@ -222,7 +222,7 @@ def overspeed_counts(limits: GuardLimits, dq: np.ndarray, previous: np.ndarray |
     """Per joint, how many consecutive samples (this one included) were over the speed limit (read-only
     `NO_OVERSPEED` when none is)."""
     fast = ~(np.abs(dq) <= limits.velocity)  # NaN counts as fast (the non-finite fault comes first anyway)
-    if not fast.any():  # the usual period: every count back to 0 (what the where() below gives)
+    if not np.count_nonzero(fast):  # the usual period: every count back to 0 (what the where() below gives)
         return NO_OVERSPEED
     prev = np.zeros(NUM_JOINTS, dtype=np.int64) if previous is None else previous
     return np.where(fast, prev + 1, 0)
@@ -245,8 +245,11 @@ def derated_torque(limits: GuardLimits, temperature: np.ndarray) -> np.ndarray:
 def check_action(action: np.ndarray, max_abs: float) -> tuple[Fault | None, str]:
     """A finite but absurd network output (beyond ``max_abs``) is a broken policy: a fault, never a clip."""
     a = np.asarray(action)
-    # max |a| is NaN when any entry is NaN and inf when any is infinite: one reduction checks both
-    worst = float(np.abs(a).max()) if a.size else 0.0
+    values = a.tolist() if a.ndim == 1 else None
+    if values is not None and math.isfinite(sum(values)):  # the usual action: twelve finite floats
+        worst = max(map(abs, values), default=0.0)  # (no NaN, so the maximum is the array's, in any order)
+    else:  # max |a| is NaN when any entry is NaN and inf when any is infinite: one reduction checks both
+        worst = float(np.abs(a).max()) if a.size else 0.0
     if not math.isfinite(worst):
         return Fault.NONFINITE_REQUEST, "the policy's action contains NaN or inf"
     if worst > max_abs:

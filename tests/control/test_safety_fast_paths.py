@@ -211,3 +211,20 @@ def test_the_float_path_counts_the_loaded_joints_as_the_array_path(q, dq, tau, k
         safety._following_floats = original
     assert fast == general
     assert safety._following_floats(cmd, state, LIMITS.torque, min_torque, deviation) is not None  # it answered
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True) | st.floats(-20.0, 20.0), min_size=0, max_size=12),
+       st.sampled_from([np.float32, np.float64]), st.sampled_from([5.0, 100.0]))  # fmt: skip
+def test_check_action_judges_as_the_arrays_maximum(values, dtype, max_abs):
+    """check_action's float path (finite actions) against max |a| by numpy, for any entries and both widths."""
+    with np.errstate(over="ignore"):
+        a = np.array(values, dtype=dtype)
+    worst = float(np.abs(a).max()) if a.size else 0.0
+    fault, why = safety.check_action(a, max_abs)
+    if not math.isfinite(worst):
+        assert fault is safety.Fault.NONFINITE_REQUEST
+    elif worst > max_abs:
+        assert fault is safety.Fault.ABSURD_ACTION and f"{worst:.3g}" in why
+    else:
+        assert (fault, why) == (None, "ok")
