@@ -62,8 +62,10 @@ def test_contract_flags_targets_outside_the_joint_range(tmp_path):
 
 def test_contract_budget_for_a_slower_target(zero_policy):
     path, card = zero_policy
-    fast = contract_stage(path, card, probe_steps=5, latency_steps=20, budget_ms=15.0, target_slowdown=2.0)
+    # a target a million times faster than this machine: within budget however loaded the machine is
+    fast = contract_stage(path, card, probe_steps=5, latency_steps=20, budget_ms=15.0, target_slowdown=1e-6)
     assert _check(fast, "latency vs target budget").passed
+    assert fast.latency["target_p99_ms"] == pytest.approx(fast.latency["p99_ms"] * 1e-6)
     slow = contract_stage(path, card, probe_steps=5, latency_steps=20, budget_ms=15.0, target_slowdown=1e9)
     assert not _check(slow, "latency vs target budget").passed and not slow.passed
     assert slow.latency["target_p99_ms"] == pytest.approx(slow.latency["p99_ms"] * 1e9)
