@@ -157,14 +157,15 @@ class _Derived:
         centre = np.where(finite, 0.5 * (lower + upper), 0.0)
         half = np.where(finite, 0.5 * (upper - lower) * (1.0 - 1e-9), -1.0)  # an open range: always the exact test
         hard_speed = limits.joint_speed_hard_factor * limits.velocity
+        tau_positive, travel_positive = bool(np.all(tau > 0)), bool(np.all(limits.travel > 0))
         screen = np.concatenate(
             (np.full(3, limits.max_angular_rate), hard_speed, half, np.full(NUM_JOINTS, limits.temp_max_c))
         )
         return cls(
             tau=tau,
-            tau_positive=bool(np.all(tau > 0)),
+            tau_positive=tau_positive,
             kp_travel_cap=kp_travel_cap,
-            travel_positive=bool(np.all(limits.travel > 0)),
+            travel_positive=travel_positive,
             hard_speed=hard_speed,
             range_lower=lower,
             range_upper=upper,
@@ -181,7 +182,7 @@ class _Derived:
                 "range_lower": np.broadcast_to(lower, (NUM_JOINTS,)).tolist(),
                 "range_upper": np.broadcast_to(upper, (NUM_JOINTS,)).tolist(),
             },
-            usual=limits.joint_speed_samples >= 1 and bool(np.all(tau > 0)) and bool(np.all(limits.travel > 0)),
+            usual=limits.joint_speed_samples >= 1 and tau_positive and travel_positive,
             temp_screen=min(limits.temp_warn_c, limits.temp_max_c),
         )
 
