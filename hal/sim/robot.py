@@ -236,6 +236,13 @@ class SimRobot(JointBus):
         r, v = self._root_qadr, self._root_vadr
         self._truth_views = (self.data.qpos[r : r + 7], self.data.qvel[v : v + 6], self.data.geom_xpos,
                              self._geom_kind.tolist())  # fmt: skip
+        # The joints' position, velocity and torque as views of the data where their addresses run in order (the
+        # Lite3's do): a slice's copy reads the same floats as fancy indexing, in a fifth of the time.
+        self._joint_views = tuple(
+            _run_view(array, index)
+            for array, index in ((self.data.qpos, self._qadr), (self.data.qvel, self._vadr),
+                                 (self.data.actuator_force, self._act))
+        )  # fmt: skip
         self._lock = threading.RLock() if realtime else _NullLock()
         self._rt_thread: threading.Thread | None = None
         self._rt_stop = threading.Event()
@@ -486,9 +493,7 @@ class SimRobot(JointBus):
     def _measure(self, stamp_delay: int = 0) -> RobotState:
         d, sim = self.data, self.profile.sim
         rng = self._rng
-        q_phys = d.qpos[self._qadr]  # (fancy indexing copies)
-        dq_phys = d.qvel[self._vadr]
-        tau_phys = d.actuator_force[self._act]
+        q_phys, dq_phys, tau_phys = self._joint_arrays()
         if self._healthy:  # identity permutation, signs 1, offsets +0.0: the same floats as below
             q = q_phys + 0.0  # (x + 0.0 turns -0.0 into +0.0, as adding the offsets does)
             dq, tau = dq_phys, tau_phys
@@ -539,6 +544,7 @@ class SimRobot(JointBus):
                 if touching:
                     contacts = tuple(sorted(touching))
             lin_vel_world = vel[:3]
+            q, dq, tau = self._joint_arrays()
             return GroundTruth(
                 time=self._steps * self.physics_dt,
                 base_pos=pos,
@@ -550,11 +556,21 @@ class SimRobot(JointBus):
                 foot_pos=feet,
                 foot_clearance=feet[:, 2] - self._foot_radius - ground,
                 body_collision=bool(contacts),
-                q=d.qpos[self._qadr],
-                dq=d.qvel[self._vadr],
-                tau=d.actuator_force[self._act],
+                q=q,
+                dq=dq,
+                tau=tau,
                 contacts=contacts,
             )
+
+    def _joint_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the physical joints' (q, dq, tau) now (rad, rad/s, Nm), actuator order."""
+        d = self.data
+        q, dq, tau = self._joint_views
+        return (
+            d.qpos[self._qadr] if q is None else q.copy(),
+            d.qvel[self._vadr] if dq is None else dq.copy(),
+            d.actuator_force[self._act] if tau is None else tau.copy(),
+        )
 
     def terrain_heights(self, points_xy_world: np.ndarray) -> np.ndarray:
         """Terrain surface height (m) below each world (x, y) point, shape (..., 2) -> (...); from the terrain's
@@ -633,23 +649,45 @@ class _NullLock:
 
 
 _COMMAND_FIELDS = ("q", "dq", "tau_ff", "kp", "kd")
-_PACKED_SHAPE = (len(_COMMAND_FIELDS), NUM_JOINTS)
-_PACKED_ZEROS = np.zeros(len(_COMMAND_FIELDS) * NUM_JOINTS)
+_FIELD_SHAPES = ((NUM_JOINTS,),) * len(_COMMAND_FIELDS)
+
+
+def _run_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
+    """``array[index]`` as a view when ``index`` is a run of consecutive addresses, None otherwise."""
+    index = np.asarray(index)
+    if index.ndim != 1 or not len(index) or not np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return None
+    return array[int(index[0]) : int(index[0]) + len(index)]
 
 
 def _checked(command: JointCommand) -> JointCommand:
     """A private float64 copy of ``command``; ValueError naming the field unless every array is 12 finite values."""
-    try:
-        packed = np.array([getattr(command, name) for name in _COMMAND_FIELDS], dtype=np.float64)
-    except (TypeError, ValueError):
-        packed = None
-    # (one dot product with zeros is finite exactly when every entry is: inf * 0 and NaN * 0 are NaN)
-    if packed is None or packed.shape != _PACKED_SHAPE or not math.isfinite(packed.reshape(-1) @ _PACKED_ZEROS):
-        for name in _COMMAND_FIELDS:
-            value = np.asarray(getattr(command, name), dtype=np.float64)
+    packed = _packed(command)
+    # (the sum is finite when every entry is; a NaN or inf makes it NaN or inf, and an overflow of finite values
+    # only sends the command to the field-by-field check, which passes it)
+    if packed is None or not math.isfinite(sum(packed.tolist())):
+        values = [np.asarray(getattr(command, name), dtype=np.float64) for name in _COMMAND_FIELDS]
+        for name, value in zip(_COMMAND_FIELDS, values):
             if value.shape != (NUM_JOINTS,) or not np.all(np.isfinite(value)):
                 raise ValueError(f"JointCommand.{name} must be 12 finite values, got shape {value.shape}")
-    return JointCommand(command.stamp, *packed)
+        packed = np.concatenate(values)
+    n = NUM_JOINTS
+    # views of the one private buffer, in the dataclass's field order (_COMMAND_FIELDS)
+    return JointCommand(command.stamp, packed[:n], packed[n : 2 * n], packed[2 * n : 3 * n], packed[3 * n : 4 * n],
+                        packed[4 * n :])  # fmt: skip
+
+
+def _packed(command: JointCommand) -> np.ndarray | None:
+    """The command's five arrays in one float64 copy, (60,), when each is a (12,) array of a type that casts to
+    float64 (the usual command: the guard's float64 arrays); None otherwise (the caller checks field by field).
+    One concatenation: np.array on the list of arrays costs twice as much."""
+    try:
+        q, dq, tau_ff, kp, kd = command.q, command.dq, command.tau_ff, command.kp, command.kd
+        if (q.shape, dq.shape, tau_ff.shape, kp.shape, kd.shape) != _FIELD_SHAPES:
+            return None
+        return np.concatenate((q, dq, tau_ff, kp, kd), dtype=np.float64)
+    except (AttributeError, TypeError, ValueError):  # a list, a string, an object array
+        return None
 
 
 __all__ = [

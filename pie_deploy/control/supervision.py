@@ -53,7 +53,8 @@ class LinkSupervisor:
                     f"state delay rose {self.delay_increase_s * 1e3:.0f} ms "
                     f"(limit {self.safety.max_latency_increase_s * 1e3:.0f} ms)"
                 )
-        if in_force is not None and (in_force.kp > 0).any():  # the array's method: np.any's dispatch costs more
+        # count_nonzero is one C call; ndarray.any goes through numpy's Python-level _methods wrapper
+        if in_force is not None and np.count_nonzero(in_force.kp > 0):
             limp, why = not_following(
                 in_force, state, self.torque, self.safety.follow_min_torque_nm, self.safety.follow_torque_deviation
             )

@@ -31,6 +31,7 @@ import onnxruntime as ort
 from pie_deploy.config.profile import RobotProfile, load_profile
 from pie_deploy.config.schema import read_yaml
 from pie_deploy.errors import ConfigError, UserError, check_file
+from pie_deploy.policy.bound_run import BoundRun
 from pie_deploy.policy.card import METADATA_KEY, PolicyCard, card_from_dict, card_from_json, load_card_yaml
 from pie_deploy.policy.card_check import check_card_against_graph, check_joint_names
 from pie_deploy.policy.derive import check_resolved
@@ -197,6 +198,9 @@ class PolicyRunner:
         else:
             self._depth_session = None
             self._session = _session(model, options, source)
+        # the per-period runs through IOBindings (the same floats as session.run, without its per-call cost)
+        self._run = BoundRun(self._session, self._out_names)
+        self._run_depth = None if self._depth_session is None else BoundRun(self._depth_session, [self._features_name])
         self._feeds: dict[str, np.ndarray] = {}
         self._h: np.ndarray | None = None
         self._c: np.ndarray | None = None
@@ -331,7 +335,7 @@ class PolicyRunner:
         if self._encoder is not None:
             outputs = self._two_stage(feeds, proprio, extras, depth, depth_changed)
         else:
-            outputs = self._session.run(self._out_names, feeds)
+            outputs = self._run(feeds)
         if self._rec_in is not None:
             self._h = outputs[1]
         if self._c_in is not None:
@@ -371,7 +375,8 @@ class PolicyRunner:
             if fresh or self._features is None:
                 if depth is None:
                     raise ValueError("no depth frame yet: the first step needs depth")
-                self._features = self._depth_session.run([self._features_name], {self._depth_name: depth})[0]
+                assert self._run_depth is not None
+                self._features = self._run_depth({self._depth_name: depth})[0]
             feeds[self._features_name] = self._features  # type: ignore[index]
         else:
             if fresh:

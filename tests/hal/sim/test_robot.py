@@ -272,6 +272,49 @@ def test_bad_command_is_refused_before_time_moves(profile):
     assert robot.clock.now() == 0.0
 
 
+def test_send_copies_a_command_of_any_float_form_and_refuses_misshaped_fields(profile):
+    """The drive's private copy is the command's floats whatever arrays carry them (float64, float32, lists);
+    fields whose lengths only add up to 60 together are still refused."""
+    from hal.sim.robot import _checked
+
+    rng = np.random.default_rng(3)
+    base = JointCommand(0.25, *(rng.normal(size=12) for _ in range(5)))
+    fields = ("q", "dq", "tau_ff", "kp", "kd")
+    for convert in (lambda a: a, lambda a: a.astype(np.float32), lambda a: a.tolist()):
+        cmd = JointCommand(base.stamp, *(convert(getattr(base, f)) for f in fields))
+        copy = _checked(cmd)
+        assert copy.stamp == base.stamp
+        for f in fields:
+            value = getattr(copy, f)
+            assert value.dtype == np.float64 and value.shape == (12,)
+            assert np.array_equal(value, np.asarray(getattr(cmd, f), dtype=np.float64))
+            assert not np.shares_memory(value, np.asarray(getattr(cmd, f)))
+    uneven = JointCommand(0.0, np.zeros(11), np.zeros(13), np.zeros(12), np.zeros(12), np.zeros(12))
+    with pytest.raises(ValueError, match=r"JointCommand\.q must be 12 finite"):
+        _checked(uneven)
+    for f in fields:
+        for bad in (np.nan, np.inf, -np.inf):
+            cmd = JointCommand(0.0, *(getattr(base, g).copy() for g in fields))
+            getattr(cmd, f)[5] = bad
+            with pytest.raises(ValueError, match=rf"JointCommand\.{f} must be 12 finite"):
+                _checked(cmd)
+
+
+def test_joint_reads_are_the_datas_joints(profile):
+    """State and ground truth read the joints through views of the data (the Lite3's addresses run in order):
+    the same floats as indexing by the joints' addresses, in copies of their own."""
+    robot = SimRobot(profile)
+    robot.send(JointCommand.hold(STAND + 0.1, 30.0, 1.0))
+    assert all(view is not None for view in robot._joint_views)
+    d = robot.data
+    truth, state = robot.ground_truth(), robot.read_state()
+    assert np.array_equal(truth.q, d.qpos[robot._qadr]) and np.array_equal(truth.dq, d.qvel[robot._vadr])
+    assert np.array_equal(truth.tau, d.actuator_force[robot._act])
+    for array in (truth.q, truth.dq, truth.tau, state.q, state.dq, state.tau):
+        assert not np.shares_memory(array, d.qpos) and not np.shares_memory(array, d.qvel)
+        assert not np.shares_memory(array, d.actuator_force)
+
+
 def test_disconnect_leaves_damping(profile):
     with SimRobot(profile) as robot:
         robot.send(JointCommand.hold(STAND, 100.0, 2.5))
