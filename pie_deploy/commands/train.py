@@ -33,6 +33,10 @@ def train_command(
     flat_teacher: Path | None = typer.Option(
         None, "--flat-teacher", help="pie: a blind walker's PPO checkpoint that labels the robots off the staircases."
     ),
+    teacher_for: list[str] | None = typer.Option(
+        None, "--teacher-for", help="pie, a new run: KIND=CHECKPOINT, a privileged specialist that labels the robots "
+        "on that kind's tracks (step, gap, stairs or hurdle) instead of --teacher; repeat for several kinds.",
+    ),
     step_share: float | None = typer.Option(
         None, "--step-share",
         help="teacher, pie: share 0-1 of the staircase patches that are single steps instead (default 0).",
@@ -87,6 +91,7 @@ def train_command(
     check_number("--max-level", max_level, 0, MAX_LEVEL)
     check_number("--end-past", end_past, 0.0, 100.0)
     # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
+    specialists = _kind_teachers(teacher_for or [])
     check_output("--out", out, directory=True)
     try:
         from pie_deploy.train.stages import resolve_config, run_stage
@@ -96,7 +101,7 @@ def train_command(
     cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share,
                          max_level, end_past, step_spread, redraw_top, tracks, recipe, no_next_obs=no_next_obs,
                          kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
-                         init_from=init_from)
+                         init_from=init_from, kind_teachers=specialists)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"
@@ -105,6 +110,22 @@ def train_command(
     if report.onnx is not None and report.card is not None:
         typer.echo(f"wrote {report.onnx} (card {report.card.name!r}, parity {report.parity_max_abs:.2g})")
     ok(f"{state}: {r.iterations} iterations, {r.env_steps:,} env steps")
+
+
+def _kind_teachers(values: list[str]) -> dict[str, Path]:
+    """``--teacher-for KIND=CHECKPOINT`` values as {kind: path}; one line for a malformed or repeated one (the kinds
+    and checkpoints themselves are checked against the teacher's run in `resolve_config`)."""
+    out: dict[str, Path] = {}
+    for value in values:
+        kind, sep, path = value.partition("=")
+        kind = kind.strip()
+        if not sep or not kind or not path.strip():
+            raise UserError(f"--teacher-for {value!r}: expected KIND=CHECKPOINT, e.g. gap=policies/checkpoints/"
+                            "parkour_gap_1.pt")  # fmt: skip
+        if kind in out:
+            raise UserError(f"--teacher-for {kind}: given twice")
+        out[kind] = Path(path.strip())
+    return out
 
 
 def register(app: typer.Typer) -> None:

@@ -401,6 +401,11 @@ class DaggerConfig:
     #: 0.52 m/s and +1 deg), so each robot learns from the specialist of its terrain (as Robot Parkour Learning
     #: distils its specialists into one student).
     flat_teacher: str | None = None
+    #: Specialists by track kind, ``(kind, PPO checkpoint)`` pairs: a robot on a track of that kind is labelled by
+    #: that privileged teacher instead of ``teacher`` (Robot Parkour Learning distils one specialist per obstacle
+    #: into its student; the gap specialist `parkour_gap_1.pt` crosses 0.4 m gaps that the all-kinds teacher it
+    #: started from falls into). Empty: ``teacher`` labels every track.
+    kind_teachers: tuple[tuple[str, str], ...] = ()
     #: Start the student's actor as the teacher: its layers copied, the first layer's weights on the estimates
     #: (v_hat, foot clearance, z_m, z) zero, so the student acts as the teacher before it has learnt anything.
     init_actor_from_teacher: bool = True
@@ -460,5 +465,7 @@ def config_from_dict(data: dict) -> TrainConfig:
     env["rewards"] = RewardScales(**rew)
     ppo = {k: tuple(v) if isinstance(v, list) else v for k, v in data["ppo"].items()}
     rest = {k: v for k, v in data.items() if k not in ("env", "ppo", "dagger")}
-    dagger = DaggerConfig(**data.get("dagger", {}))
+    dagger = dict(data.get("dagger", {}))
+    dagger["kind_teachers"] = tuple((str(k), str(p)) for k, p in dagger.get("kind_teachers", ()))
+    dagger = DaggerConfig(**dagger)
     return TrainConfig(env=EnvConfig(**env), ppo=PpoConfig(**ppo), dagger=dagger, **rest)

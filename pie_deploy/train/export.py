@@ -98,10 +98,13 @@ def provenance(cfg: TrainConfig, env_steps: int, wall_s: float) -> dict[str, Any
 
 
 def teachers_provenance(cfg: TrainConfig) -> dict[str, Any]:
-    """A PIE student's teachers (see `teacher_provenance`): the teacher, and the flat teacher if it had one."""
+    """A PIE student's teachers (see `teacher_provenance`): the teacher, the flat teacher if it had one, and each
+    track kind's specialist (``gap_teacher``, ...)."""
     entry = teacher_provenance(cfg.dagger.teacher)
     if cfg.dagger.flat_teacher is not None:
         entry.update(teacher_provenance(cfg.dagger.flat_teacher, "flat_teacher"))
+    for kind, path in cfg.dagger.kind_teachers:
+        entry.update(teacher_provenance(path, f"{kind}_teacher"))
     return entry
 
 

@@ -62,7 +62,7 @@ def resolve_config(
     max_level: int | None = None, obstacle_end_m: float | None = None, step_spread: int | None = None,
     redraw_top: bool | None = None, track_p: float | None = None, recipe: str | None = None,
     profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
-    init_from: Path | None = None,
+    init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -80,7 +80,9 @@ def resolve_config(
     estimate (``DaggerConfig.w_next_obs`` 0: the paper's "PIE w/o o_hat_{t+1}" ablation); ``kinds`` (stages
     ``teacher`` and ``pie``, new or resumed) the track kinds drawn (``TerrainConfig.track_kinds``: a specialist on
     one kind, say); ``init_from`` (stages ``blind`` and ``teacher``, a new run) starts the actor and critic from
-    another PPO run's checkpoint instead of the stage's default (a recipe's new terrain from a run's weights)."""
+    another PPO run's checkpoint instead of the stage's default (a recipe's new terrain from a run's weights);
+    ``kind_teachers`` (stage ``pie``, a new run) a privileged specialist per track kind that labels the robots on
+    that kind's tracks (`DaggerConfig.kind_teachers`; see `check_kind_teachers`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
@@ -97,6 +99,8 @@ def resolve_config(
         raise UserError("--no-next-obs is for a new train pie run (a resumed run keeps its own)")
     if teacher is not None and (stage != "pie" or resume is not None):
         raise UserError("--teacher is for a new train pie run (a resumed run keeps its teacher)")
+    if kind_teachers and (stage != "pie" or resume is not None):
+        raise UserError("--teacher-for is for a new train pie run (a resumed run keeps its teachers)")
     if flat_teacher is not None and stage != "pie":
         raise UserError("--flat-teacher is for train pie")
     if step_share is not None and stage == "blind":
@@ -152,6 +156,9 @@ def resolve_config(
         except ValueError as exc:
             raise UserError(f"--kinds {','.join(kinds)}: {exc}") from None
         cfg = replace(cfg, env=replace(cfg.env, terrain=terrain))
+    if kind_teachers:
+        pairs = check_kind_teachers(kind_teachers, cfg.dagger.teacher, cfg.env.terrain.track_kinds)
+        cfg = replace(cfg, dagger=replace(cfg.dagger, kind_teachers=pairs))
     if init_from is not None:
         cfg = replace(cfg, init_from=str(checkout_path(str(init_from))))
     if steps is not None:
@@ -161,6 +168,31 @@ def resolve_config(
     if seed is not None and resume is None:
         cfg = replace(cfg, seed=seed)
     return cfg
+
+
+def check_kind_teachers(
+    kind_teachers: dict[str, Path], teacher: str, track_kinds: tuple[str, ...]
+) -> tuple[tuple[str, str], ...]:
+    """``--teacher-for`` as `DaggerConfig.kind_teachers`, refused in one line before any work unless each kind is
+    one the student's tracks draw (``track_kinds``, the teacher's) and each checkpoint a privileged PPO teacher that
+    reads the same o_t as ``teacher`` (the same observation terms, scales and clips, and the height map)."""
+    main = config_from_dict(load_checkpoint(checkout_path(teacher))["config"])
+    want = blind_card_dict(main.env, main.ppo.actor_hidden)["observation"]
+    pairs = []
+    for kind, path in sorted(kind_teachers.items()):
+        if kind not in track_kinds:
+            raise UserError(f"--teacher-for {kind}: the student's tracks draw {', '.join(track_kinds)} (its "
+                            f"teacher's kinds), not {kind!r}")  # fmt: skip
+        cfg = config_from_dict(load_checkpoint(checkout_path(str(path)))["config"])
+        if cfg.stage != "teacher" or not cfg.env.height_map:
+            raise UserError(f"--teacher-for {kind}={path}: a checkpoint of stage {cfg.stage!r}"
+                            f"{'' if cfg.env.height_map else ' without the height map'}; expected a privileged "
+                            "teacher's (train teacher)")  # fmt: skip
+        if blind_card_dict(cfg.env, cfg.ppo.actor_hidden)["observation"] != want:
+            raise UserError(f"--teacher-for {kind}={path}: its observation differs from the teacher's ({teacher}): "
+                            "a specialist must read the o_t the student is labelled on")  # fmt: skip
+        pairs.append((kind, str(path)))
+    return tuple(pairs)
 
 
 def spread_steps(terrain: TerrainConfig, stage: str, spread: int) -> TerrainConfig:
@@ -195,11 +227,12 @@ def run_stage(
     if cfg.stage == "pie":
         teacher, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
         flat = None if cfg.dagger.flat_teacher is None else load_flat_teacher(cfg.dagger.flat_teacher)
+        specialists = {kind: load_teacher(checkout_path(p))[0] for kind, p in cfg.dagger.kind_teachers}
         next_obs = cfg.dagger.w_next_obs > 0
         card_data = student_card_dict(teacher_cfg, profile.safety.max_target_step, next_obs=next_obs)
         card = card_from_dict(card_data, "student card")
         result, trainer = train_student(cfg, card, profile, teacher, out, resume=resume, progress=progress,
-                                        flat_teacher=flat)  # fmt: skip
+                                        flat_teacher=flat, kind_teachers=specialists)  # fmt: skip
         # The exported student (the weights' moving average) is the one the parity log rolls out.
         weights = trainer.export_state_dict()
         trainer.model.load_state_dict(weights)

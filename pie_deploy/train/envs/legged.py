@@ -39,7 +39,15 @@ from hal import geometry
 from hal.geometry import quat_to_rpy, rpy_to_matrix
 from hal.sim.model import FOOT_GEOMS
 from hal.sim.randomisation import Randomisation, draw, rng_for
-from hal.sim.terrain import draw_patch, draw_track_patch, patch_height, patch_terrain, profile_height, track_profile
+from hal.sim.terrain import (
+    KINDS,
+    draw_patch,
+    draw_track_patch,
+    patch_height,
+    patch_terrain,
+    profile_height,
+    track_profile,
+)
 from pie_deploy.config.profile import RobotProfile
 from pie_deploy.control.observation import ObservationBuilder, projected_gravity
 from pie_deploy.control.safety import GuardLimits, clip_targets
@@ -102,6 +110,7 @@ class LeggedEnv(VecEnv):
         self._stairs = np.zeros(n, dtype=bool)  # each robot's patch is an obstacle patch (ring staircase/step, track)
         # track patches (cfg.terrain.track_p): each robot's track profile, its finish line and its obstacle's start
         self._track = np.zeros(n, dtype=bool)
+        self._track_kind = np.full(n, -1, dtype=np.int64)  # its obstacle's index in hal.sim.terrain.KINDS, -1 off-track
         n_tiles = self._tops.shape[1]
         self._edges = np.full((n, 2 * n_tiles), np.inf)
         self._heights = np.zeros((n, 2 * n_tiles + 1))
@@ -187,11 +196,13 @@ class LeggedEnv(VecEnv):
             self._half_width[i], self._ground[i] = prof.half_width, prof.ground_z
             self._finish[i] = self.terrains[i].finish_x
             self._obstacle_start[i] = self.terrains[i].segments[0].obstacle_start
+            self._track_kind[i] = KINDS.index(self.terrains[i].segments[0].kind)
             self._tops[i], self._stairs[i] = 0.0, True
         else:
             self._tops[i], self._stairs[i] = draw_patch(int(self.levels[i]), t, self._rng)
             self.terrains[i] = patch_terrain(self._tops[i], t)
             self._finish[i] = np.inf
+            self._track_kind[i] = -1
         contact = self._foot_contact() if cfg.randomise else None
         self.foot_radius[i] = geometry.FOOT_RADIUS if contact is None or contact.radius_m is None else contact.radius_m
         plant = build_plant(
@@ -357,6 +368,10 @@ class LeggedEnv(VecEnv):
     def on_stairs(self) -> np.ndarray:
         """(N,) bool: the robot's patch is a staircase (a copy)."""
         return self._stairs.copy()
+
+    def on_track(self, kind: str) -> np.ndarray:
+        """(N,) bool: the robot's patch is a track whose obstacle is of ``kind`` (a new array)."""
+        return self._track_kind == KINDS.index(kind)
 
     def height_map(self, spec: HeightMapSpec | None = None) -> np.ndarray:
         """(N, P) the terrain around each robot on ``spec``'s grid (default `height_spec`), in its units:

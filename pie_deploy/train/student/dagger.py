@@ -154,6 +154,7 @@ class DaggerTrainer:
     def __init__(
         self, cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, teacher: BlindMLP,
         model: PieModel | None = None, flat_teacher: BlindMLP | None = None,
+        kind_teachers: dict[str, BlindMLP] | None = None,
     ) -> None:  # fmt: skip
         self.cfg, self.d = cfg, cfg.dagger
         self.card = card
@@ -162,6 +163,7 @@ class DaggerTrainer:
         self.view = StudentView(self.env, card, errors)
         self.teacher = teacher
         self.flat_teacher = flat_teacher
+        self.kind_teachers = dict(kind_teachers or {})  # track kind -> its specialist (DaggerConfig.kind_teachers)
         if model is not None:  # a student trained elsewhere (e.g. to roll it out in another environment)
             self.model = model
         else:
@@ -244,12 +246,17 @@ class DaggerTrainer:
 
     def label(self, policy_obs: torch.Tensor) -> torch.Tensor:
         """(N, 12) the teachers' actions for the env's policy observation: the teacher's on staircases, the flat
-        teacher's (from o_t alone) everywhere else when there is one."""
+        teacher's (from o_t alone) everywhere else when there is one, and on a track of a kind with a specialist
+        (`DaggerConfig.kind_teachers`) that specialist's."""
         action = self.teacher(policy_obs)
-        if self.flat_teacher is None:
-            return action
-        stairs = torch.from_numpy(self.env.on_stairs)[:, None]
-        return torch.where(stairs, action, self.flat_teacher(policy_obs[:, : self.card.obs_size]))
+        if self.flat_teacher is not None:
+            stairs = torch.from_numpy(self.env.on_stairs)[:, None]
+            action = torch.where(stairs, action, self.flat_teacher(policy_obs[:, : self.card.obs_size]))
+        for kind, specialist in self.kind_teachers.items():
+            here = self.env.on_track(kind)
+            if here.any():  # (its robots only: a specialist's forward pass over robots it does not label is waste)
+                action[torch.from_numpy(np.flatnonzero(here))] = specialist(policy_obs[torch.from_numpy(here)])
+        return action
 
     # ------------------------------------------------------------------------------------------- learning
     def losses(self, batch: list[tuple[Rollout, int, int]]) -> dict[str, torch.Tensor]:
@@ -332,12 +339,13 @@ class DaggerTrainer:
 def train_student(
     cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, teacher: BlindMLP, out: Path,
     resume: Path | None = None, progress: bool = True, flat_teacher: BlindMLP | None = None,
+    kind_teachers: dict[str, BlindMLP] | None = None,
 ) -> tuple[TrainResult, DaggerTrainer]:  # fmt: skip
-    """Run DAgger from ``teacher`` (and ``flat_teacher`` off the staircases) until ``cfg.total_steps`` env steps
-    (continuing ``resume``); returns (result, trainer)."""
+    """Run DAgger from ``teacher`` (``flat_teacher`` off the staircases, ``kind_teachers`` on their tracks) until
+    ``cfg.total_steps`` env steps (continuing ``resume``); returns (result, trainer)."""
     out.mkdir(parents=True, exist_ok=True)
     configure_torch_threads()  # as in PPO: the physics and depth pool gets the cores
-    tr = DaggerTrainer(cfg, card, profile, teacher, flat_teacher=flat_teacher)
+    tr = DaggerTrainer(cfg, card, profile, teacher, flat_teacher=flat_teacher, kind_teachers=kind_teachers)
     history, iteration, env_steps, wall0 = DaggerHistory(), 0, 0, 0.0
     if resume is not None:
         ckpt = load_checkpoint(checkpoint_path(resume))

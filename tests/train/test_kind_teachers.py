@@ -1,0 +1,83 @@
+"""Specialists by track kind (``train pie --teacher-for KIND=CHECKPOINT``): each labels the robots on its kind's
+tracks, the teacher the rest; the run's config keeps them (resume, provenance)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("rsl_rl")
+
+from hal.sim.terrain import KINDS
+from pie_deploy.config.profile import load_profile
+from pie_deploy.errors import UserError
+from pie_deploy.policy.card import card_from_dict
+from pie_deploy.train.config import BLIND_CHECKPOINT, config_from_dict
+from pie_deploy.train.export import teachers_provenance
+from pie_deploy.train.stages import checkout_path, resolve_config
+from pie_deploy.train.student.dagger import DaggerTrainer, load_teacher, student_card_dict
+from pie_deploy.train.trainer import load_checkpoint
+
+TEACHER = "policies/checkpoints/parkour_teacher_2.pt"
+GAP = "policies/checkpoints/parkour_gap_1.pt"
+
+
+def _config():
+    cfg = resolve_config("pie", None, 4, 5, None, teacher=Path(TEACHER), kind_teachers={"gap": Path(GAP)})
+    return replace(cfg, env=replace(cfg.env, threads=1))
+
+
+def test_the_config_keeps_the_specialists_through_a_checkpoint_and_names_them_in_provenance():
+    cfg = _config()
+    assert cfg.dagger.kind_teachers == (("gap", GAP),)
+    assert config_from_dict(cfg.to_dict()).dagger.kind_teachers == (("gap", GAP),)
+    prov = teachers_provenance(cfg)
+    assert prov["teacher"] == TEACHER and prov["gap_teacher"] == GAP and len(prov["gap_teacher_sha256"]) == 64
+
+
+def test_a_specialist_labels_the_robots_on_its_kinds_tracks_and_only_those():
+    cfg = _config()
+    teacher, teacher_cfg = load_teacher(checkout_path(TEACHER))
+    gap, _ = load_teacher(checkout_path(GAP))
+    card = card_from_dict(student_card_dict(teacher_cfg))
+    tr = DaggerTrainer(cfg, card, load_profile(), teacher, kind_teachers={"gap": gap})
+    try:
+        env = tr.env
+        # what the environment says of each robot is the kind of the track it drew
+        for i in range(env.num_envs):
+            drawn = env.terrains[i].segments[0].kind if env._track[i] else None
+            assert [k for k in KINDS if env.on_track(k)[i]] == ([drawn] if drawn else [])
+        env._track_kind[:] = [KINDS.index("gap"), KINDS.index("step"), -1, KINDS.index("gap")]
+        obs = env.get_observations()["policy"]
+        with torch.inference_mode():
+            got, want_teacher, want_gap = tr.label(obs), teacher(obs), gap(obs)
+        # (the specialist runs on its robots' rows alone: float32 sums in another order, within rounding)
+        torch.testing.assert_close(got[[0, 3]], want_gap[[0, 3]])
+        torch.testing.assert_close(got[[1, 2]], want_teacher[[1, 2]])
+        assert not torch.allclose(want_gap, want_teacher)
+        env._track_kind[:] = -1  # no robot on a gap: the teacher labels all
+        with torch.inference_mode():
+            torch.testing.assert_close(tr.label(obs), teacher(obs))
+    finally:
+        tr.env.close()
+
+
+def test_specialists_are_refused_where_they_cannot_label():
+    with pytest.raises(UserError, match="a new train pie run"):
+        resolve_config("teacher", None, None, None, None, kind_teachers={"gap": Path(GAP)})
+    with pytest.raises(UserError, match=r"tracks draw .* not 'ramp'"):
+        resolve_config("pie", None, None, None, None, teacher=Path(TEACHER), kind_teachers={"ramp": Path(GAP)})
+    with pytest.raises(UserError, match="stage 'blind' without the height map"):
+        resolve_config("pie", None, None, None, None, teacher=Path(TEACHER),
+                       kind_teachers={"gap": Path(BLIND_CHECKPOINT)})  # fmt: skip
+    # the kinds the student draws decide: a student on steps alone has no gap tracks to label
+    with pytest.raises(UserError, match="tracks draw step"):
+        resolve_config("pie", None, None, None, None, teacher=Path(TEACHER), kinds=("step",),
+                       kind_teachers={"gap": Path(GAP)})  # fmt: skip
+    assert np.isin(list(dict(_config().dagger.kind_teachers)), KINDS).all()
+    ckpt = load_checkpoint(checkout_path(GAP))
+    assert config_from_dict(ckpt["config"]).env.height_map
