@@ -62,7 +62,7 @@ def resolve_config(
     max_level: int | None = None, obstacle_end_m: float | None = None, step_spread: int | None = None,
     redraw_top: bool | None = None, track_p: float | None = None, recipe: str | None = None,
     profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
-    init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None,
+    init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None, entropy_coef: float | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -82,7 +82,8 @@ def resolve_config(
     one kind, say); ``init_from`` (stages ``blind`` and ``teacher``, a new run) starts the actor and critic from
     another PPO run's checkpoint instead of the stage's default (a recipe's new terrain from a run's weights);
     ``kind_teachers`` (stage ``pie``, a new run) a privileged specialist per track kind that labels the robots on
-    that kind's tracks (`DaggerConfig.kind_teachers`; see `check_kind_teachers`)."""
+    that kind's tracks (`DaggerConfig.kind_teachers`; see `check_kind_teachers`); ``entropy_coef`` (stages
+    ``blind`` and ``teacher``, new or resumed) PPO's entropy bonus (`PpoConfig.entropy_coef`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
@@ -159,6 +160,10 @@ def resolve_config(
     if kind_teachers:
         pairs = check_kind_teachers(kind_teachers, cfg.dagger.teacher, cfg.env.terrain.track_kinds)
         cfg = replace(cfg, dagger=replace(cfg.dagger, kind_teachers=pairs))
+    if entropy_coef is not None:
+        if stage == "pie":
+            raise UserError("--entropy-coef is for train blind and train teacher (PPO; the student learns by DAgger)")
+        cfg = replace(cfg, ppo=replace(cfg.ppo, entropy_coef=float(entropy_coef)))
     if init_from is not None:
         cfg = replace(cfg, init_from=str(checkout_path(str(init_from))))
     if steps is not None:

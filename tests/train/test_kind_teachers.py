@@ -81,3 +81,13 @@ def test_specialists_are_refused_where_they_cannot_label():
     assert np.isin(list(dict(_config().dagger.kind_teachers)), KINDS).all()
     ckpt = load_checkpoint(checkout_path(GAP))
     assert config_from_dict(ckpt["config"]).env.height_map
+
+
+def test_the_entropy_bonus_is_set_for_a_ppo_run_new_or_resumed_and_refused_for_the_student(tmp_path: Path):
+    cfg = resolve_config("teacher", None, None, None, None, recipe="parkour", entropy_coef=0.004)
+    assert cfg.ppo.entropy_coef == 0.004 and cfg.ppo.rsl_rl_cfg()["algorithm"]["entropy_coef"] == 0.004
+    resumed = resolve_config("teacher", None, None, None, Path(GAP), entropy_coef=0.002)
+    assert resumed.ppo.entropy_coef == 0.002
+    assert resolve_config("teacher", None, None, None, Path(GAP)).ppo.entropy_coef == 0.01  # the run's own
+    with pytest.raises(UserError, match="--entropy-coef is for train blind and train teacher"):
+        resolve_config("pie", None, None, None, None, entropy_coef=0.004)
