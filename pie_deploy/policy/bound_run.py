@@ -7,7 +7,8 @@ read in place, so the same object refilled needs no new binding) and each output
 hands back fresh copies of the outputs, as ``run`` does. The kernels and their inputs are the same, so the
 outputs are the same floats (a test compares the two bit for bit).
 
-Blocking: each call runs the graph on the calling thread (the session's own intra-op threads aside).
+Blocking: each call runs the graph on the calling thread (the session's own intra-op threads aside). Not for
+several threads at once: the binding is one caller's (a runner serves one control loop).
 """
 
 from __future__ import annotations
