@@ -76,6 +76,10 @@ def train_command(
         None, "--init-from", help="blind, teacher, a new run: the actor and critic start from this PPO checkpoint "
         "(default: the stage's own start; inputs it lacks at zero weight).",
     ),
+    revisit: float | None = typer.Option(
+        None, "--revisit", help="teacher, pie, new or resumed: share 0-1 of a robot's patches drawn at a lower level "
+        "than its own (its level stays), so that a climbing curriculum keeps the easy obstacles (default 0).",
+    ),
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="blind, teacher, new or resumed: PPO's entropy bonus 0-0.1 (default 0.01; a "
         "lower one lets the action noise fall where a fine motion, a jump's take-off, needs it).",
@@ -95,6 +99,7 @@ def train_command(
     check_number("--max-level", max_level, 0, MAX_LEVEL)
     check_number("--end-past", end_past, 0.0, 100.0)
     check_number("--entropy-coef", entropy_coef, 0.0, 0.1)
+    check_number("--revisit", revisit, 0.0, 1.0)
     # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
     specialists = _kind_teachers(teacher_for or [])
     check_output("--out", out, directory=True)
@@ -106,7 +111,8 @@ def train_command(
     cfg = resolve_config(TrainStage(stage).value, steps, envs, seed, resume, teacher, flat_teacher, step_share,
                          max_level, end_past, step_spread, redraw_top, tracks, recipe, no_next_obs=no_next_obs,
                          kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
-                         init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef)
+                         init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
+                         revisit_p=revisit)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

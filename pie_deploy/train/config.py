@@ -94,6 +94,12 @@ class TerrainConfig:
     #: on the top level, and a student fine-tuned on levels 6-7 alone climbed the trials' 0.075 m step (level 3)
     #: worse than their 0.15 m one (0.2-0.4 against 0.4-0.6 of 10 robots). False: the top level keeps them.
     redraw_top: bool = False
+    #: Probability that a robot's new patch is drawn at a level below its own (uniform from its lowest level up),
+    #: so that a climbing curriculum keeps the easy obstacles in the draw: with its robots moved to levels 3-4 a gap
+    #: specialist crossed 0.1 m gaps less often than at 1.6 M steps (0.96 -> 0.83), and a student needs its
+    #: teacher's labels at every width. An episode on such a patch leaves the robot's level as it is, and its next
+    #: reset draws a new patch. 0: every patch at the robot's level.
+    revisit_p: float = 0.0
     #: Probability that a patch above level 0 is a track instead (`hal.sim.terrain.draw_track_patch`: the trials'
     #: generator): one obstacle of ``track_kinds`` at the trials' size for the level (training level L = trial level
     #: L), with its proportions drawn per patch in the ranges below (m; ``stair_count`` inclusive). The robot starts
@@ -136,6 +142,8 @@ class TerrainConfig:
 
         if not 0.0 <= self.track_p <= 1.0:
             raise ValueError(f"track_p must be within [0, 1], got {self.track_p}")
+        if not 0.0 <= self.revisit_p <= 1.0:
+            raise ValueError(f"revisit_p must be within [0, 1], got {self.revisit_p}")
         unknown = [k for k in self.track_kinds if k not in ("step", "gap", "stairs", "hurdle")]
         if unknown or not self.track_kinds:
             raise ValueError(f"track_kinds: step, gap, stairs, hurdle (ramps are not untilted boxes), got {unknown}")

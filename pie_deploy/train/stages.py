@@ -63,6 +63,7 @@ def resolve_config(
     redraw_top: bool | None = None, track_p: float | None = None, recipe: str | None = None,
     profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
     init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None, entropy_coef: float | None = None,
+    revisit_p: float | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -83,7 +84,9 @@ def resolve_config(
     another PPO run's checkpoint instead of the stage's default (a recipe's new terrain from a run's weights);
     ``kind_teachers`` (stage ``pie``, a new run) a privileged specialist per track kind that labels the robots on
     that kind's tracks (`DaggerConfig.kind_teachers`; see `check_kind_teachers`); ``entropy_coef`` (stages
-    ``blind`` and ``teacher``, new or resumed) PPO's entropy bonus (`PpoConfig.entropy_coef`)."""
+    ``blind`` and ``teacher``, new or resumed) PPO's entropy bonus (`PpoConfig.entropy_coef`); ``revisit_p``
+    (stages ``teacher`` and ``pie``, new or resumed) the share of patches drawn below a robot's level
+    (`TerrainConfig.revisit_p`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
@@ -160,6 +163,10 @@ def resolve_config(
     if kind_teachers:
         pairs = check_kind_teachers(kind_teachers, cfg.dagger.teacher, cfg.env.terrain.track_kinds)
         cfg = replace(cfg, dagger=replace(cfg.dagger, kind_teachers=pairs))
+    if revisit_p is not None:
+        if stage == "blind":
+            raise UserError("--revisit is for train teacher and train pie (the blind walker's levels are rough boxes)")
+        cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, revisit_p=float(revisit_p))))
     if entropy_coef is not None:
         if stage == "pie":
             raise UserError("--entropy-coef is for train blind and train teacher (PPO; the student learns by DAgger)")

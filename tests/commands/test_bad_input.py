@@ -207,6 +207,8 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("train teacher", TRAIN, "--teacher-for", ("gap=policies/checkpoints/parkour_gap_1.pt",)),
     *_row("train teacher", TRAIN, "--entropy-coef", ("nan", "inf", "-0.01", "0.2", "abc")),
     *_row("train pie", TRAIN, "--entropy-coef", ("0.005",)),
+    *_row("train teacher", TRAIN, "--revisit", ("nan", "inf", "-0.1", "1.5", "abc")),
+    *_row("train blind", TRAIN, "--revisit", ("0.2",)),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--max-s", ("nan", "inf", "0", "-1")),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--iterations", ("0", "-1", "abc")),
     ("sysid missing runs", ["sysid", "missing-dir", "--no-write"]),

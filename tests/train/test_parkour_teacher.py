@@ -73,7 +73,8 @@ def test_an_unknown_term_or_a_non_finite_weight_is_refused(bad):
 
 
 @pytest.mark.parametrize(("field", "value"), [("heading_gain", -1.0), ("heading_gain", math.nan),
-                                              ("pit_fall_z", 0.5), ("pit_fall_z", -2.0)])  # fmt: skip
+                                              ("pit_fall_z", 0.5), ("pit_fall_z", -2.0), ("revisit_p", -0.1),
+                                              ("revisit_p", 1.5), ("revisit_p", math.nan)])  # fmt: skip
 def test_terrain_fields_of_the_recipe_are_range_checked(field, value):
     with pytest.raises(ValueError, match=field):
         TerrainConfig(**{field: value})
@@ -210,6 +211,33 @@ def test_a_columns_robots_stay_at_its_lowest_level_or_above():
         assert np.all(env.levels == 1)
     finally:
         env.close()
+
+
+def test_revisits_draw_patches_below_the_robots_level_and_leave_its_level_alone():
+    """With revisits every patch of a robot above its column's lowest level lies below its own level; an episode
+    there, even one over the finish line, moves no level, and the next reset draws a new patch; without them every
+    patch is at the robot's level."""
+    env = _env(8, level=4, track_p=1.0, revisit_p=1.0)
+    try:
+        assert np.all(env.levels == 4)
+        drawn = np.array([t.segments[0].level for t in env.terrains])
+        assert np.all((drawn >= 1) & (drawn < 4)) and np.array_equal(drawn, env._patch_level) and env._revisit.all()
+        env._kin = env._kinematic_state()
+        env._kin["pos"][:, 0] = 100.0  # every robot far past its finish line: a promotion on its own level
+        changed = env._curriculum(np.arange(8), np.ones(8, dtype=bool))
+        assert not changed.any() and np.all(env.levels == 4)
+        before = list(env.terrains)
+        env._reset(np.arange(8))
+        assert all(a is not b for a, b in zip(before, env.terrains))  # a revisited patch is never kept
+        env.set_levels(np.ones(8, dtype=np.int64))  # at the column's lowest level there is nothing below
+        assert np.all(env._patch_level == 1) and not env._revisit.any()
+    finally:
+        env.close()
+    plain = _env(8, level=4, track_p=1.0)
+    try:
+        assert all(t.segments[0].level == 4 for t in plain.terrains) and not plain._revisit.any()
+    finally:
+        plain.close()
 
 
 def test_training_gaps_have_floors_drawn_in_the_recipes_depths_and_the_trials_keep_1_m():

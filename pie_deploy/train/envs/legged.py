@@ -124,6 +124,10 @@ class LeggedEnv(VecEnv):
         #: Each robot's lowest curriculum level (`TerrainConfig.column_min_level` in a column, else 0).
         self._min_level = np.where(self.columns >= 0, t.column_min_level, 0)
         self.levels = np.maximum(self.levels, self._min_level)
+        #: The level each robot's current patch was drawn at: its own, or below it (`TerrainConfig.revisit_p`), and
+        #: whether it was drawn below (a revisit).
+        self._patch_level = self.levels.copy()
+        self._revisit = np.zeros(n, dtype=bool)
         self._rand: list[Randomisation] = [Randomisation()] * n
         self._kp = np.zeros((n, 12))  # per-robot drive numbers of its plant (see Plant), kept as arrays
         self._kd = np.zeros((n, 12))
@@ -186,11 +190,16 @@ class LeggedEnv(VecEnv):
         seed = int(self._rng.integers(0, 2**31))
         self._rand[i] = draw(seed, cfg.ranges) if cfg.randomise else Randomisation()
         t = cfg.terrain
+        level = int(self.levels[i])
+        # a revisit drawn only when revisits are on, so that runs without them keep their random stream
+        if t.revisit_p > 0 and level > self._min_level[i] and self._rng.random() < t.revisit_p:
+            level = int(self._rng.integers(self._min_level[i], level))
+        self._patch_level[i], self._revisit[i] = level, level != self.levels[i]
         # the track draw only when tracks are on, so that runs without them keep their random stream
-        self._track[i] = t.track_p > 0 and self.levels[i] > 0 and self._rng.random() < t.track_p
+        self._track[i] = t.track_p > 0 and level > 0 and self._rng.random() < t.track_p
         if self._track[i]:
             kind = None if self.columns[i] < 0 else t.track_kinds[self.columns[i]]
-            self.terrains[i] = draw_track_patch(int(self.levels[i]), t, self._rng, self._tops.shape[1], kind)
+            self.terrains[i] = draw_track_patch(level, t, self._rng, self._tops.shape[1], kind)
             prof = track_profile(self.terrains[i], self._edges.shape[1])
             self._edges[i], self._heights[i] = prof.edges, prof.heights
             self._half_width[i], self._ground[i] = prof.half_width, prof.ground_z
@@ -199,7 +208,7 @@ class LeggedEnv(VecEnv):
             self._track_kind[i] = KINDS.index(self.terrains[i].segments[0].kind)
             self._tops[i], self._stairs[i] = 0.0, True
         else:
-            self._tops[i], self._stairs[i] = draw_patch(int(self.levels[i]), t, self._rng)
+            self._tops[i], self._stairs[i] = draw_patch(level, t, self._rng)
             self.terrains[i] = patch_terrain(self._tops[i], t)
             self._finish[i] = np.inf
             self._track_kind[i] = -1
@@ -235,7 +244,8 @@ class LeggedEnv(VecEnv):
             return
         rng = self._rng
         for k, i in enumerate(ids):
-            if redraw and (rebuild is None or rebuild[k] or rng.random() < REDRAW_P):
+            # (a revisited patch, below the robot's level, is never kept: only with revisits on is there one)
+            if redraw and (rebuild is None or rebuild[k] or self._revisit[i] or rng.random() < REDRAW_P):
                 self.plants[i] = self._new_plant(int(i))
         factor = np.array([self._rand[i].initial_joint_factor for i in ids])
         q0 = np.clip(self._stand_sdk[None] * factor[:, None], self._q_lo, self._q_hi)
@@ -526,7 +536,8 @@ class LeggedEnv(VecEnv):
         """Terrain level up after a time-out with small tracking error (from the top level, with ``redraw_top``, to a
         random one), down after a fall (or, with
         ``demote_error``, after an episode tracked worse than that: a robot that stands still where it should climb
-        goes back to where it can walk); returns which robots' level changed (their model is rebuilt)."""
+        goes back to where it can walk); an episode on a revisited patch (`TerrainConfig.revisit_p`, below the robot's
+        level) moves nothing; returns which robots' level changed (their model is rebuilt)."""
         t = self.cfg.terrain
         err = self._ep_track[ids] / np.maximum(self._ep_len[ids], 1)
         old = self.levels[ids].copy()
@@ -548,6 +559,7 @@ class LeggedEnv(VecEnv):
             solved = up & (old >= t.max_level)
             new[solved] = self._rng.integers(0, t.max_level + 1, int(solved.sum()))
             new = np.maximum(new, self._min_level[ids])
+        new = np.where(self._revisit[ids], old, new)  # an episode below the robot's level: its level stays
         self.levels[ids] = new
         return new != old
 
