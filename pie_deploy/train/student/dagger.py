@@ -363,7 +363,8 @@ def train_student(
     remaining = max(0, math.ceil((cfg.total_steps - env_steps) / per_iter))
     _log(out, f"# start pie (DAgger): iteration {iteration}, env steps {env_steps}, {remaining} iterations to go, "
               f"{tr.env.num_envs} robots, teacher {cfg.dagger.teacher}"
-              + (f", flat teacher {cfg.dagger.flat_teacher}" if flat_teacher is not None else ""))  # fmt: skip
+              + (f", flat teacher {cfg.dagger.flat_teacher}" if flat_teacher is not None else "")
+              + "".join(f", {kind} teacher {path}" for kind, path in cfg.dagger.kind_teachers))  # fmt: skip
     t_start = time.monotonic()
     last_ckpt = t_start
 
