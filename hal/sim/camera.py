@@ -19,6 +19,7 @@ errors, seeded.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -191,6 +192,46 @@ class _Slots:
 PLAIN_CAST_MAX_GEOMS = 64
 
 
+@dataclass(frozen=True)
+class _RayGeometry:
+    """A camera's rays and blocks (`RayCaster`), read-only arrays shared by every caster of the same intrinsics:
+    a training student builds a renderer for each new patch, and this part of it cost 0.9 ms each time."""
+
+    rays_optical: np.ndarray  #: (H*W, 3) unit rays, optical frame, row-major
+    cos: np.ndarray  #: (H*W,) each ray's cosine to the optical axis
+    order: np.ndarray  #: (H*W,) pixel index of each ray in block order
+    slices: tuple[slice, ...]  #: each block's rays in block order
+    normals: np.ndarray  #: (B, 4, 3) inward normals of each block's pyramid, optical frame
+    rays_blocked: np.ndarray  #: (H*W, 3) the rays in block order
+    min_cos: float
+
+
+@functools.lru_cache(maxsize=32)
+def _ray_geometry(width: int, height: int, fx: float, fy: float, cx: float, cy: float,
+                  blocks: tuple[int, int]) -> _RayGeometry:  # fmt: skip
+    intrinsics = CameraIntrinsics(width, height, fx, fy, cx, cy)
+    rays_optical, cos = pixel_rays(intrinsics)
+    h, w = intrinsics.height, intrinsics.width
+    rows = np.array_split(np.arange(h), min(blocks[0], h))
+    cols = np.array_split(np.arange(w), min(blocks[1], w))
+    order, slices, normals = [], [], []
+    for r in rows:
+        for c in cols:
+            start = len(order)
+            order.extend((r[:, None] * w + c[None, :]).ravel().tolist())
+            slices.append(slice(start, len(order)))
+            # normalised image coordinates of the block's outermost pixel centres
+            u0, u1 = (c[0] - intrinsics.cx) / intrinsics.fx, (c[-1] - intrinsics.cx) / intrinsics.fx
+            v0, v1 = (r[0] - intrinsics.cy) / intrinsics.fy, (r[-1] - intrinsics.cy) / intrinsics.fy
+            n = np.array([[1.0, 0.0, -u0], [-1.0, 0.0, u1], [0.0, 1.0, -v0], [0.0, -1.0, v1]])
+            normals.append(n / np.linalg.norm(n, axis=1, keepdims=True))
+    order_arr = np.asarray(order)
+    arrays = (rays_optical, cos, order_arr, np.stack(normals), np.ascontiguousarray(rays_optical[order_arr]))
+    for a in arrays:
+        a.flags.writeable = False  # shared by every caster of these intrinsics
+    return _RayGeometry(arrays[0], arrays[1], arrays[2], tuple(slices), arrays[3], arrays[4], float(cos.min()))
+
+
 class RayCaster:
     """The camera's rays cast against the terrain geoms (group ``TERRAIN_GROUP``) of a MuJoCo model, as
     ``mujoco.mj_multiRay`` casts them, but block by block: the image is cut into `BLOCKS` blocks of pixels and
@@ -204,26 +245,13 @@ class RayCaster:
     own slot model), ``mj_multiRay`` releases the GIL."""
 
     def __init__(self, intrinsics: CameraIntrinsics, blocks: tuple[int, int] = BLOCKS) -> None:
-        self._rays_optical, self.cos = pixel_rays(intrinsics)
-        h, w = intrinsics.height, intrinsics.width
-        rows = np.array_split(np.arange(h), min(blocks[0], h))
-        cols = np.array_split(np.arange(w), min(blocks[1], w))
-        order, self._slices, normals = [], [], []
-        for r in rows:
-            for c in cols:
-                start = len(order)
-                order.extend((r[:, None] * w + c[None, :]).ravel().tolist())
-                self._slices.append(slice(start, len(order)))
-                # normalised image coordinates of the block's outermost pixel centres
-                u0, u1 = (c[0] - intrinsics.cx) / intrinsics.fx, (c[-1] - intrinsics.cx) / intrinsics.fx
-                v0, v1 = (r[0] - intrinsics.cy) / intrinsics.fy, (r[-1] - intrinsics.cy) / intrinsics.fy
-                n = np.array([[1.0, 0.0, -u0], [-1.0, 0.0, u1], [0.0, 1.0, -v0], [0.0, -1.0, v1]])
-                normals.append(n / np.linalg.norm(n, axis=1, keepdims=True))
-        self._order = np.asarray(order)
-        self._normals = np.stack(normals)  # (B, 4, 3) inward normals of each block's pyramid, optical frame
-        self._rays_blocked = np.ascontiguousarray(self._rays_optical[self._order])
-        self.min_cos = float(self.cos.min())
-        n = len(order)
+        g = _ray_geometry(intrinsics.width, intrinsics.height, intrinsics.fx, intrinsics.fy, intrinsics.cx,
+                          intrinsics.cy, tuple(blocks))  # fmt: skip
+        self._rays_optical, self.cos = g.rays_optical, g.cos
+        self._order, self._slices, self._normals = g.order, g.slices, g.normals
+        self._rays_blocked, self.min_cos = g.rays_blocked, g.min_cos
+        n = len(self._order)
+        # this caster's own buffers (casters of one geometry run on several threads at once)
         self._vec = np.empty((n, 3))
         self._dist = np.empty(n)
         self._geomid = np.empty(n, dtype=np.int32)

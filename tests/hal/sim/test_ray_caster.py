@@ -185,3 +185,18 @@ def test_realsense_off_is_the_ideal_frame(profile):
     b = np.stack([DepthRenderer(profile.camera, r0._ray_model, true_mount=r0.mount).render(
         np.array([0.0, 0.0, 0.5]), np.eye(3), 0.0).metres()])  # fmt: skip
     np.testing.assert_array_equal(a[0], b[0])
+
+
+def test_casters_of_one_camera_share_its_rays_read_only_and_keep_buffers_of_their_own():
+    from hal.sim.camera import RayCaster
+    from hal.types import CameraIntrinsics
+
+    intr = CameraIntrinsics(106, 60, 55.85, 55.85, 53.0, 30.0)
+    a, b = RayCaster(intr), RayCaster(CameraIntrinsics(106, 60, 55.85, 55.85, 53.0, 30.0))
+    assert a._rays_blocked is b._rays_blocked and a.cos is b.cos  # computed once for these intrinsics
+    for shared in (a._rays_optical, a.cos, a._order, a._normals, a._rays_blocked):
+        assert not shared.flags.writeable
+    for mine, theirs in ((a._vec, b._vec), (a._dist, b._dist), (a._geomid, b._geomid)):
+        assert not np.shares_memory(mine, theirs)
+    other = RayCaster(CameraIntrinsics(87, 58, 45.0, 45.0, 43.0, 29.0))
+    assert other._rays_blocked is not a._rays_blocked and len(other._order) == 87 * 58
