@@ -76,6 +76,11 @@ def train_command(
         None, "--init-from", help="blind, teacher, a new run: the actor and critic start from this PPO checkpoint "
         "(default: the stage's own start; inputs it lacks at zero weight).",
     ),
+    realsense: float | None = typer.Option(
+        None, "--realsense", help="pie, a new run: the student's depth through the RealSense D435 error model "
+        "(stereo shadow, invalid edges, minimum range, z^2 noise times this factor 0-10; default 0: the ideal "
+        "camera), as the levels-realsense suite shows it.",
+    ),
     revisit: float | None = typer.Option(
         None, "--revisit", help="teacher, pie, new or resumed: share 0-1 of a robot's patches drawn at a lower level "
         "than its own (its level stays), so that a climbing curriculum keeps the easy obstacles (default 0).",
@@ -100,6 +105,7 @@ def train_command(
     check_number("--end-past", end_past, 0.0, 100.0)
     check_number("--entropy-coef", entropy_coef, 0.0, 0.1)
     check_number("--revisit", revisit, 0.0, 1.0)
+    check_number("--realsense", realsense, 0.0, 10.0)
     # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
     specialists = _kind_teachers(teacher_for or [])
     check_output("--out", out, directory=True)
@@ -112,7 +118,7 @@ def train_command(
                          max_level, end_past, step_spread, redraw_top, tracks, recipe, no_next_obs=no_next_obs,
                          kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
-                         revisit_p=revisit)
+                         revisit_p=revisit, realsense=realsense)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

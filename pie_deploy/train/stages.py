@@ -63,7 +63,7 @@ def resolve_config(
     redraw_top: bool | None = None, track_p: float | None = None, recipe: str | None = None,
     profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
     init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None, entropy_coef: float | None = None,
-    revisit_p: float | None = None,
+    revisit_p: float | None = None, realsense: float | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -86,7 +86,8 @@ def resolve_config(
     that kind's tracks (`DaggerConfig.kind_teachers`; see `check_kind_teachers`); ``entropy_coef`` (stages
     ``blind`` and ``teacher``, new or resumed) PPO's entropy bonus (`PpoConfig.entropy_coef`); ``revisit_p``
     (stages ``teacher`` and ``pie``, new or resumed) the share of patches drawn below a robot's level
-    (`TerrainConfig.revisit_p`)."""
+    (`TerrainConfig.revisit_p`); ``realsense`` (stage ``pie``, a new run) the student's depth through the RealSense
+    error model with its noise times this factor (`DaggerConfig.realsense`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
@@ -163,6 +164,10 @@ def resolve_config(
     if kind_teachers:
         pairs = check_kind_teachers(kind_teachers, cfg.dagger.teacher, cfg.env.terrain.track_kinds)
         cfg = replace(cfg, dagger=replace(cfg.dagger, kind_teachers=pairs))
+    if realsense is not None:
+        if stage != "pie" or resume is not None:
+            raise UserError("--realsense is for a new train pie run (a resumed run keeps its camera)")
+        cfg = replace(cfg, dagger=replace(cfg.dagger, realsense=float(realsense)))
     if revisit_p is not None:
         if stage == "blind":
             raise UserError("--revisit is for train teacher and train pie (the blind walker's levels are rough boxes)")

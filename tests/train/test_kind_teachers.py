@@ -91,3 +91,10 @@ def test_the_entropy_bonus_is_set_for_a_ppo_run_new_or_resumed_and_refused_for_t
     assert resolve_config("teacher", None, None, None, Path(GAP)).ppo.entropy_coef == 0.01  # the run's own
     with pytest.raises(UserError, match="--entropy-coef is for train blind and train teacher"):
         resolve_config("pie", None, None, None, None, entropy_coef=0.004)
+
+
+def test_the_students_realsense_camera_is_set_for_a_new_run_only():
+    assert resolve_config("pie", None, None, None, None, realsense=1.0).dagger.realsense == 1.0
+    assert resolve_config("pie", None, None, None, None).dagger.realsense == 0.0
+    with pytest.raises(UserError, match="--realsense is for a new train pie run"):
+        resolve_config("teacher", None, None, None, None, realsense=1.0)
