@@ -22,6 +22,7 @@ Usage::
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_teacher.pt --level 6 --patch step
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_sim.pt --level 6 --patch step --rise-out 3
     python benchmarks/study_teacher_stairs.py runs/parkour/checkpoint.pt --patch track --kind gap --level 2
+    python benchmarks/study_teacher_stairs.py runs/gap1/checkpoint.pt --patch track --kind gap --level 4 --no-blind
     python benchmarks/study_teacher_stairs.py --short
 
 ``--short`` (CI): 4 robots for 50 policy steps at level 3, the blind walker and the shipped teacher
@@ -253,6 +254,7 @@ def main() -> int:
     ap.add_argument("--kind", choices=("step", "gap", "stairs", "hurdle"), help="track: the obstacle's kind")
     ap.add_argument("--rise-out", type=int, default=1, choices=range(1, 4), help="single step: tiles to the rise")
     ap.add_argument("--short", action="store_true", help="CI: 4 robots, 50 steps, the shipped policies; checks only")
+    ap.add_argument("--no-blind", action="store_true", help="the checkpoint alone, without the blind walker's row")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.short:
@@ -267,7 +269,9 @@ def main() -> int:
     extra = {"rise_out_m": args.rise_out * 0.5} if args.patch == "step" else {}
     if args.patch == "track":
         extra = {"kind": args.kind, "size_m": training_terrain.size_for_level(args.kind, args.level)}
-    for name, path in (("blind", checkout_path(BLIND_CHECKPOINT)), ("policy", args.checkpoint)):
+    runs = [("policy", args.checkpoint)] if args.no_blind else [("blind", checkout_path(BLIND_CHECKPOINT)),
+                                                                 ("policy", args.checkpoint)]  # fmt: skip
+    for name, path in runs:
         stage = load_checkpoint(path)["stage"]
         if stage == "pie" and args.patch == "track":
             skipped = "a student on the trials' tracks: sim-check --suite levels"
