@@ -150,9 +150,7 @@ def resolve_config(
     if redraw_top is not None:
         cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, redraw_top=bool(redraw_top))))
     if track_p is not None:
-        if stage == "blind":
-            raise UserError("--tracks is for train teacher and train pie (the blind walker has no obstacles)")
-        cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, track_p=float(track_p))))
+        cfg = _obstacle_terrain(cfg, stage, "--tracks", track_p=float(track_p))
     if kinds is not None:
         if stage == "blind":
             raise UserError("--kinds is for train teacher and train pie (the blind walker has no obstacles)")
@@ -169,9 +167,7 @@ def resolve_config(
             raise UserError("--realsense is for a new train pie run (a resumed run keeps its camera)")
         cfg = replace(cfg, dagger=replace(cfg.dagger, realsense=float(realsense)))
     if revisit_p is not None:
-        if stage == "blind":
-            raise UserError("--revisit is for train teacher and train pie (the blind walker's levels are rough boxes)")
-        cfg = replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, revisit_p=float(revisit_p))))
+        cfg = _obstacle_terrain(cfg, stage, "--revisit", revisit_p=float(revisit_p))
     if entropy_coef is not None:
         if stage == "pie":
             raise UserError("--entropy-coef is for train blind and train teacher (PPO; the student learns by DAgger)")
@@ -185,6 +181,14 @@ def resolve_config(
     if seed is not None and resume is None:
         cfg = replace(cfg, seed=seed)
     return cfg
+
+
+def _obstacle_terrain(cfg: TrainConfig, stage: str, option: str, **fields: float) -> TrainConfig:
+    """``cfg`` with its terrain's ``fields`` replaced; one line for the blind walker, whose terrain has no
+    obstacles (``option`` names what was asked)."""
+    if stage == "blind":
+        raise UserError(f"{option} is for train teacher and train pie (the blind walker has no obstacles)")
+    return replace(cfg, env=replace(cfg.env, terrain=replace(cfg.env.terrain, **fields)))
 
 
 def check_kind_teachers(
