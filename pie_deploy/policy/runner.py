@@ -198,8 +198,9 @@ class PolicyRunner:
         else:
             self._depth_session = None
             self._session = _session(model, options, source)
-        # the per-period runs through IOBindings (the same floats as session.run, without its per-call cost)
-        self._run = BoundRun(self._session, self._out_names)
+        # the per-period runs through IOBindings (the same floats as session.run, without its per-call cost); a
+        # two-stage policy's actor runs on the outputs `_two_stage` asks for
+        self._run = BoundRun(self._session, self._out_names) if self._encoder is None else None
         self._run_depth = None if self._depth_session is None else BoundRun(self._depth_session, [self._features_name])
         self._feeds: dict[str, np.ndarray] = {}
         self._h: np.ndarray | None = None
@@ -335,6 +336,7 @@ class PolicyRunner:
         if self._encoder is not None:
             outputs = self._two_stage(feeds, proprio, extras, depth, depth_changed)
         else:
+            assert self._run is not None
             outputs = self._run(feeds)
         if self._rec_in is not None:
             self._h = outputs[1]
