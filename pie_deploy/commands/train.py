@@ -73,8 +73,9 @@ def train_command(
         "(default: all four; one kind trains a specialist).",
     ),
     init_from: Path | None = typer.Option(
-        None, "--init-from", help="blind, teacher, a new run: the actor and critic start from this PPO checkpoint "
-        "(default: the stage's own start; inputs it lacks at zero weight).",
+        None, "--init-from", help="a new run: blind, teacher: the actor and critic start from this PPO checkpoint "
+        "(default: the stage's own start; inputs it lacks at zero weight); pie: the whole student starts from "
+        "another student's (train pie) exported weights, new teachers labelling it.",
     ),
     realsense: float | None = typer.Option(
         None, "--realsense", help="pie, a new run: the student's depth through the RealSense D435 error model "

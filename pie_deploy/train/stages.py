@@ -80,8 +80,9 @@ def resolve_config(
     attitude limits); ``no_next_obs`` (stage ``pie``, a new run) trains the student without its successor-state
     estimate (``DaggerConfig.w_next_obs`` 0: the paper's "PIE w/o o_hat_{t+1}" ablation); ``kinds`` (stages
     ``teacher`` and ``pie``, new or resumed) the track kinds drawn (``TerrainConfig.track_kinds``: a specialist on
-    one kind, say); ``init_from`` (stages ``blind`` and ``teacher``, a new run) starts the actor and critic from
-    another PPO run's checkpoint instead of the stage's default (a recipe's new terrain from a run's weights);
+    one kind, say); ``init_from`` (a new run) starts a PPO run's actor and critic from another PPO run's checkpoint
+    instead of the stage's default (a recipe's new terrain from a run's weights), or a student's whole network from
+    another student's exported weights (see `check_student_init`);
     ``kind_teachers`` (stage ``pie``, a new run) a privileged specialist per track kind that labels the robots on
     that kind's tracks (`DaggerConfig.kind_teachers`; see `check_kind_teachers`); ``entropy_coef`` (stages
     ``blind`` and ``teacher``, new or resumed) PPO's entropy bonus (`PpoConfig.entropy_coef`); ``revisit_p``
@@ -94,11 +95,13 @@ def resolve_config(
         raise UserError(f"--recipe {recipe}: one of {', '.join(RECIPES)}, for a new train teacher run (a resumed run "
                         "keeps its own)")  # fmt: skip
     if init_from is not None:
-        if stage == "pie" or resume is not None:
-            raise UserError("--init-from is for a new train blind or train teacher run (a student starts from its "
-                            "teacher; a resumed run from its own checkpoint)")  # fmt: skip
+        if resume is not None:
+            raise UserError("--init-from is for a new run (a resumed run goes on from its own checkpoint)")
         source = config_from_dict(load_checkpoint(checkout_path(str(init_from)))["config"])
-        if source.stage not in ("blind", "teacher"):
+        if stage == "pie" and source.stage != "pie":
+            raise UserError(f"--init-from {init_from}: a checkpoint of stage {source.stage!r}; a student starts from "
+                            "another student's (train pie) checkpoint")  # fmt: skip
+        if stage != "pie" and source.stage not in ("blind", "teacher"):
             raise UserError(f"--init-from {init_from}: a checkpoint of stage {source.stage!r}, not a PPO run's")
     if no_next_obs and (stage != "pie" or resume is not None):
         raise UserError("--no-next-obs is for a new train pie run (a resumed run keeps its own)")
@@ -174,6 +177,8 @@ def resolve_config(
         cfg = replace(cfg, ppo=replace(cfg.ppo, entropy_coef=float(entropy_coef)))
     if init_from is not None:
         cfg = replace(cfg, init_from=str(checkout_path(str(init_from))))
+        if stage == "pie":
+            check_student_init(cfg)
     if steps is not None:
         cfg = replace(cfg, total_steps=steps)
     if envs is not None:
@@ -181,6 +186,21 @@ def resolve_config(
     if seed is not None and resume is None:
         cfg = replace(cfg, seed=seed)
     return cfg
+
+
+def check_student_init(cfg: TrainConfig) -> None:
+    """A new student may start from another student's weights (``cfg.init_from``) only where they fit its network
+    exactly (the same card observation, height map and heads): one line before any work otherwise."""
+    from pie_deploy.train.student.dagger import build_student, student_weights
+
+    teacher_cfg = config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])
+    card = card_from_dict(student_card_dict(teacher_cfg, next_obs=cfg.dagger.w_next_obs > 0), "student card")
+    want = {k: tuple(v.shape) for k, v in build_student(card, cfg.seed).state_dict().items()}
+    have = {k: tuple(v.shape) for k, v in student_weights(load_checkpoint(Path(str(cfg.init_from)))).items()}
+    if want != have:
+        differ = sorted(set(want) ^ set(have)) or sorted(k for k in want if want[k] != have[k])
+        raise UserError(f"--init-from {cfg.init_from}: a student of another shape than this run's ({differ[0]} "
+                        f"and {len(differ) - 1} more differ)")  # fmt: skip
 
 
 def _obstacle_terrain(cfg: TrainConfig, stage: str, option: str, **fields: float) -> TrainConfig:

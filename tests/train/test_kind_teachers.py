@@ -98,3 +98,36 @@ def test_the_students_realsense_camera_is_set_for_a_new_run_only():
     assert resolve_config("pie", None, None, None, None).dagger.realsense == 0.0
     with pytest.raises(UserError, match="--realsense is for a new train pie run"):
         resolve_config("teacher", None, None, None, None, realsense=1.0)
+
+
+def test_a_new_student_may_start_from_another_students_exported_weights(tmp_path: Path):
+    from pie_deploy.train.student.dagger import student_weights, train_student
+
+    source = "policies/checkpoints/pie_sim.pt"
+    cfg = resolve_config("pie", 0, 4, 5, None, teacher=Path(TEACHER), init_from=Path(source))
+    cfg = replace(cfg, env=replace(cfg.env, threads=1), total_steps=0)  # no iteration: the weights as loaded
+    teacher, teacher_cfg = load_teacher(checkout_path(TEACHER))
+    card = card_from_dict(student_card_dict(teacher_cfg))
+    _, tr = train_student(cfg, card, load_profile(), teacher, tmp_path, progress=False)
+    try:
+        want = student_weights(load_checkpoint(checkout_path(source)))
+        got = tr.model.state_dict()
+        assert set(got) == set(want) and all(torch.equal(got[k], want[k]) for k in want)
+        assert "starts from policies/checkpoints/pie_sim.pt" in (tmp_path / "train.log").read_text()
+    finally:
+        tr.env.close()
+    with pytest.raises(UserError, match="a student starts from another student's"):
+        resolve_config("pie", None, None, None, None, teacher=Path(TEACHER), init_from=Path(GAP))
+
+
+def test_a_student_of_another_shape_is_refused_in_one_line(tmp_path: Path):
+    ckpt = load_checkpoint(checkout_path("policies/checkpoints/pie_sim.pt"))
+    ckpt.pop("average_state_dict", None)
+    weights = dict(ckpt["student_state_dict"])
+    name = sorted(weights)[0]
+    weights[name] = torch.zeros(3, 3)  # one tensor of another shape
+    ckpt["student_state_dict"] = weights
+    path = tmp_path / "other.pt"
+    torch.save(ckpt, path)
+    with pytest.raises(UserError, match=rf"a student of another shape than this run's \({name} and 0 more differ\)"):
+        resolve_config("pie", None, None, None, None, teacher=Path(TEACHER), init_from=path)

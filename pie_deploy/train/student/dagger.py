@@ -336,6 +336,16 @@ class DaggerTrainer:
         return max(0.0, 1.0 - iteration / max(1, self.d.beta_iters))
 
 
+def student_weights(ckpt: dict[str, Any]) -> dict[str, torch.Tensor]:
+    """A DAgger checkpoint's student as it was exported: the moving average of its weights where it has one with an
+    update in it (`DaggerTrainer.export_state_dict`), else its last weights."""
+    average = ckpt.get("average_state_dict")
+    if average is not None and int(average.get("n_averaged", torch.tensor(0))) > 0:
+        prefix = "module."
+        return {k[len(prefix) :]: v for k, v in average.items() if k.startswith(prefix)}
+    return ckpt["student_state_dict"]
+
+
 def train_student(
     cfg: TrainConfig, card: PolicyCard, profile: RobotProfile, teacher: BlindMLP, out: Path,
     resume: Path | None = None, progress: bool = True, flat_teacher: BlindMLP | None = None,
@@ -359,6 +369,9 @@ def train_student(
         if len(levels) == tr.env.num_envs:  # the curriculum goes on where it stood (older checkpoints: from the start)
             tr.env.set_levels(levels)
         tr.rng = np.random.default_rng(cfg.seed + iteration)
+    elif cfg.init_from is not None:
+        tr.model.load_state_dict(student_weights(load_checkpoint(Path(cfg.init_from))))
+        _log(out, f"# the student starts from {cfg.init_from} (its exported weights)")
     per_iter = tr.env.num_envs * cfg.dagger.steps_per_iter
     remaining = max(0, math.ceil((cfg.total_steps - env_steps) / per_iter))
     _log(out, f"# start pie (DAgger): iteration {iteration}, env steps {env_steps}, {remaining} iterations to go, "
