@@ -437,7 +437,8 @@ class PatchConfig(Protocol):
     of them single steps, moved out by up to ``step_spread`` tiles. Track patches (`draw_track_patch`): one
     obstacle of ``track_kinds`` at the trials' size for the level, its proportions drawn uniformly in the ranges
     ``stair_count`` (integers, inclusive), ``tread``, ``block_length``, ``landing``, ``approach`` and ``width`` (m),
-    a gap's floor ``pit_depth`` (m) below the track."""
+    a gap's floor ``pit_depth`` (m) below the track; where the config has ``size_jitter`` J > 0, a track's obstacle
+    above level 1 is its level's size less a share U(0, J) of the step to the level below's."""
 
     size: float
     tile: float
@@ -548,7 +549,12 @@ def draw_track_patch(
     # a gap's depth drawn only where the range is not one value, so that runs without it keep their random stream
     low, high = cfg.pit_depth
     depth = float(rng.uniform(low, high)) if kind == "gap" and high > low else float(high)
-    t = chain([(kind, lv, size_for_level(kind, lv), shape)], width=width, name=f"{kind}_{lv}", pit_depth=depth)
+    size = size_for_level(kind, lv)
+    jitter = float(getattr(cfg, "size_jitter", 0.0))
+    if jitter > 0 and lv > 1:  # drawn only when on, so that runs without it keep their random stream
+        # between the level's size and the level below's: the curriculum's next obstacle is not a step of a level
+        size -= float(rng.uniform(0.0, jitter)) * (size - size_for_level(kind, lv - 1))
+    t = chain([(kind, lv, size, shape)], width=width, name=f"{kind}_{lv}", pit_depth=depth)
     if len(t.boxes) > n_boxes:
         raise ValueError(f"a {kind} track of {len(t.boxes)} boxes does not fit a patch of {n_boxes}")
     t.boxes = t.boxes + [PARKED] * (n_boxes - len(t.boxes))

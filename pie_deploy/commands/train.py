@@ -86,6 +86,10 @@ def train_command(
         None, "--revisit", help="teacher, pie, new or resumed: share 0-1 of a robot's patches drawn at a lower level "
         "than its own (its level stays), so that a climbing curriculum keeps the easy obstacles (default 0).",
     ),
+    size_jitter: float | None = typer.Option(
+        None, "--size-jitter", help="teacher, pie, new or resumed: a track's obstacle drawn between its level's size "
+        "and the level below's, up to this share 0-1 of the difference (default 0: the trials' sizes).",
+    ),
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="blind, teacher, new or resumed: PPO's entropy bonus 0-0.1 (default 0.01; a "
         "lower one lets the action noise fall where a fine motion, a jump's take-off, needs it).",
@@ -107,6 +111,7 @@ def train_command(
     check_number("--entropy-coef", entropy_coef, 0.0, 0.1)
     check_number("--revisit", revisit, 0.0, 1.0)
     check_number("--realsense", realsense, 0.0, 10.0)
+    check_number("--size-jitter", size_jitter, 0.0, 1.0)
     # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
     specialists = _kind_teachers(teacher_for or [])
     check_output("--out", out, directory=True)
@@ -119,7 +124,7 @@ def train_command(
                          max_level, end_past, step_spread, redraw_top, tracks, recipe, no_next_obs=no_next_obs,
                          kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
-                         revisit_p=revisit, realsense=realsense)
+                         revisit_p=revisit, realsense=realsense, size_jitter=size_jitter)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

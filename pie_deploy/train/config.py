@@ -100,6 +100,10 @@ class TerrainConfig:
     #: teacher's labels at every width. An episode on such a patch leaves the robot's level as it is, and its next
     #: reset draws a new patch. 0: every patch at the robot's level.
     revisit_p: float = 0.0
+    #: A track's obstacle above level 1 drawn between its level's size and the level below's (a share U(0, J) of the
+    #: difference off the level's): the trials' levels step by 7.5 cm of a step or hurdle, and a step specialist's
+    #: curriculum stopped at 0.3 m, every robot falling at the next, 0.375 m. 0: the trials' sizes exactly.
+    size_jitter: float = 0.0
     #: Probability that a patch above level 0 is a track instead (`hal.sim.terrain.draw_track_patch`: the trials'
     #: generator): one obstacle of ``track_kinds`` at the trials' size for the level (training level L = trial level
     #: L), with its proportions drawn per patch in the ranges below (m; ``stair_count`` inclusive). The robot starts
@@ -144,6 +148,8 @@ class TerrainConfig:
             raise ValueError(f"track_p must be within [0, 1], got {self.track_p}")
         if not 0.0 <= self.revisit_p <= 1.0:
             raise ValueError(f"revisit_p must be within [0, 1], got {self.revisit_p}")
+        if not 0.0 <= self.size_jitter <= 1.0:
+            raise ValueError(f"size_jitter must be within [0, 1], got {self.size_jitter}")
         unknown = [k for k in self.track_kinds if k not in ("step", "gap", "stairs", "hurdle")]
         if unknown or not self.track_kinds:
             raise ValueError(f"track_kinds: step, gap, stairs, hurdle (ramps are not untilted boxes), got {unknown}")

@@ -63,7 +63,7 @@ def resolve_config(
     redraw_top: bool | None = None, track_p: float | None = None, recipe: str | None = None,
     profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
     init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None, entropy_coef: float | None = None,
-    revisit_p: float | None = None, realsense: float | None = None,
+    revisit_p: float | None = None, realsense: float | None = None, size_jitter: float | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -88,7 +88,9 @@ def resolve_config(
     ``blind`` and ``teacher``, new or resumed) PPO's entropy bonus (`PpoConfig.entropy_coef`); ``revisit_p``
     (stages ``teacher`` and ``pie``, new or resumed) the share of patches drawn below a robot's level
     (`TerrainConfig.revisit_p`); ``realsense`` (stage ``pie``, a new run) the student's depth through the RealSense
-    error model with its noise times this factor (`DaggerConfig.realsense`)."""
+    error model with its noise times this factor (`DaggerConfig.realsense`); ``size_jitter`` (stages ``teacher``
+    and ``pie``, new or resumed) track obstacles drawn between their level's size and the level below's
+    (`TerrainConfig.size_jitter`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
@@ -171,6 +173,8 @@ def resolve_config(
         cfg = replace(cfg, dagger=replace(cfg.dagger, realsense=float(realsense)))
     if revisit_p is not None:
         cfg = _obstacle_terrain(cfg, stage, "--revisit", revisit_p=float(revisit_p))
+    if size_jitter is not None:
+        cfg = _obstacle_terrain(cfg, stage, "--size-jitter", size_jitter=float(size_jitter))
     if entropy_coef is not None:
         if stage == "pie":
             raise UserError("--entropy-coef is for train blind and train teacher (PPO; the student learns by DAgger)")

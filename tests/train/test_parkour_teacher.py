@@ -74,7 +74,8 @@ def test_an_unknown_term_or_a_non_finite_weight_is_refused(bad):
 
 @pytest.mark.parametrize(("field", "value"), [("heading_gain", -1.0), ("heading_gain", math.nan),
                                               ("pit_fall_z", 0.5), ("pit_fall_z", -2.0), ("revisit_p", -0.1),
-                                              ("revisit_p", 1.5), ("revisit_p", math.nan)])  # fmt: skip
+                                              ("revisit_p", 1.5), ("revisit_p", math.nan), ("size_jitter", -0.1),
+                                              ("size_jitter", 2.0)])  # fmt: skip
 def test_terrain_fields_of_the_recipe_are_range_checked(field, value):
     with pytest.raises(ValueError, match=field):
         TerrainConfig(**{field: value})
@@ -238,6 +239,24 @@ def test_revisits_draw_patches_below_the_robots_level_and_leave_its_level_alone(
         assert all(t.segments[0].level == 4 for t in plain.terrains) and not plain._revisit.any()
     finally:
         plain.close()
+
+
+def test_jittered_sizes_lie_between_the_levels_and_only_with_jitter():
+    from hal.sim.terrain import draw_track_patch, size_for_level
+
+    base = parkour_teacher_config(load_profile()).env.terrain
+    for kind in ("step", "hurdle", "gap", "stairs"):
+        exact = {draw_track_patch(5, base, np.random.default_rng(s), 196, kind).segments[0].size for s in range(8)}
+        assert exact == {size_for_level(kind, 5)}
+        jittered = replace(base, size_jitter=1.0)
+        sizes = [draw_track_patch(5, jittered, np.random.default_rng(s), 196, kind).segments[0].size for s in range(40)]
+        low, high = size_for_level(kind, 4), size_for_level(kind, 5)
+        assert all(low < x <= high for x in sizes) and max(sizes) - min(sizes) > 0.5 * (high - low)
+        # level 1 has no level below: its size stays the trials'
+        assert draw_track_patch(1, jittered, np.random.default_rng(0), 196, kind).segments[0].size == size_for_level(
+            kind, 1)
+    cfg = resolve_config("teacher", None, None, None, None, recipe="parkour", size_jitter=0.5)
+    assert cfg.env.terrain.size_jitter == 0.5
 
 
 def test_training_gaps_have_floors_drawn_in_the_recipes_depths_and_the_trials_keep_1_m():
