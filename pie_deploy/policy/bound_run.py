@@ -59,7 +59,7 @@ class BoundRun:
 
     def _first_run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         outputs = self.session.run(self.output_names, feeds)
-        if self._c_session is not None and self._c_binding is not None and self._outputs is None:
+        if self._c_session is not None and self._c_binding is not None:  # learn the shapes, bind once
             buffers = [np.empty_like(np.asarray(o)) for o in outputs]
             for name, buffer in zip(self.output_names, buffers):
                 self._binding.bind_output(name, "cpu", 0, buffer.dtype, list(buffer.shape), buffer.ctypes.data)

@@ -157,13 +157,10 @@ def resolve_config(
     if track_p is not None:
         cfg = _obstacle_terrain(cfg, stage, "--tracks", track_p=float(track_p))
     if kinds is not None:
-        if stage == "blind":
-            raise UserError("--kinds is for train teacher and train pie (the blind walker has no obstacles)")
         try:
-            terrain = replace(cfg.env.terrain, track_kinds=tuple(kinds))
+            cfg = _obstacle_terrain(cfg, stage, "--kinds", track_kinds=tuple(kinds))
         except ValueError as exc:
             raise UserError(f"--kinds {','.join(kinds)}: {exc}") from None
-        cfg = replace(cfg, env=replace(cfg.env, terrain=terrain))
     if kind_teachers:
         pairs = check_kind_teachers(kind_teachers, cfg.dagger.teacher, cfg.env.terrain.track_kinds)
         cfg = replace(cfg, dagger=replace(cfg.dagger, kind_teachers=pairs))
@@ -207,7 +204,7 @@ def check_student_init(cfg: TrainConfig) -> None:
                         f"and {len(differ) - 1} more differ)")  # fmt: skip
 
 
-def _obstacle_terrain(cfg: TrainConfig, stage: str, option: str, **fields: float) -> TrainConfig:
+def _obstacle_terrain(cfg: TrainConfig, stage: str, option: str, **fields: object) -> TrainConfig:
     """``cfg`` with its terrain's ``fields`` replaced; one line for the blind walker, whose terrain has no
     obstacles (``option`` names what was asked)."""
     if stage == "blind":

@@ -222,7 +222,7 @@ def test_revisits_draw_patches_below_the_robots_level_and_leave_its_level_alone(
     try:
         assert np.all(env.levels == 4)
         drawn = np.array([t.segments[0].level for t in env.terrains])
-        assert np.all((drawn >= 1) & (drawn < 4)) and np.array_equal(drawn, env._patch_level) and env._revisit.all()
+        assert np.all((drawn >= 1) & (drawn < 4)) and env._revisit.all()
         env._kin = env._kinematic_state()
         env._kin["pos"][:, 0] = 100.0  # every robot far past its finish line: a promotion on its own level
         changed = env._curriculum(np.arange(8), np.ones(8, dtype=bool))
@@ -231,7 +231,7 @@ def test_revisits_draw_patches_below_the_robots_level_and_leave_its_level_alone(
         env._reset(np.arange(8))
         assert all(a is not b for a, b in zip(before, env.terrains))  # a revisited patch is never kept
         env.set_levels(np.ones(8, dtype=np.int64))  # at the column's lowest level there is nothing below
-        assert np.all(env._patch_level == 1) and not env._revisit.any()
+        assert all(t.segments[0].level == 1 for t in env.terrains) and not env._revisit.any()
     finally:
         env.close()
     plain = _env(8, level=4, track_p=1.0)

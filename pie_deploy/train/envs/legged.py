@@ -124,9 +124,7 @@ class LeggedEnv(VecEnv):
         #: Each robot's lowest curriculum level (`TerrainConfig.column_min_level` in a column, else 0).
         self._min_level = np.where(self.columns >= 0, t.column_min_level, 0)
         self.levels = np.maximum(self.levels, self._min_level)
-        #: The level each robot's current patch was drawn at: its own, or below it (`TerrainConfig.revisit_p`), and
-        #: whether it was drawn below (a revisit).
-        self._patch_level = self.levels.copy()
+        #: Whether each robot's current patch was drawn below its own level (`TerrainConfig.revisit_p`).
         self._revisit = np.zeros(n, dtype=bool)
         self._rand: list[Randomisation] = [Randomisation()] * n
         self._kp = np.zeros((n, 12))  # per-robot drive numbers of its plant (see Plant), kept as arrays
@@ -194,7 +192,7 @@ class LeggedEnv(VecEnv):
         # a revisit drawn only when revisits are on, so that runs without them keep their random stream
         if t.revisit_p > 0 and level > self._min_level[i] and self._rng.random() < t.revisit_p:
             level = int(self._rng.integers(self._min_level[i], level))
-        self._patch_level[i], self._revisit[i] = level, level != self.levels[i]
+        self._revisit[i] = level != self.levels[i]
         # the track draw only when tracks are on, so that runs without them keep their random stream
         self._track[i] = t.track_p > 0 and level > 0 and self._rng.random() < t.track_p
         if self._track[i]:

@@ -253,9 +253,9 @@ class DaggerTrainer:
             stairs = torch.from_numpy(self.env.on_stairs)[:, None]
             action = torch.where(stairs, action, self.flat_teacher(policy_obs[:, : self.card.obs_size]))
         for kind, specialist in self.kind_teachers.items():
-            here = self.env.on_track(kind)
+            here = torch.from_numpy(self.env.on_track(kind))
             if here.any():  # (its robots only: a specialist's forward pass over robots it does not label is waste)
-                action[torch.from_numpy(np.flatnonzero(here))] = specialist(policy_obs[torch.from_numpy(here)])
+                action[here] = specialist(policy_obs[here])
         return action
 
     # ------------------------------------------------------------------------------------------- learning
