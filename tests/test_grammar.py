@@ -198,7 +198,8 @@ def _examples(text: str) -> list[list[str]]:
     import shlex
 
     found = []
-    for line in text.splitlines():
+    # A command broken over lines with a trailing backslash is one command, as the shell reads it.
+    for line in re.sub(r"\\\n\s*", " ", text).splitlines():
         line = line.strip().removeprefix("$ ").removeprefix(".venv/bin/")
         m = re.search(r"(?:^|&& )(?:\.venv/bin/)?pie-deploy (.*)$", line)
         if m is None or "`" in line or "..." in line or "|" in m[1]:
