@@ -195,13 +195,26 @@ def plot_curves(history: History, path: Path) -> None:
         ax.set_xlabel("env steps (millions)")
         ax.set_title(label)
         ax.grid(alpha=0.3)
-    for kind, levels in history.kind_levels.items():  # the per-kind curriculum's columns, on the level plot
-        axes[1, 1].plot(x[len(x) - len(levels) :], levels, label=kind)
-    if history.kind_levels:
-        axes[1, 1].legend(fontsize=8)
+    plot_kind_levels(axes[1, 1], x, history.kind_levels)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
+
+
+def record_levels(env: LeggedEnv, terrain_level: list[float], kind_levels: dict[str, list[float]]) -> None:
+    """Append this iteration's mean curriculum level, and each track kind's (per-kind curriculum only)."""
+    terrain_level.append(float(env.levels.mean()))
+    for kind, level in env.column_levels().items():
+        kind_levels.setdefault(kind, []).append(level)
+
+
+def plot_kind_levels(ax: Any, x: np.ndarray, kind_levels: dict[str, list[float]]) -> None:
+    """Each track kind's mean level on the level plot ``ax``, against the last of the env steps ``x`` (a kind's
+    series starts at the first iteration that had it)."""
+    for kind, levels in kind_levels.items():
+        ax.plot(x[len(x) - len(levels) :], levels, label=kind)
+    if kind_levels:
+        ax.legend(fontsize=8)
 
 
 def train(
@@ -282,9 +295,7 @@ def train(
             history.mean_return.append(float(np.mean(returns)) if returns else float("nan"))
             history.tracking_error.append(float(np.mean(track)) if track else env.step_tracking_error)
             history.episode_length_s.append(float(np.mean(lengths)) if lengths else float("nan"))
-            history.terrain_level.append(float(env.levels.mean()))
-            for kind, level in env.column_levels().items():
-                history.kind_levels.setdefault(kind, []).append(level)
+            record_levels(env, history.terrain_level, history.kind_levels)
             history.steps_per_s.append(sps)
             bar.update(per_iter, sps, history.mean_return[-1], history.tracking_error[-1])
             if iteration % cfg.log_every == 0:

@@ -18,9 +18,9 @@ from pie_deploy.errors import UserError
 from pie_deploy.policy.card import card_from_dict
 from pie_deploy.train.config import BLIND_CHECKPOINT, config_from_dict
 from pie_deploy.train.export import teachers_provenance
-from pie_deploy.train.stages import checkout_path, resolve_config
+from pie_deploy.train.stages import checkout_path, resolve_config, run_stage
 from pie_deploy.train.student.dagger import DaggerTrainer, load_teacher, student_card_dict
-from pie_deploy.train.trainer import load_checkpoint
+from pie_deploy.train.trainer import LOG, load_checkpoint
 
 TEACHER = "policies/checkpoints/parkour_teacher_2.pt"
 GAP = "policies/checkpoints/parkour_gap_1.pt"
@@ -64,6 +64,19 @@ def test_a_specialist_labels_the_robots_on_its_kinds_tracks_and_only_those():
             torch.testing.assert_close(tr.label(obs), teacher(obs))
     finally:
         tr.env.close()
+
+
+def test_a_students_run_logs_each_track_kinds_level(tmp_path: Path):
+    """The student's curriculum has the teacher's per-kind columns: each kind's mean level per iteration, in the
+    checkpoint's history (the curves) and on the log line, as a teacher's run logs them."""
+    cfg = _config()
+    cfg = replace(cfg, total_steps=cfg.env.num_envs * cfg.dagger.steps_per_iter, log_every=1)
+    run_stage(cfg, tmp_path, progress=False)
+    history = load_checkpoint(tmp_path / "checkpoint.pt")["history"]
+    kinds = history["kind_levels"]
+    assert kinds and set(kinds) <= set(cfg.env.terrain.track_kinds) and all(len(v) == 1 for v in kinds.values())
+    line = next(x for x in (tmp_path / LOG).read_text().splitlines() if x[9:].startswith("it 1 "))
+    assert all(f" {kind}={levels[0]:.2f}" in line for kind, levels in kinds.items())
 
 
 def test_specialists_are_refused_where_they_cannot_label():

@@ -85,6 +85,10 @@ def test_a_student_from_scratch_learns_the_teacher_and_resumes(tmp_path: Path):
     assert first.result.iterations == 3 and again.result.iterations == 6
     assert h.env_steps == [ENVS * STEPS * i for i in range(1, 7)]
     assert h.action_loss[0] > 0 and np.mean(h.action_loss[-2:]) < np.mean(h.action_loss[:2])
+    # the curriculum's mean level, one per iteration through the resume, in the log line and on the curves
+    assert len(h.terrain_level) == 6 and all(0 <= v <= cfg.env.terrain.max_level for v in h.terrain_level)
+    logged = [line for line in (tmp_path / LOG).read_text().splitlines() if line[9:].startswith("it ")]
+    assert len(logged) == 6 and all(f" level {v:.2f} " in line for v, line in zip(h.terrain_level, logged))
     # the weights' moving average goes on across the resume: one update per iteration, six in all
     ckpt = torch.load(tmp_path / CHECKPOINT, weights_only=False)
     assert int(ckpt["average_state_dict"]["n_averaged"]) == 6

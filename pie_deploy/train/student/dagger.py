@@ -46,6 +46,8 @@ from pie_deploy.train.trainer import (
     checkpoint_path,
     configure_torch_threads,
     load_checkpoint,
+    plot_kind_levels,
+    record_levels,
     save_checkpoint_dict,
 )
 
@@ -103,6 +105,10 @@ class DaggerHistory:
     episode_length_s: list[float] = field(default_factory=list)
     beta: list[float] = field(default_factory=list)
     steps_per_s: list[float] = field(default_factory=list)
+    #: Mean curriculum level, and each track kind's (per-kind curriculum), per iteration from the first that
+    #: recorded it (a run resumed from an older checkpoint starts them there).
+    terrain_level: list[float] = field(default_factory=list)
+    kind_levels: dict[str, list[float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -409,12 +415,14 @@ def train_student(
             history.episode_length_s.append(float(np.mean(tr.ep_len)) if tr.ep_len else float("nan"))
             history.beta.append(beta)
             history.steps_per_s.append(sps)
+            record_levels(tr.env, history.terrain_level, history.kind_levels)
             bar.update(per_iter, sps, -losses["action"], history.tracking_error[-1])
             if iteration % cfg.log_every == 0:
                 loss = " ".join(f"{k}={v:.4f}" for k, v in losses.items())
+                kinds = "".join(f" {kind}={levels[-1]:.2f}" for kind, levels in history.kind_levels.items())
                 _log(out, f"it {iteration} steps {env_steps} sps {sps:.0f} beta {beta:.2f} "
                           f"track_err {history.tracking_error[-1]:.3f} ep_len_s {history.episode_length_s[-1]:.2f} "
-                          f"level {tr.env.levels.mean():.2f} "
+                          f"level {history.terrain_level[-1]:.2f}{kinds} "
                           f"frames {len(r.frames)} {loss}")  # fmt: skip
             if time.monotonic() - last_ckpt >= cfg.checkpoint_every_s:
                 save()
@@ -430,7 +438,7 @@ def train_student(
 
 
 def plot_dagger(h: DaggerHistory, path: Path) -> None:
-    """Action loss, v_hat RMSE, tracking error and episode length against env steps."""
+    """Action loss, v_hat RMSE, tracking error, episode length and the curriculum levels against env steps."""
     if not h.env_steps:
         return
     import matplotlib
@@ -438,14 +446,17 @@ def plot_dagger(h: DaggerHistory, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    fig, axes = plt.subplots(3, 2, figsize=(10, 8.5), sharex=True)
+    x = np.asarray(h.env_steps)
     series = [("action MSE (vs teacher)", h.action_loss), ("v_hat RMSE (m/s)", h.v_hat_rmse),
-              ("tracking error (m/s)", h.tracking_error), ("episode length (s)", h.episode_length_s)]  # fmt: skip
+              ("tracking error (m/s)", h.tracking_error), ("episode length (s)", h.episode_length_s),
+              ("mean terrain level", h.terrain_level), ("env steps / s", h.steps_per_s)]  # fmt: skip
     for ax, (title, ys) in zip(axes.ravel(), series):
-        ax.plot(h.env_steps, ys)
+        ax.plot(x[len(x) - len(ys) :], ys, label="all robots")
         ax.set_title(title)
         ax.grid(alpha=0.3)
-    for ax in axes[1]:
+    plot_kind_levels(axes[2, 0], x, h.kind_levels)
+    for ax in axes[2]:
         ax.set_xlabel("env steps")
     fig.tight_layout()
     fig.savefig(path, dpi=80)
