@@ -225,7 +225,7 @@ def test_every_readme_example_parses_with_the_current_grammar():
         while hasattr(command, "commands") and rest and not rest[0].startswith("-"):
             path.append(rest[0])
             command = command.commands[rest.pop(0)]
-        if hasattr(command, "commands"):  # a group's own option (--show-completion bash): its callback would exit
+        if hasattr(command, "commands"):  # a group's own option (--show-completion): its callback would exit
             options = {o for p in command.params for o in p.opts}
             assert rest and rest[0] in options, f"pie-deploy {' '.join(words)}: no such option"
             continue

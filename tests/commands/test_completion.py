@@ -1,5 +1,5 @@
-"""Shell completion: ``--show-completion bash`` prints a script that, sourced in a real bash, completes the verbs
-and a verb's options (the script asks ``pie-deploy`` itself through ``_PIE_DEPLOY_COMPLETE``)."""
+"""Shell completion: ``--show-completion`` run from a real bash prints bash's script, which, sourced there, completes
+the verbs and a verb's options (the script asks ``pie-deploy`` itself through ``_PIE_DEPLOY_COMPLETE``)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,10 @@ pytestmark = pytest.mark.skipif(shutil.which("bash") is None or not PIE.exists()
 
 
 def _script() -> str:
-    done = subprocess.run([str(PIE), "--show-completion", "bash"], capture_output=True, text=True, timeout=60)
+    """The script as a bash user gets it: the shell is found from the parent processes (an argument naming it is
+    ignored), so bash runs the command (a compound command: bash would exec a lone one, leaving no bash parent)."""
+    command = f'"{PIE}" --show-completion; exit $?'
+    done = subprocess.run(["bash", "--norc", "-c", command], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     return done.stdout
 
