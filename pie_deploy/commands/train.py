@@ -34,8 +34,9 @@ def train_command(
         None, "--flat-teacher", help="pie: a blind walker's PPO checkpoint that labels the robots off the staircases."
     ),
     teacher_for: list[str] | None = typer.Option(
-        None, "--teacher-for", help="pie, a new run: KIND=CHECKPOINT, a privileged specialist that labels the robots "
-        "on that kind's tracks (step, gap, stairs or hurdle) instead of --teacher; repeat for several kinds.",
+        None, "--teacher-for", help="pie, new or resumed: KIND=CHECKPOINT, a privileged specialist that labels the "
+        "robots on that kind's tracks (step, gap, stairs or hurdle) instead of --teacher; repeat for several kinds "
+        "(on a resumed run these replace all of its specialists).",
     ),
     step_share: float | None = typer.Option(
         None, "--step-share",

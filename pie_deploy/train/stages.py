@@ -83,7 +83,8 @@ def resolve_config(
     one kind, say); ``init_from`` (a new run) starts a PPO run's actor and critic from another PPO run's checkpoint
     instead of the stage's default (a recipe's new terrain from a run's weights), or a student's whole network from
     another student's exported weights (see `check_student_init`);
-    ``kind_teachers`` (stage ``pie``, a new run) a privileged specialist per track kind that labels the robots on
+    ``kind_teachers`` (stage ``pie``, new or resumed: a resumed run's specialists are replaced by these, all of them,
+    as ``flat_teacher`` replaces its flat teacher) a privileged specialist per track kind that labels the robots on
     that kind's tracks (`DaggerConfig.kind_teachers`; see `check_kind_teachers`); ``entropy_coef`` (stages
     ``blind`` and ``teacher``, new or resumed) PPO's entropy bonus (`PpoConfig.entropy_coef`); ``revisit_p``
     (stages ``teacher`` and ``pie``, new or resumed) the share of patches drawn below a robot's level
@@ -109,8 +110,8 @@ def resolve_config(
         raise UserError("--no-next-obs is for a new train pie run (a resumed run keeps its own)")
     if teacher is not None and (stage != "pie" or resume is not None):
         raise UserError("--teacher is for a new train pie run (a resumed run keeps its teacher)")
-    if kind_teachers and (stage != "pie" or resume is not None):
-        raise UserError("--teacher-for is for a new train pie run (a resumed run keeps its teachers)")
+    if kind_teachers and stage != "pie":
+        raise UserError("--teacher-for is for train pie (a specialist labels a student's robots)")
     if flat_teacher is not None and stage != "pie":
         raise UserError("--flat-teacher is for train pie")
     if step_share is not None and stage == "blind":

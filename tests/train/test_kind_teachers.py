@@ -39,6 +39,21 @@ def test_the_config_keeps_the_specialists_through_a_checkpoint_and_names_them_in
     assert prov["teacher"] == TEACHER and prov["gap_teacher"] == GAP and len(prov["gap_teacher_sha256"]) == 64
 
 
+def test_a_resumed_student_takes_the_specialists_it_is_given_in_place_of_its_own(tmp_path: Path):
+    cfg = replace(_config(), total_steps=4 * 50, log_every=1)
+    run_stage(cfg, tmp_path, progress=False)
+    kept = resolve_config("pie", None, None, None, tmp_path)
+    assert kept.dagger.kind_teachers == (("gap", GAP),)  # without --teacher-for: the run's own
+    swapped = resolve_config("pie", None, None, None, tmp_path, kind_teachers={"step": Path(TEACHER)})
+    assert swapped.dagger.kind_teachers == (("step", TEACHER),)  # all of them replaced
+    with pytest.raises(UserError, match=r"tracks draw .* not 'ramp'"):  # checked as for a new run
+        resolve_config("pie", None, None, None, tmp_path, kind_teachers={"ramp": Path(GAP)})
+    # the resumed run labels with the new specialist and names it in its log line
+    run_stage(replace(swapped, total_steps=2 * 4 * 50), tmp_path, resume=tmp_path, progress=False)
+    start = [x for x in (tmp_path / LOG).read_text().splitlines() if "# start pie" in x]
+    assert "gap teacher" in start[0] and f"step teacher {TEACHER}" in start[1] and "gap teacher" not in start[1]
+
+
 def test_a_specialist_labels_the_robots_on_its_kinds_tracks_and_only_those():
     cfg = _config()
     teacher, teacher_cfg = load_teacher(checkout_path(TEACHER))
@@ -80,7 +95,7 @@ def test_a_students_run_logs_each_track_kinds_level(tmp_path: Path):
 
 
 def test_specialists_are_refused_where_they_cannot_label():
-    with pytest.raises(UserError, match="a new train pie run"):
+    with pytest.raises(UserError, match="is for train pie"):
         resolve_config("teacher", None, None, None, None, kind_teachers={"gap": Path(GAP)})
     with pytest.raises(UserError, match=r"tracks draw .* not 'ramp'"):
         resolve_config("pie", None, None, None, None, teacher=Path(TEACHER), kind_teachers={"ramp": Path(GAP)})
