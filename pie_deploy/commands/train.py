@@ -83,6 +83,11 @@ def train_command(
         "(stereo shadow, invalid edges, minimum range, z^2 noise times this factor 0-10; default 0: the ideal "
         "camera), as the levels-realsense suite shows it.",
     ),
+    realsense_share: float | None = typer.Option(
+        None, "--realsense-share", help="pie with --realsense, new or resumed: the chance 0-1 that a robot's camera "
+        "on a new patch has the RealSense errors, else the ideal camera (default 1: every camera), so that the "
+        "student walks with either.",
+    ),
     revisit: float | None = typer.Option(
         None, "--revisit", help="teacher, pie, new or resumed: share 0-1 of a robot's patches drawn at a lower level "
         "than its own (its level stays), so that a climbing curriculum keeps the easy obstacles (default 0).",
@@ -112,6 +117,7 @@ def train_command(
     check_number("--entropy-coef", entropy_coef, 0.0, 0.1)
     check_number("--revisit", revisit, 0.0, 1.0)
     check_number("--realsense", realsense, 0.0, 10.0)
+    check_number("--realsense-share", realsense_share, 0.0, 1.0)
     check_number("--size-jitter", size_jitter, 0.0, 1.0)
     # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
     specialists = _kind_teachers(teacher_for or [])
@@ -125,7 +131,8 @@ def train_command(
                          max_level, end_past, step_spread, redraw_top, tracks, recipe, no_next_obs=no_next_obs,
                          kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
-                         revisit_p=revisit, realsense=realsense, size_jitter=size_jitter)
+                         revisit_p=revisit, realsense=realsense, size_jitter=size_jitter,
+                         realsense_share=realsense_share)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

@@ -442,6 +442,12 @@ class DaggerConfig:
     #: shadow, invalid discontinuities, z^2 noise times this factor, minimum range), as the ``levels-realsense``
     #: suite shows them; 0: the ideal camera (the shipped student's).
     realsense: float = 0.0
+    #: With ``realsense``: the chance that a robot's camera for a new patch has those errors, else the ideal camera
+    #: (drawn from the view's own random stream, so the environment's is untouched). A student trained on the
+    #: RealSense's depth alone climbed the trials' ideal-camera stairs and steps worse than with the errors it knew
+    #: (``levels`` stairs and step level 2: 0.6 / 0.5 against 0.9 / 1.0 in ``levels-realsense``, 2.04 M steps):
+    #: both cameras in training, so that it walks with either. 1: every robot's camera has them.
+    realsense_share: float = 1.0
 
 
 @dataclass(frozen=True)

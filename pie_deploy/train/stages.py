@@ -64,6 +64,7 @@ def resolve_config(
     profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
     init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None, entropy_coef: float | None = None,
     revisit_p: float | None = None, realsense: float | None = None, size_jitter: float | None = None,
+    realsense_share: float | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
     ``teacher`` (stage ``pie``, a new run) names the teacher's PPO checkpoint; ``flat_teacher`` (stage ``pie``, new
@@ -89,7 +90,9 @@ def resolve_config(
     ``blind`` and ``teacher``, new or resumed) PPO's entropy bonus (`PpoConfig.entropy_coef`); ``revisit_p``
     (stages ``teacher`` and ``pie``, new or resumed) the share of patches drawn below a robot's level
     (`TerrainConfig.revisit_p`); ``realsense`` (stage ``pie``, a new run) the student's depth through the RealSense
-    error model with its noise times this factor (`DaggerConfig.realsense`); ``size_jitter`` (stages ``teacher``
+    error model with its noise times this factor (`DaggerConfig.realsense`); ``realsense_share`` (stage ``pie``
+    with that camera, new or resumed) the share of the cameras that have its errors, the rest ideal
+    (`DaggerConfig.realsense_share`); ``size_jitter`` (stages ``teacher``
     and ``pie``, new or resumed) track obstacles drawn between their level's size and the level below's
     (`TerrainConfig.size_jitter`)."""
     if stage not in STAGES:
@@ -169,6 +172,11 @@ def resolve_config(
         if stage != "pie" or resume is not None:
             raise UserError("--realsense is for a new train pie run (a resumed run keeps its camera)")
         cfg = replace(cfg, dagger=replace(cfg.dagger, realsense=float(realsense)))
+    if realsense_share is not None:
+        if stage != "pie" or not cfg.dagger.realsense:
+            raise UserError("--realsense-share is for train pie with the RealSense camera (--realsense, or a resumed "
+                            "run that has it)")  # fmt: skip
+        cfg = replace(cfg, dagger=replace(cfg.dagger, realsense_share=float(realsense_share)))
     if revisit_p is not None:
         cfg = _obstacle_terrain(cfg, stage, "--revisit", revisit_p=float(revisit_p))
     if size_jitter is not None:

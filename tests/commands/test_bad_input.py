@@ -211,6 +211,8 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("train blind", TRAIN, "--revisit", ("0.2",)),
     *_row("train pie", TRAIN, "--realsense", ("nan", "inf", "-1", "11", "abc")),
     *_row("train teacher", TRAIN, "--realsense", ("1",)),
+    *_row("train pie", TRAIN, "--realsense-share", ("nan", "inf", "-0.1", "1.5", "abc")),
+    *_row("train pie", TRAIN, "--realsense-share", ("0.5",)),  # without the RealSense camera
     *_row("train teacher", TRAIN, "--size-jitter", ("nan", "inf", "-0.1", "1.5", "abc")),
     *_row("train blind", TRAIN, "--size-jitter", ("0.5",)),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--max-s", ("nan", "inf", "0", "-1")),

@@ -243,6 +243,38 @@ def test_the_student_may_see_depth_as_a_realsense_gives_it():
     assert all((d > 0).sum() > 1000 for d in firsts[1.0])
 
 
+def test_a_share_of_the_students_cameras_has_the_realsense_errors_the_rest_the_ideal_camera():
+    """DaggerConfig.realsense_share: each robot's camera for a new patch has the D435's errors with that chance (the
+    frame shows it: the left-edge band is invalid exactly where the camera has them), drawn apart from the
+    environment's random stream (the robots' patches are the same whatever the share)."""
+    cfg = tiny_pie_config(1)
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    teacher = load_teacher(teacher_path(cfg.dagger))[0]
+    drawn, patches = {}, {}
+    for share in (1.0, 0.5):
+        run = replace(cfg, env=replace(cfg.env, num_envs=12),
+                      dagger=replace(cfg.dagger, realsense=1.0, realsense_share=share))  # fmt: skip
+        tr = DaggerTrainer(run, card, load_profile(), teacher)
+        tr.view.observe(tr.env.get_observations()["policy"][:, :45].numpy())
+        frames = tr.view.frames
+        assert all(f is not None for f in frames)
+        invalid_edge = np.array([(f.depth[:, 0] == 0).all() for f in frames])
+        np.testing.assert_array_equal(invalid_edge, tr.view.with_errors)
+        drawn[share] = tr.view.with_errors.copy()
+        patches[share] = [t.boxes for t in tr.env.terrains]
+        tr.env.close()
+    assert drawn[1.0].all() and 0 < drawn[0.5].sum() < 12
+    assert patches[1.0] == patches[0.5]
+
+
+def test_the_realsense_share_is_for_a_student_with_that_camera():
+    assert resolve_config("pie", None, None, None, None, realsense=1.0, realsense_share=0.5).dagger.realsense_share == 0.5
+    assert resolve_config("pie", None, None, None, None, realsense=1.0).dagger.realsense_share == 1.0
+    for stage, realsense in (("pie", None), ("teacher", None)):
+        with pytest.raises(UserError, match="--realsense-share is for train pie with the RealSense camera"):
+            resolve_config(stage, None, None, None, None, realsense=realsense, realsense_share=0.5)
+
+
 def test_the_ablation_without_the_successor_state_estimate_trains_no_next_obs_head(tmp_path: Path):
     cfg = resolve_config("pie", None, None, None, None, no_next_obs=True)
     assert cfg.dagger.w_next_obs == 0.0 and resolve_config("pie", None, None, None, None).dagger.w_next_obs > 0

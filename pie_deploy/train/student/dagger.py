@@ -166,7 +166,7 @@ class DaggerTrainer:
         self.card = card
         self.env = LeggedEnv(card, profile, cfg.env, seed=cfg.seed)
         errors = CameraErrors(realsense=self.d.realsense) if self.d.realsense else None
-        self.view = StudentView(self.env, card, errors)
+        self.view = StudentView(self.env, card, errors, self.d.realsense_share)
         self.teacher = teacher
         self.flat_teacher = flat_teacher
         self.kind_teachers = dict(kind_teachers or {})  # track kind -> its specialist (DaggerConfig.kind_teachers)

@@ -32,13 +32,19 @@ SDK_LEGS = ("FL", "FR", "HL", "HR")
 
 class StudentView:
     """Per-robot history, depth stack and renderer of ``env`` under ``card`` (a ``pie`` card); ``errors`` the
-    camera's (none by default)."""
+    camera's (none by default), on a new patch's camera with probability ``errors_share`` (else none; drawn from the
+    view's own random stream)."""
 
-    def __init__(self, env: LeggedEnv, card: PolicyCard, errors: CameraErrors | None = None) -> None:
+    def __init__(
+        self, env: LeggedEnv, card: PolicyCard, errors: CameraErrors | None = None, errors_share: float = 1.0
+    ) -> None:
         if card.depth is None or card.height_map is None:
             raise ValueError("the student's card needs a depth spec and a height-map grid")
         self.env, self.card = env, card
         self.errors = errors
+        self.errors_share = errors_share
+        self._camera_rng = np.random.default_rng([env.seed, 7919])  # the cameras' draw, apart from the env's stream
+        self.with_errors = np.zeros(env.num_envs, dtype=bool)  # each robot's current camera has `errors`
         n = env.num_envs
         spec = card.depth
         self.histories = [ProprioHistory(card) for _ in range(n)]
@@ -70,9 +76,13 @@ class StudentView:
     def _renderer(self, i: int) -> DepthRenderer:
         model = self.env.plants[i].model  # a new patch is a new model
         if self._renderers[i] is None or self._rendered_model[i] is not model:
+            errors = self.errors
+            if errors is not None and self.errors_share < 1.0 and self._camera_rng.random() >= self.errors_share:
+                errors = None
+            self.with_errors[i] = errors is not None
             self._renderers[i] = DepthRenderer(self.env.profile.camera, model, self.card.depth.source_width,
                                                self.card.depth.source_height, seed=self._seed * 7919 + i,
-                                               errors=self.errors)  # fmt: skip
+                                               errors=errors)  # fmt: skip
             self._rendered_model[i] = model
         return self._renderers[i]
 
