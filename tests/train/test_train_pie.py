@@ -268,7 +268,8 @@ def test_a_share_of_the_students_cameras_has_the_realsense_errors_the_rest_the_i
 
 
 def test_the_realsense_share_is_for_a_student_with_that_camera():
-    assert resolve_config("pie", None, None, None, None, realsense=1.0, realsense_share=0.5).dagger.realsense_share == 0.5
+    mixed = resolve_config("pie", None, None, None, None, realsense=1.0, realsense_share=0.5)
+    assert mixed.dagger.realsense_share == 0.5
     assert resolve_config("pie", None, None, None, None, realsense=1.0).dagger.realsense_share == 1.0
     for stage, realsense in (("pie", None), ("teacher", None)):
         with pytest.raises(UserError, match="--realsense-share is for train pie with the RealSense camera"):
