@@ -96,6 +96,14 @@ def train_command(
         None, "--size-jitter", help="teacher, pie, new or resumed: a track's obstacle drawn between its level's size "
         "and the level below's, up to this share 0-1 of the difference (default 0: the trials' sizes).",
     ),
+    seq_len: int | None = typer.Option(
+        None, "--seq-len", help="pie, new or resumed: the steps a DAgger update back-propagates through the GRU, "
+        "2 to the rollout's 50 (default 25): the longest memory the student can learn, e.g. of a gap's edge after "
+        "it left the camera's view.",
+    ),
+    batch_seqs: int | None = typer.Option(
+        None, "--batch-seqs", help="pie, new or resumed: sequences per DAgger update, 1-1024 (default 16).",
+    ),
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="blind, teacher, new or resumed: PPO's entropy bonus 0-0.1 (default 0.01; a "
         "lower one lets the action noise fall where a fine motion, a jump's take-off, needs it).",
@@ -119,6 +127,8 @@ def train_command(
     check_number("--realsense", realsense, 0.0, 10.0)
     check_number("--realsense-share", realsense_share, 0.0, 1.0)
     check_number("--size-jitter", size_jitter, 0.0, 1.0)
+    check_number("--batch-seqs", batch_seqs, 1, 1024)
+    # --seq-len: its bound is the run's rollout length (DaggerConfig.steps_per_iter), checked in resolve_config
     # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
     specialists = _kind_teachers(teacher_for or [])
     check_output("--out", out, directory=True)
@@ -132,7 +142,7 @@ def train_command(
                          kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
                          revisit_p=revisit, realsense=realsense, size_jitter=size_jitter,
-                         realsense_share=realsense_share)
+                         realsense_share=realsense_share, seq_len=seq_len, batch_seqs=batch_seqs)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

@@ -276,6 +276,25 @@ def test_the_realsense_share_is_for_a_student_with_that_camera():
             resolve_config(stage, None, None, None, None, realsense=realsense, realsense_share=0.5)
 
 
+def test_the_students_updates_may_back_propagate_through_a_whole_rollout(tmp_path: Path):
+    """--seq-len up to the rollout's length (the longest memory the GRU can learn), --batch-seqs, new or resumed:
+    the update then runs every sequence from the rollout's first step."""
+    cfg = resolve_config("pie", None, None, None, None, seq_len=50, batch_seqs=8)
+    assert (cfg.dagger.seq_len, cfg.dagger.batch_seqs) == (50, 8)
+    for stage, kwargs, match in (("pie", {"seq_len": 51}, "--seq-len 51: must be 2 to the rollout's 50"),
+                                 ("pie", {"seq_len": 1}, "--seq-len 1"),
+                                 ("teacher", {"seq_len": 10}, "--seq-len is for train pie"),
+                                 ("blind", {"batch_seqs": 4}, "--batch-seqs is for train pie")):  # fmt: skip
+        with pytest.raises(UserError, match=match):
+            resolve_config(stage, None, None, None, None, **kwargs)
+    tiny = tiny_pie_config(2)
+    whole = replace(tiny, dagger=replace(tiny.dagger, seq_len=STEPS, batch_seqs=3))
+    report = run_stage(whole, tmp_path, progress=False)
+    assert report.result.iterations == 2 and all(np.isfinite(report.result.history.action_loss))
+    resumed = resolve_config("pie", ENVS * STEPS * 3, None, None, tmp_path, seq_len=STEPS // 2)
+    assert resumed.dagger.seq_len == STEPS // 2 and resumed.dagger.batch_seqs == 3
+
+
 def test_the_ablation_without_the_successor_state_estimate_trains_no_next_obs_head(tmp_path: Path):
     cfg = resolve_config("pie", None, None, None, None, no_next_obs=True)
     assert cfg.dagger.w_next_obs == 0.0 and resolve_config("pie", None, None, None, None).dagger.w_next_obs > 0
