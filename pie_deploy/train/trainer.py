@@ -208,6 +208,12 @@ def record_levels(env: LeggedEnv, terrain_level: list[float], kind_levels: dict[
         kind_levels.setdefault(kind, []).append(level)
 
 
+def levels_text(terrain_level: list[float], kind_levels: dict[str, list[float]]) -> str:
+    """The last iteration's levels as a log line shows them: ``level 3.12 step=3.50 gap=2.00 ...``."""
+    kinds = "".join(f" {kind}={levels[-1]:.2f}" for kind, levels in kind_levels.items())
+    return f"level {terrain_level[-1]:.2f}{kinds}"
+
+
 def plot_kind_levels(ax: Any, x: np.ndarray, kind_levels: dict[str, list[float]]) -> None:
     """Each track kind's mean level on the level plot ``ax``, against the last of the env steps ``x`` (a kind's
     series starts at the first iteration that had it)."""
@@ -321,14 +327,13 @@ def _log_line(
     iteration: int, env_steps: int, h: History, stats: Any, losses: dict[str, float], env: LeggedEnv, alg: Any
 ) -> str:
     parts = " ".join(f"{k}={v:+.4f}" for k, v in env.reward_parts.items())
-    kinds = "".join(f" {kind}={levels[-1]:.2f}" for kind, levels in h.kind_levels.items())
     std = float(alg.get_policy().output_std.detach().mean())
     loss = " ".join(f"{k}={v:.4f}" for k, v in losses.items() if v is not None)
     return (
         f"it {iteration} steps {env_steps} sps {h.steps_per_s[-1]:.0f} step_rew {h.step_reward[-1]:.4f} "
         f"return {h.mean_return[-1]:.3f} "
         f"track_err {h.tracking_error[-1]:.3f} ep_len_s {h.episode_length_s[-1]:.2f} "
-        f"level {h.terrain_level[-1]:.2f}{kinds} "
+        f"{levels_text(h.terrain_level, h.kind_levels)} "
         f"falls {stats.falls} timeouts {stats.timeouts} std {std:.3f} lr {alg.learning_rate:.2e} {loss} | {parts}"
     )
 

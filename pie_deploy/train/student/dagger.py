@@ -45,6 +45,7 @@ from pie_deploy.train.trainer import (
     _StopFlag,
     checkpoint_path,
     configure_torch_threads,
+    levels_text,
     load_checkpoint,
     plot_kind_levels,
     record_levels,
@@ -419,10 +420,9 @@ def train_student(
             bar.update(per_iter, sps, -losses["action"], history.tracking_error[-1])
             if iteration % cfg.log_every == 0:
                 loss = " ".join(f"{k}={v:.4f}" for k, v in losses.items())
-                kinds = "".join(f" {kind}={levels[-1]:.2f}" for kind, levels in history.kind_levels.items())
                 _log(out, f"it {iteration} steps {env_steps} sps {sps:.0f} beta {beta:.2f} "
                           f"track_err {history.tracking_error[-1]:.3f} ep_len_s {history.episode_length_s[-1]:.2f} "
-                          f"level {history.terrain_level[-1]:.2f}{kinds} "
+                          f"{levels_text(history.terrain_level, history.kind_levels)} "
                           f"frames {len(r.frames)} {loss}")  # fmt: skip
             if time.monotonic() - last_ckpt >= cfg.checkpoint_every_s:
                 save()
