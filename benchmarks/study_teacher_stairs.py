@@ -27,7 +27,7 @@ Usage::
 
 ``--short`` (CI): 4 robots for 50 policy steps at level 3, the blind walker and the shipped teacher
 (``pie_teacher.pt``) on staircases, the teacher on single steps and on the trials' stairs track, the shipped student
-(``pie_sim.pt``) on staircases; it checks that each ran what it names (every robot stepped the steps) and that the
+(``pie_sim.pt``) on staircases and on the trials' gap track; it checks that each ran what it names (every robot stepped the steps) and that the
 figures are finite, the shares within [0, 1] and the distances not negative. Exit 1 and a FAILED line when not.
 """
 
@@ -154,8 +154,9 @@ def student_figures(checkpoint: Path, level: int, patch: str, kind: str | None =
     teacher, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
     profile = load_profile()
     card = card_from_dict(student_card_dict(teacher_cfg, profile.safety.max_target_step), "student card")
-    cfg = replace(cfg, seed=SEED, env=replace(cfg.env, num_envs=ROBOTS,
-                                              terrain=study_terrain(cfg.env.terrain, level, patch)))  # fmt: skip
+    terrain = track_terrain(cfg.env.terrain, level, kind) if patch == "track" else study_terrain(cfg.env.terrain,
+                                                                                                 level, patch)
+    cfg = replace(cfg, seed=SEED, env=replace(cfg.env, num_envs=ROBOTS, terrain=terrain))
     model = build_student(card, 0)
     weights = ckpt["student_state_dict"]
     if "average_state_dict" in ckpt:  # the export's weights: the moving average (AveragedModel's "module." keys)
@@ -167,10 +168,22 @@ def student_figures(checkpoint: Path, level: int, patch: str, kind: str | None =
     def command(t: int, action: np.ndarray) -> None:
         trainer.env.commands[:] = COMMAND
 
-    def act() -> np.ndarray:  # ten steps a call: a rollout needs a depth frame in it (10 Hz)
-        return ~trainer.rollout(0.0, steps=10, on_step=command).next_valid
+    env, ends = trainer.env, []
+    env_step = env.step
 
-    figures = walk(trainer.env, act, level)
+    def recorded_step(actions: torch.Tensor) -> tuple:  # the rollout keeps the ends, not which were time-outs
+        result = env_step(actions)
+        ends.append((result[2].numpy(), result[3]["time_outs"].numpy()))
+        return result
+
+    env.step = recorded_step  # type: ignore[method-assign]
+
+    def act() -> tuple[np.ndarray, np.ndarray]:  # ten steps a call: a rollout needs a depth frame in it (10 Hz)
+        ends.clear()
+        trainer.rollout(0.0, steps=10, on_step=command)
+        return np.stack([d for d, _ in ends]), np.stack([t for _, t in ends])
+
+    figures = cross(env, act, level) if patch == "track" else walk(env, lambda: act()[0], level)
     trainer.env.close()
     return figures
 
@@ -223,13 +236,13 @@ def short_check() -> int:
     teacher, student = committed_path(TEACHER_CHECKPOINT), committed_path("policies/checkpoints/pie_sim.pt")
     runs = [("blind", checkout_path(BLIND_CHECKPOINT), "stairs", None), ("teacher", teacher, "stairs", None),
             ("teacher", teacher, "step", None), ("teacher", teacher, "track", "stairs"),
-            ("student", student, "stairs", None)]  # fmt: skip
+            ("student", student, "stairs", None), ("student", student, "track", "gap")]  # fmt: skip
     problems, done = [], []
     for name, path, patch, kind in runs:
         what = f"{name} on {patch}" + (f" ({kind})" if kind else "")
         with robot_steps() as steps:
             if name == "student":
-                figures = student_figures(path, level, patch)
+                figures = student_figures(path, level, patch, kind)
             else:
                 figures = ppo_figures(path, level, patch, kind)
         want = ROBOTS * (TRACK_STEPS if patch == "track" else STEPS)
@@ -273,10 +286,6 @@ def main() -> int:
                                                                  ("policy", args.checkpoint)]  # fmt: skip
     for name, path in runs:
         stage = load_checkpoint(path)["stage"]
-        if stage == "pie" and args.patch == "track":
-            skipped = "a student on the trials' tracks: sim-check --suite levels"
-            print(json.dumps({"policy": name, "stage": stage, "skipped": skipped}))
-            continue
         figures = (student_figures if stage == "pie" else ppo_figures)(path, args.level, args.patch, args.kind)
         row = {"policy": name, "stage": stage, "patch": args.patch, "level": args.level, **extra, **figures}
         print(json.dumps(row))

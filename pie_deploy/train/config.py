@@ -122,7 +122,8 @@ class TerrainConfig:
     track_yaw: float = 0.1
     #: Per-kind curriculum (legged_gym's terrain columns): robot i always gets tracks of
     #: ``track_kinds[i % len(track_kinds)]``, so its level is its level on that kind and each kind climbs at its
-    #: own pace. False: a kind is drawn per patch and one level serves them all.
+    #: own pace (its episodes on the other patches, 1 - ``track_p`` of them, move no level). False: a kind is drawn
+    #: per patch and one level serves them all.
     track_columns: bool = False
     #: On a track the yaw-rate command steers towards the track's heading (+x): wz = clip(``heading_gain`` *
     #: heading error, the command's wz range), recomputed every policy step (legged_gym's heading command turned into

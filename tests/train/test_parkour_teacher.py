@@ -214,6 +214,29 @@ def test_a_columns_robots_stay_at_its_lowest_level_or_above():
         env.close()
 
 
+def test_a_column_robots_episodes_off_its_tracks_move_no_level():
+    """A column robot's level is its kind's: an episode on a rough patch or ring staircase (no track: track_p 0
+    here), walked far out or ended by a fall, leaves it; the same episodes on tracks move it."""
+    off = _env(8, level=4, track_p=0.0)
+    try:
+        assert not off._track.any() and np.all(off.columns >= 0)
+        off._kin = off._kinematic_state()
+        off._kin["pos"][:, 0] = 100.0  # far out: a promotion on a staircase patch without columns
+        timed_out = np.array([True, False] * 4)  # half walked out, half fell
+        changed = off._curriculum(np.arange(8), timed_out)
+        assert not changed.any() and np.all(off.levels == 4)
+    finally:
+        off.close()
+    on = _env(8, level=4, track_p=1.0)
+    try:
+        on._kin = on._kinematic_state()
+        on._kin["pos"][:, 0] = 100.0  # past every finish line
+        on._curriculum(np.arange(8), np.array([True, False] * 4))
+        assert list(on.levels) == [5, 3] * 4
+    finally:
+        on.close()
+
+
 def test_revisits_draw_patches_below_the_robots_level_and_leave_its_level_alone():
     """With revisits every patch of a robot above its column's lowest level lies below its own level; an episode
     there, even one over the finish line, moves no level, and the next reset draws a new patch; without them every

@@ -535,7 +535,8 @@ class LeggedEnv(VecEnv):
         random one), down after a fall (or, with
         ``demote_error``, after an episode tracked worse than that: a robot that stands still where it should climb
         goes back to where it can walk); an episode on a revisited patch (`TerrainConfig.revisit_p`, below the robot's
-        level) moves nothing; returns which robots' level changed (their model is rebuilt)."""
+        level) moves nothing, nor does a column robot's episode off a track (`TerrainConfig.track_columns`); returns
+        which robots' level changed (their model is rebuilt)."""
         t = self.cfg.terrain
         err = self._ep_track[ids] / np.maximum(self._ep_len[ids], 1)
         old = self.levels[ids].copy()
@@ -557,7 +558,11 @@ class LeggedEnv(VecEnv):
             solved = up & (old >= t.max_level)
             new[solved] = self._rng.integers(0, t.max_level + 1, int(solved.sum()))
             new = np.maximum(new, self._min_level[ids])
-        new = np.where(self._revisit[ids], old, new)  # an episode below the robot's level: its level stays
+        # An episode below the robot's level, or a column robot's off its kind's tracks (a rough patch or a ring
+        # staircase, drawn 1 - track_p of the time): its level stays. A column's level is its kind's: promoted by
+        # the ring staircases, a gap robot sat at level 4 while it crossed a 0.2 m gap 1 time in 4.
+        kept = self._revisit[ids] | ((self.columns[ids] >= 0) & ~self._track[ids])
+        new = np.where(kept, old, new)
         self.levels[ids] = new
         return new != old
 
