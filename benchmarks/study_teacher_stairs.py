@@ -27,8 +27,9 @@ Usage::
 
 ``--short`` (CI): 4 robots for 50 policy steps at level 3, the blind walker and the shipped teacher
 (``pie_teacher.pt``) on staircases, the teacher on single steps and on the trials' stairs track, the shipped student
-(``pie_sim.pt``) on staircases and on the trials' gap track; it checks that each ran what it names (every robot stepped the steps) and that the
-figures are finite, the shares within [0, 1] and the distances not negative. Exit 1 and a FAILED line when not.
+(``pie_sim.pt``) on staircases and on the trials' gap track; it checks that each ran what it names (every robot
+stepped the steps) and that the figures are finite, the shares within [0, 1] and the distances not negative. Exit 1
+and a FAILED line when not.
 """
 
 from __future__ import annotations
