@@ -104,6 +104,10 @@ def train_command(
     batch_seqs: int | None = typer.Option(
         None, "--batch-seqs", help="pie, new or resumed: sequences per DAgger update, 1-1024 (default 16).",
     ),
+    height_map_weight: float | None = typer.Option(
+        None, "--height-map-weight", help="pie, new or resumed: the weight 0-100 of the height-map estimate's loss "
+        "against the action's 1 (default 0.1): the student's map is where it must see a gap's pit.",
+    ),
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="blind, teacher, new or resumed: PPO's entropy bonus 0-0.1 (default 0.01; a "
         "lower one lets the action noise fall where a fine motion, a jump's take-off, needs it).",
@@ -128,6 +132,7 @@ def train_command(
     check_number("--realsense-share", realsense_share, 0.0, 1.0)
     check_number("--size-jitter", size_jitter, 0.0, 1.0)
     check_number("--batch-seqs", batch_seqs, 1, 1024)
+    check_number("--height-map-weight", height_map_weight, 0.0, 100.0)
     # --seq-len: its bound is the run's rollout length (DaggerConfig.steps_per_iter), checked in resolve_config
     # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
     specialists = _kind_teachers(teacher_for or [])
@@ -142,7 +147,8 @@ def train_command(
                          kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
                          revisit_p=revisit, realsense=realsense, size_jitter=size_jitter,
-                         realsense_share=realsense_share, seq_len=seq_len, batch_seqs=batch_seqs)
+                         realsense_share=realsense_share, seq_len=seq_len, batch_seqs=batch_seqs,
+                         height_map_weight=height_map_weight)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

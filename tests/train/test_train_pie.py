@@ -293,6 +293,10 @@ def test_the_students_updates_may_back_propagate_through_a_whole_rollout(tmp_pat
     assert report.result.iterations == 2 and all(np.isfinite(report.result.history.action_loss))
     resumed = resolve_config("pie", ENVS * STEPS * 3, None, None, tmp_path, seq_len=STEPS // 2)
     assert resumed.dagger.seq_len == STEPS // 2 and resumed.dagger.batch_seqs == 3
+    weighted = resolve_config("pie", ENVS * STEPS * 3, None, None, tmp_path, height_map_weight=1.0)
+    assert weighted.dagger.w_height_map == 1.0 and resumed.dagger.w_height_map == tiny.dagger.w_height_map
+    with pytest.raises(UserError, match="--height-map-weight is for train pie"):
+        resolve_config("teacher", None, None, None, None, height_map_weight=1.0)
 
 
 def test_the_ablation_without_the_successor_state_estimate_trains_no_next_obs_head(tmp_path: Path):
