@@ -155,8 +155,10 @@ def student_figures(checkpoint: Path, level: int, patch: str, kind: str | None =
     teacher, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
     profile = load_profile()
     card = card_from_dict(student_card_dict(teacher_cfg, profile.safety.max_target_step), "student card")
-    terrain = track_terrain(cfg.env.terrain, level, kind) if patch == "track" else study_terrain(cfg.env.terrain,
-                                                                                                 level, patch)
+    if patch == "track":
+        terrain = track_terrain(cfg.env.terrain, level, kind)
+    else:
+        terrain = study_terrain(cfg.env.terrain, level, patch)
     cfg = replace(cfg, seed=SEED, env=replace(cfg.env, num_envs=ROBOTS, terrain=terrain))
     model = build_student(card, 0)
     weights = ckpt["student_state_dict"]
@@ -185,7 +187,7 @@ def student_figures(checkpoint: Path, level: int, patch: str, kind: str | None =
         return np.stack([d for d, _ in ends]), np.stack([t for _, t in ends])
 
     figures = cross(env, act, level) if patch == "track" else walk(env, lambda: act()[0], level)
-    trainer.env.close()
+    env.close()
     return figures
 
 
