@@ -108,6 +108,10 @@ def train_command(
         None, "--height-map-weight", help="pie, new or resumed: the weight 0-100 of the height-map estimate's loss "
         "against the action's 1 (default 0.1): the student's map is where it must see a gap's pit.",
     ),
+    focus: float | None = typer.Option(
+        None, "--focus", help="pie, new or resumed: the share 0-1 of each DAgger update's sequences drawn around a "
+        "moment near a track's obstacle (default 0: uniform); a pit is in the student's map for a second an episode.",
+    ),
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="blind, teacher, new or resumed: PPO's entropy bonus 0-0.1 (default 0.01; a "
         "lower one lets the action noise fall where a fine motion, a jump's take-off, needs it).",
@@ -133,6 +137,7 @@ def train_command(
     check_number("--size-jitter", size_jitter, 0.0, 1.0)
     check_number("--batch-seqs", batch_seqs, 1, 1024)
     check_number("--height-map-weight", height_map_weight, 0.0, 100.0)
+    check_number("--focus", focus, 0.0, 1.0)
     # --seq-len: its bound is the run's rollout length (DaggerConfig.steps_per_iter), checked in resolve_config
     # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
     specialists = _kind_teachers(teacher_for or [])
@@ -148,7 +153,7 @@ def train_command(
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
                          revisit_p=revisit, realsense=realsense, size_jitter=size_jitter,
                          realsense_share=realsense_share, seq_len=seq_len, batch_seqs=batch_seqs,
-                         height_map_weight=height_map_weight)
+                         height_map_weight=height_map_weight, focus=focus)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result
     state = "stopped by signal" if r.stopped else "done"

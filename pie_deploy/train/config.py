@@ -432,6 +432,14 @@ class DaggerConfig:
     learning_rate: float = 5e-4
     max_grad_norm: float = 1.0
     beta_iters: int = 20
+    #: The share of each update's sequences drawn around a moment when the robot was near its track's obstacle
+    #: (`focus_window_m` before its start to after it), the rest uniformly over the buffer. A gap is in a student's
+    #: map for about a second of an episode, so uniform minibatches of 8-16 sequences see a pit rarely: the
+    #: height-map loss spiked only in those batches (0.25-0.5 against 0.01-0.04) and the estimate over the pit
+    #: stayed at the ground's (-0.6 against the truth's 2.3) after 6.4 M steps. 0: uniform.
+    focus: float = 0.0
+    #: The window of `focus`, m before and after the obstacle's start along the track.
+    focus_window_m: tuple[float, float] = (1.5, 1.0)
     w_action: float = 1.0
     w_v_hat: float = 1.0
     w_foot_clearance: float = 1.0
@@ -488,5 +496,7 @@ def config_from_dict(data: dict) -> TrainConfig:
     rest = {k: v for k, v in data.items() if k not in ("env", "ppo", "dagger")}
     dagger = dict(data.get("dagger", {}))
     dagger["kind_teachers"] = tuple((str(k), str(p)) for k, p in dagger.get("kind_teachers", ()))
+    if "focus_window_m" in dagger:
+        dagger["focus_window_m"] = tuple(dagger["focus_window_m"])
     dagger = DaggerConfig(**dagger)
     return TrainConfig(env=EnvConfig(**env), ppo=PpoConfig(**ppo), dagger=dagger, **rest)

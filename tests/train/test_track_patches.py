@@ -103,6 +103,19 @@ def test_robots_on_tracks_face_along_them_and_move_by_the_finish_line():
         env.close()
 
 
+def test_a_robot_is_near_its_obstacle_within_the_window_along_its_track_only():
+    env = _env(12)
+    try:
+        track = env._track
+        assert track.any() and not track.all()
+        x0 = env._obstacle_start.copy()
+        for offset, inside in ((-1.6, False), (-1.49, True), (0.0, True), (0.99, True), (1.1, False)):
+            env._kin["pos"][:, 0] = x0 + offset
+            np.testing.assert_array_equal(env.near_obstacle(1.5, 1.0), track & inside)
+    finally:
+        env.close()
+
+
 def test_tracks_off_keep_the_environment_of_3f931ab():
     """track_p 0 draws nothing more, and training models are built faster but the same: 30 steps of the teacher's
     environment end in the very state (tile tops, physics state) they did at 3f931ab."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -297,6 +298,35 @@ def test_the_students_updates_may_back_propagate_through_a_whole_rollout(tmp_pat
     assert weighted.dagger.w_height_map == 1.0 and resumed.dagger.w_height_map == tiny.dagger.w_height_map
     with pytest.raises(UserError, match="--height-map-weight is for train pie"):
         resolve_config("teacher", None, None, None, None, height_map_weight=1.0)
+
+
+def test_focused_sequences_are_centred_on_steps_near_an_obstacle_the_rest_uniform(tmp_path: Path):
+    """DaggerConfig.focus: that share of each update's sequences is drawn around a step a robot was near its
+    track's obstacle (its start clipped into the rollout), the rest as before; --focus sets it, new or resumed."""
+    cfg = tiny_pie_config(1)
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    teacher = load_teacher(teacher_path(cfg.dagger))[0]
+    run = replace(cfg, dagger=replace(cfg.dagger, focus=0.5, seq_len=10, batch_seqs=8))
+    tr = DaggerTrainer(run, card, load_profile(), teacher)
+    tr.env.close()
+    t_len = STEPS  # the sampler reads a rollout's step count and `near` only
+    near = np.zeros((t_len, ENVS), dtype=bool)
+    near[2, 1] = near[27, 3] = True  # near the rollout's start and end: the sequence is clipped into it
+    r = SimpleNamespace(history=np.zeros((t_len, ENVS, 1, 1)), near=near)
+    tr.buffer.extend([r])
+    drawn = [tr._sequence(focused=True) for _ in range(40)]
+    assert {(t0, i) for _, t0, i in drawn} == {(0, 1), (t_len - 10, 3)}
+    uniform = {(t0, i) for _, t0, i in (tr._sequence(focused=False) for _ in range(200))}
+    assert len(uniform) > 20 and all(0 <= t0 <= t_len - 10 for t0, _ in uniform)
+    r.near[:] = False  # no step near an obstacle: uniform
+    assert len({(t0, i) for _, t0, i in (tr._sequence(focused=True) for _ in range(200))}) > 20
+    assert resolve_config("pie", None, None, None, None, focus=0.25).dagger.focus == 0.25
+    assert resolve_config("pie", None, None, None, None).dagger.focus == 0.0
+    with pytest.raises(UserError, match="--focus is for train pie"):
+        resolve_config("teacher", None, None, None, None, focus=0.5)
+    report = run_stage(run, tmp_path, progress=False)  # a whole iteration with it: the flag reaches the sampler
+    assert report.result.iterations == 1 and np.isfinite(report.result.history.action_loss).all()
+    assert load_checkpoint(tmp_path / CHECKPOINT)["config"]["dagger"]["focus"] == 0.5
 
 
 def test_the_ablation_without_the_successor_state_estimate_trains_no_next_obs_head(tmp_path: Path):

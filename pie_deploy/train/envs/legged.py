@@ -381,6 +381,12 @@ class LeggedEnv(VecEnv):
         """(N,) bool: the robot's patch is a track whose obstacle is of ``kind`` (a new array)."""
         return self._track_kind == KINDS.index(kind)
 
+    def near_obstacle(self, before_m: float, after_m: float) -> np.ndarray:
+        """(N,) bool: the robot is on a track, its base from ``before_m`` before its obstacle's start to ``after_m``
+        past it (world x, m; a new array)."""
+        x = self._kin["pos"][:, 0] - self._obstacle_start
+        return self._track & (x >= -before_m) & (x <= after_m)
+
     def height_map(self, spec: HeightMapSpec | None = None) -> np.ndarray:
         """(N, P) the terrain around each robot on ``spec``'s grid (default `height_spec`), in its units:
         ``HeightMapSpec.metres`` times its scale (what a PIE card's ``height_map`` output means)."""

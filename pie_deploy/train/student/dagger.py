@@ -125,6 +125,7 @@ class Rollout:
     next_obs: np.ndarray  # (T, N, 45) the noise-free o_{t+1}
     next_valid: np.ndarray  # (T, N) the episode went on after step t (next_obs is its own)
     start: np.ndarray  # (T, N) step t begins an episode (the GRU state is zero)
+    near: np.ndarray  # (T, N) the robot was near its track's obstacle at step t (`DaggerConfig.focus_window_m`)
 
 
 def build_student(card: PolicyCard, seed: int) -> PieModel:
@@ -207,6 +208,7 @@ class DaggerTrainer:
         next_obs = np.zeros((t_len, n, 45), dtype=np.float32)
         next_valid = np.zeros((t_len, n), dtype=bool)
         start = np.zeros((t_len, n), dtype=bool)
+        near = np.zeros((t_len, n), dtype=bool)
         current = np.zeros(n, dtype=np.int64)
         obs = env.get_observations()
         with torch.inference_mode():
@@ -226,6 +228,7 @@ class DaggerTrainer:
                 hist[t] = view.history
                 h_in[t] = self.h[0].numpy()
                 start[t] = self.start
+                near[t] = env.near_obstacle(*d.focus_window_m)
                 for k, v in view.targets().items():
                     targets[k].append(v)
                 teacher_action = self.label(obs["policy"])
@@ -249,7 +252,7 @@ class DaggerTrainer:
         self.ep_track.extend(stats.tracking_error)
         self.ep_len.extend(np.asarray(stats.lengths) * self.cfg.env.policy_dt)
         return Rollout(hist, np.stack(frames), index, h_in, labels,
-                       {k: np.stack(v) for k, v in targets.items()}, next_obs, next_valid, start)  # fmt: skip
+                       {k: np.stack(v) for k, v in targets.items()}, next_obs, next_valid, start, near)  # fmt: skip
 
     def label(self, policy_obs: torch.Tensor) -> torch.Tensor:
         """(N, 12) the teachers' actions for the env's policy observation: the teacher's on staircases, the flat
@@ -314,11 +317,7 @@ class DaggerTrainer:
                    "height_map": d.w_height_map, "next_obs": d.w_next_obs, "kl": d.kl}  # fmt: skip
         last: dict[str, float] = {}
         for _ in range(d.updates_per_iter):
-            batch = []
-            for _ in range(d.batch_seqs):
-                r = self.buffer[int(self.rng.integers(len(self.buffer)))]
-                t0 = int(self.rng.integers(0, r.history.shape[0] - d.seq_len + 1))
-                batch.append((r, t0, int(self.rng.integers(r.history.shape[1]))))
+            batch = [self._sequence(focused=s < round(d.focus * d.batch_seqs)) for s in range(d.batch_seqs)]
             terms = self.losses(batch)
             loss = sum(weights[k] * v for k, v in terms.items())
             self.optim.zero_grad()
@@ -327,6 +326,20 @@ class DaggerTrainer:
             self.optim.step()
             last = {k: float(v.detach()) for k, v in terms.items()}
         return last
+
+    def _sequence(self, focused: bool) -> tuple[Rollout, int, int]:
+        """One (rollout, first step, robot) of the buffer: uniformly, or (``focused``) centred on a step drawn from
+        those near an obstacle (uniformly when the drawn rollout has none)."""
+        length = self.d.seq_len
+        r = self.buffer[int(self.rng.integers(len(self.buffer)))]
+        steps = r.history.shape[0]
+        if focused:
+            t_near, i_near = np.nonzero(r.near)
+            if len(t_near):
+                k = int(self.rng.integers(len(t_near)))
+                t0 = min(max(int(t_near[k]) - length // 2, 0), steps - length)
+                return r, t0, int(i_near[k])
+        return r, int(self.rng.integers(0, steps - length + 1)), int(self.rng.integers(r.history.shape[1]))
 
     def average_weights(self) -> None:
         """Fold this iteration's weights into the moving average (no-op without one)."""
