@@ -104,6 +104,10 @@ def train_command(
     batch_seqs: int | None = typer.Option(
         None, "--batch-seqs", help="pie, new or resumed: sequences per DAgger update, 1-1024 (default 16).",
     ),
+    updates_per_iter: int | None = typer.Option(
+        None, "--updates-per-iter", help="pie, new or resumed: DAgger updates (minibatches) per iteration, 1-64 "
+        "(default 4); each rollout's samples are otherwise seen about half a time.",
+    ),
     height_map_weight: float | None = typer.Option(
         None, "--height-map-weight", help="pie, new or resumed: the weight 0-100 of the height-map estimate's loss "
         "against the action's 1 (default 0.1): the student's map is where it must see a gap's pit.",
@@ -136,6 +140,7 @@ def train_command(
     check_number("--realsense-share", realsense_share, 0.0, 1.0)
     check_number("--size-jitter", size_jitter, 0.0, 1.0)
     check_number("--batch-seqs", batch_seqs, 1, 1024)
+    check_number("--updates-per-iter", updates_per_iter, 1, 64)
     check_number("--height-map-weight", height_map_weight, 0.0, 100.0)
     check_number("--focus", focus, 0.0, 1.0)
     # --seq-len: its bound is the run's rollout length (DaggerConfig.steps_per_iter), checked in resolve_config
@@ -153,6 +158,7 @@ def train_command(
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
                          revisit_p=revisit, realsense=realsense, size_jitter=size_jitter,
                          realsense_share=realsense_share, seq_len=seq_len, batch_seqs=batch_seqs,
+                         updates_per_iter=updates_per_iter,
                          height_map_weight=height_map_weight, focus=focus)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result

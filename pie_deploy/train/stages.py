@@ -65,6 +65,7 @@ def resolve_config(
     init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None, entropy_coef: float | None = None,
     revisit_p: float | None = None, realsense: float | None = None, size_jitter: float | None = None,
     realsense_share: float | None = None, seq_len: int | None = None, batch_seqs: int | None = None,
+    updates_per_iter: int | None = None,
     height_map_weight: float | None = None, focus: float | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
@@ -93,12 +94,12 @@ def resolve_config(
     (`TerrainConfig.revisit_p`); ``realsense`` (stage ``pie``, a new run) the student's depth through the RealSense
     error model with its noise times this factor (`DaggerConfig.realsense`); ``realsense_share`` (stage ``pie``
     with that camera, new or resumed) the share of the cameras that have its errors, the rest ideal
-    (`DaggerConfig.realsense_share`); ``seq_len`` and ``batch_seqs`` (stage ``pie``, new or resumed) the DAgger
-    update's sequence length and count (`DaggerConfig`); ``height_map_weight`` (stage ``pie``, new or resumed) the
-    height-map estimate's loss weight (`DaggerConfig.w_height_map`); ``focus`` (stage ``pie``, new or resumed) the
-    share of the update's sequences drawn near an obstacle (`DaggerConfig.focus`); ``size_jitter`` (stages ``teacher``
-    and ``pie``, new or resumed) track obstacles drawn between their level's size and the level below's
-    (`TerrainConfig.size_jitter`)."""
+    (`DaggerConfig.realsense_share`); ``seq_len``, ``batch_seqs`` and ``updates_per_iter`` (stage ``pie``, new or
+    resumed) the DAgger update's sequence length and count and the updates per iteration (`DaggerConfig`);
+    ``height_map_weight`` (stage ``pie``, new or resumed) the height-map estimate's loss weight
+    (`DaggerConfig.w_height_map`); ``focus`` (stage ``pie``, new or resumed) the share of the update's sequences
+    drawn near an obstacle (`DaggerConfig.focus`); ``size_jitter`` (stages ``teacher`` and ``pie``, new or resumed)
+    track obstacles drawn between their level's size and the level below's (`TerrainConfig.size_jitter`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
@@ -182,6 +183,7 @@ def resolve_config(
                             "run that has it)")  # fmt: skip
         cfg = replace(cfg, dagger=replace(cfg.dagger, realsense_share=float(realsense_share)))
     for option, value in (("--seq-len", seq_len), ("--batch-seqs", batch_seqs),
+                          ("--updates-per-iter", updates_per_iter),
                           ("--height-map-weight", height_map_weight), ("--focus", focus)):
         if value is not None and stage != "pie":
             raise UserError(f"{option} is for train pie (the student's DAgger updates)")
@@ -192,6 +194,8 @@ def resolve_config(
         cfg = replace(cfg, dagger=replace(cfg.dagger, seq_len=int(seq_len)))
     if batch_seqs is not None:
         cfg = replace(cfg, dagger=replace(cfg.dagger, batch_seqs=int(batch_seqs)))
+    if updates_per_iter is not None:
+        cfg = replace(cfg, dagger=replace(cfg.dagger, updates_per_iter=int(updates_per_iter)))
     if height_map_weight is not None:
         cfg = replace(cfg, dagger=replace(cfg.dagger, w_height_map=float(height_map_weight)))
     if focus is not None:

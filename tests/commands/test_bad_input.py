@@ -217,6 +217,8 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("train teacher", TRAIN, "--seq-len", ("10",)),
     *_row("train pie", TRAIN, "--batch-seqs", ("0", "1025", "-1", "abc")),
     *_row("train blind", TRAIN, "--batch-seqs", ("8",)),
+    *_row("train pie", TRAIN, "--updates-per-iter", ("0", "65", "-1", "2.5", "abc")),
+    *_row("train blind", TRAIN, "--updates-per-iter", ("8",)),
     *_row("train pie", TRAIN, "--height-map-weight", ("-1", "nan", "inf", "101", "abc")),
     *_row("train teacher", TRAIN, "--height-map-weight", ("1",)),
     *_row("train pie", TRAIN, "--focus", ("-0.1", "nan", "inf", "1.5", "abc")),

@@ -294,6 +294,10 @@ def test_the_students_updates_may_back_propagate_through_a_whole_rollout(tmp_pat
     assert report.result.iterations == 2 and all(np.isfinite(report.result.history.action_loss))
     resumed = resolve_config("pie", ENVS * STEPS * 3, None, None, tmp_path, seq_len=STEPS // 2)
     assert resumed.dagger.seq_len == STEPS // 2 and resumed.dagger.batch_seqs == 3
+    more = resolve_config("pie", ENVS * STEPS * 3, None, None, tmp_path, updates_per_iter=8)
+    assert more.dagger.updates_per_iter == 8 and resumed.dagger.updates_per_iter == tiny.dagger.updates_per_iter
+    with pytest.raises(UserError, match="--updates-per-iter is for train pie"):
+        resolve_config("teacher", None, None, None, None, updates_per_iter=8)
     weighted = resolve_config("pie", ENVS * STEPS * 3, None, None, tmp_path, height_map_weight=1.0)
     assert weighted.dagger.w_height_map == 1.0 and resumed.dagger.w_height_map == tiny.dagger.w_height_map
     with pytest.raises(UserError, match="--height-map-weight is for train pie"):
