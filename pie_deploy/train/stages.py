@@ -182,24 +182,21 @@ def resolve_config(
             raise UserError("--realsense-share is for train pie with the RealSense camera (--realsense, or a resumed "
                             "run that has it)")  # fmt: skip
         cfg = replace(cfg, dagger=replace(cfg.dagger, realsense_share=float(realsense_share)))
-    for option, value in (("--seq-len", seq_len), ("--batch-seqs", batch_seqs),
-                          ("--updates-per-iter", updates_per_iter),
-                          ("--height-map-weight", height_map_weight), ("--focus", focus)):
+    # The student's update options: (option, value, its DaggerConfig field, the field's type), each new or resumed,
+    # for train pie only.
+    updates = (("--seq-len", seq_len, "seq_len", int), ("--batch-seqs", batch_seqs, "batch_seqs", int),
+               ("--updates-per-iter", updates_per_iter, "updates_per_iter", int),
+               ("--height-map-weight", height_map_weight, "w_height_map", float),
+               ("--focus", focus, "focus", float))  # fmt: skip
+    for option, value, _, _ in updates:
         if value is not None and stage != "pie":
             raise UserError(f"{option} is for train pie (the student's DAgger updates)")
-    if seq_len is not None:
-        if not 2 <= seq_len <= cfg.dagger.steps_per_iter:
-            raise UserError(f"--seq-len {seq_len}: must be 2 to the rollout's {cfg.dagger.steps_per_iter} steps "
-                            "(a sequence lies within one rollout)")  # fmt: skip
-        cfg = replace(cfg, dagger=replace(cfg.dagger, seq_len=int(seq_len)))
-    if batch_seqs is not None:
-        cfg = replace(cfg, dagger=replace(cfg.dagger, batch_seqs=int(batch_seqs)))
-    if updates_per_iter is not None:
-        cfg = replace(cfg, dagger=replace(cfg.dagger, updates_per_iter=int(updates_per_iter)))
-    if height_map_weight is not None:
-        cfg = replace(cfg, dagger=replace(cfg.dagger, w_height_map=float(height_map_weight)))
-    if focus is not None:
-        cfg = replace(cfg, dagger=replace(cfg.dagger, focus=float(focus)))
+    if seq_len is not None and not 2 <= seq_len <= cfg.dagger.steps_per_iter:
+        raise UserError(f"--seq-len {seq_len}: must be 2 to the rollout's {cfg.dagger.steps_per_iter} steps "
+                        "(a sequence lies within one rollout)")  # fmt: skip
+    given = {name: kind(value) for _, value, name, kind in updates if value is not None}
+    if given:
+        cfg = replace(cfg, dagger=replace(cfg.dagger, **given))
     if revisit_p is not None:
         cfg = _obstacle_terrain(cfg, stage, "--revisit", revisit_p=float(revisit_p))
     if size_jitter is not None:

@@ -316,8 +316,9 @@ class DaggerTrainer:
         weights = {"action": d.w_action, "v_hat": d.w_v_hat, "foot_clearance": d.w_foot_clearance,
                    "height_map": d.w_height_map, "next_obs": d.w_next_obs, "kl": d.kl}  # fmt: skip
         last: dict[str, float] = {}
+        focused = round(d.focus * d.batch_seqs)  # the first `focused` sequences of each batch
         for _ in range(d.updates_per_iter):
-            batch = [self._sequence(focused=s < round(d.focus * d.batch_seqs)) for s in range(d.batch_seqs)]
+            batch = [self._sequence(focused=s < focused) for s in range(d.batch_seqs)]
             terms = self.losses(batch)
             loss = sum(weights[k] * v for k, v in terms.items())
             self.optim.zero_grad()
