@@ -14,9 +14,17 @@ Two things changed since the recording on purpose, neither of them speed work, a
 
 A spec field added after the recording is left out of the comparison while it holds the value that means off
 (`ADDED_OFF`: the RealSense camera error model, off in these suites); any other value of it is a difference.
-The recording is this file run as a script on the old code (``git archive 3f931ab | tar -x -C DIR``)::
+The recording is this file run as a script on the old code (``git archive 3f931ab | tar -x -C DIR``; at the
+recording the blind trials ran without the card override)::
 
     PYTHONPATH=DIR python tests/simcheck/trial/test_result_identity.py --record tests/simcheck/trial/data/...json
+
+onnxruntime picks its float kernels by the processor (its matrix products round differently on different kinds), so
+the PIE policy's floats, and every PIE figure after them, belong to the kind of processor they were computed on (the
+blind trials' figures are the same on both kinds seen here). A recording is made per kind, named by the
+fingerprint of its processor's numerics (`numerics_fingerprint`: the PIE graph's outputs for a fixed input): the
+test compares against the recording of this machine's kind, and against the first recording (made on the kind of
+machine of the earlier sessions) where there is none of this kind.
 """
 
 from __future__ import annotations
@@ -32,7 +40,40 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parents[3]
-DATA = Path(__file__).resolve().parent / "data" / "result_identity_3f931ab.json"
+DATA_DIR = Path(__file__).resolve().parent / "data"
+BLIND_POLICY, PIE_POLICY = REPO / "policies" / "lite3_blind_sim.onnx", REPO / "policies" / "pie_sim.onnx"
+#: The first recording: for a machine whose numerics have no recording of their own (`recording_path`).
+DEFAULT_DATA = DATA_DIR / "result_identity_3f931ab.json"
+
+
+def numerics_fingerprint() -> str:
+    """16 hex digits of the sha256 of ``pie_sim.onnx``'s outputs for a fixed seeded input (onnxruntime, one thread,
+    every graph optimisation, as a trial runs it): the same on machines whose kernels give the same floats."""
+    import hashlib
+
+    import numpy as np
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    session = ort.InferenceSession(str(PIE_POLICY), options, providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(0)
+    feeds = {i.name: rng.uniform(-1.0, 1.0, [d if isinstance(d, int) else 1 for d in i.shape]).astype(np.float32)
+             for i in session.get_inputs()}  # fmt: skip
+    digest = hashlib.sha256()
+    for value in session.run(None, feeds):
+        digest.update(np.ascontiguousarray(value).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def recording_path() -> Path:
+    """The recording for this machine's numerics where there is one, else the first recording."""
+    own = DATA_DIR / f"result_identity_3f931ab_{numerics_fingerprint()}.json"
+    return own if own.exists() else DEFAULT_DATA
+
+
+DATA = recording_path()
 #: Figure path ("<trial id>/metrics/vx_rmse" without the trial id, e.g. "metrics/vx_rmse") -> why it may differ.
 CHANGED: dict[str, str] = {}
 LEVELS_POINT = ("stairs", 3)
@@ -49,7 +90,7 @@ def identity_specs() -> list[Any]:
     """The trials: smoke-randomised with the blind and the PIE policy, then levels' stairs level 3 with PIE."""
     from pie_deploy.simcheck.suites import expand, load_suite
 
-    blind, pie = REPO / "policies" / "lite3_blind_sim.onnx", REPO / "policies" / "pie_sim.onnx"
+    blind, pie = BLIND_POLICY, PIE_POLICY
     smoke = expand(load_suite("smoke-randomised"))
     kind, level = LEVELS_POINT
     point = [s for s in expand(load_suite("levels")) if s.terrain.kind == kind and s.terrain.level == level]
@@ -138,6 +179,22 @@ def test_the_recording_covers_every_trial(recorded):
     assert "completed" in reasons and len(reasons) > 1  # the levels point ends trials more than one way
 
 
+def test_the_recordings_of_each_kind_of_processor_differ_in_the_pie_trials_only():
+    """The blind trials' figures are the same on every kind recorded (MuJoCo and numpy give the same floats);
+    only onnxruntime's PIE floats belong to the processor."""
+    first = json.loads(DEFAULT_DATA.read_text())
+    others = [json.loads(p.read_text()) for p in sorted(DATA_DIR.glob("result_identity_3f931ab_*.json"))]
+    assert others, "no recording for a second kind of processor"
+    from pie_deploy.simcheck.trial.spec import spec_from_id
+
+    blind = [k for k in first if RECORDED_FILES.get(spec_from_id(k).policy_sha256) == BLIND_POLICY.name]
+    assert len(blind) == 5
+    for other in others:
+        assert list(other) == list(first)
+        assert all(other[k] == first[k] for k in blind)
+        assert any(other[k] != first[k] for k in first if k not in blind)
+
+
 @pytest.mark.parametrize("index", range(len(json.loads(DATA.read_text())) if DATA.exists() else 0))
 def test_trial_result_is_the_recorded_one(index, recorded):
     from pie_deploy.simcheck.trial.run import run_trial
@@ -161,6 +218,9 @@ def _record(path: Path) -> None:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) == 2 and sys.argv[1] == "--fingerprint":
+        print(numerics_fingerprint())
+        sys.exit(0)
     if len(sys.argv) != 3 or sys.argv[1] != "--record":
-        sys.exit("usage: test_result_identity.py --record OUT.json")
+        sys.exit("usage: test_result_identity.py --record OUT.json | --fingerprint")
     _record(Path(sys.argv[2]))
