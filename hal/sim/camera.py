@@ -264,6 +264,8 @@ class RayCaster:
         """(distance along each unit ray (H*W,) m, hit: 0, or -1 for none) in row-major pixel order, from ``origin``
         (world) with the optical axes ``rot`` (columns right, down, forward in the world); ``data`` holds the geoms'
         world poses (``mj_kinematics``); geoms farther than ``cutoff`` are ignored. Views of internal buffers."""
+        if flat_ground(model, data, origin):
+            return self._cast_flat(float(data.geom_xpos[0, 2]), origin, rot)
         terrain = np.flatnonzero(model.geom_group == TERRAIN_GROUP)
         if len(terrain) <= PLAIN_CAST_MAX_GEOMS:
             return self._cast_plain(model, data, origin, rot, cutoff)
@@ -298,6 +300,60 @@ class RayCaster:
         mujoco.mj_multiRay(model, data, origin, vec.reshape(-1), self._groups, 1, -1, geomid, dist, None, n, cutoff)
         np.minimum(geomid, 0, out=geomid)  # hit or not, as the culled cast reports it
         return dist, geomid
+
+
+    def _cast_flat(
+        self, ground_z: float, origin: np.ndarray, rot: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """`cast` for a model whose only geom is an infinite horizontal plane at height ``ground_z`` (`flat_ground`),
+        in closed form with ``mj_multiRay``'s own arithmetic, so the same bits: MuJoCo maps each ray into the
+        plane's frame (an identity rotation leaves the height difference and the ray's z component exactly as they
+        are), rejects a ray whose z component is above ``-mjMINVAL``, divides, and rejects a negative distance; an
+        infinite plane has no rectangle test and is never culled. A 106x60 frame: 0.52 ms by ``mj_multiRay``
+        (two arctangents and a bounding-sphere test per ray), a few hundredths of that here."""
+        # the caster's own buffers (this cast returns views of them, as the culled one does), few temporaries:
+        # a frame's rays and their directions are 150 kB each, and a trial's physics and policy between two frames
+        # leave none of it in cache
+        vec, dist, geomid = self._vec, self._dist, self._geomid
+        np.matmul(self._rays_optical, rot.T, out=vec)  # the very directions `_cast_plain` hands to MuJoCo
+        vz = vec[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            np.divide(-(origin[2] - ground_z), vz, out=dist)
+        hit = vz <= -_MJ_MINVAL
+        hit &= dist >= 0.0
+        np.copyto(dist, -1.0, where=~hit)
+        np.subtract(hit, 1, out=geomid, casting="unsafe")  # 0 where hit, -1 where not
+        return dist, geomid
+
+
+#: MuJoCo's ``mjMINVAL`` (double precision build): the ray-plane test's threshold on the ray's z component.
+_MJ_MINVAL = 1e-15
+
+
+def flat_ground(model: mujoco.MjModel, data: mujoco.MjData, origin: np.ndarray) -> bool:
+    """Whether ``model`` is flat ground for a ray cast from ``origin``: its only geom an infinite (size 0 x 0),
+    visible, unrotated plane of the world body, and ``origin`` well inside the plane's bounding volumes, where
+    ``mj_multiRay`` culls nothing: inside the world body's bounding sphere (every ray passes its test) and above
+    the middle of the plane's bounding rectangle (the rectangle's corners lie all around it, so MuJoCo keeps the
+    plane for every direction). `RayCaster` casts such a model in closed form (`RayCaster._cast_flat`)."""
+    if model.ngeom != 1 or model.geom_type[0] != mujoco.mjtGeom.mjGEOM_PLANE or model.geom_bodyid[0] != 0:
+        return False
+    if model.geom_size[0, 0] > 0 or model.geom_size[0, 1] > 0 or model.body_bvhadr[0] < 0:
+        return False
+    mat = model.geom_matid[0]
+    alpha = model.geom_rgba[0, 3] if mat < 0 else model.mat_rgba[mat, 3]
+    if alpha == 0 or not np.array_equal(data.geom_xmat[0], _IDENTITY):
+        return False
+    aabb = model.geom_aabb[0]
+    offset = origin - data.geom_xpos[0] - aabb[:3]
+    if not (abs(offset[0]) < 0.5 * aabb[3] and abs(offset[1]) < 0.5 * aabb[4]):
+        return False
+    bvh = model.bvh_aabb[model.body_bvhadr[0]]
+    to_centre = origin - (bvh[:3] + data.xipos[0])
+    return bool(to_centre @ to_centre < 0.25 * (bvh[3:] @ bvh[3:]))
+
+
+_IDENTITY = np.eye(3).reshape(-1)
 
 
 class DepthRenderer:

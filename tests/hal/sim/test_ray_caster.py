@@ -200,3 +200,45 @@ def test_casters_of_one_camera_share_its_rays_read_only_and_keep_buffers_of_thei
         assert not np.shares_memory(mine, theirs)
     other = RayCaster(CameraIntrinsics(87, 58, 45.0, 45.0, 43.0, 29.0))
     assert other._rays_blocked is not a._rays_blocked and len(other._order) == 87 * 58
+
+
+def test_flat_ground_is_cast_in_closed_form_with_the_same_bits(profile, monkeypatch):
+    """Flat ground (one infinite plane) skips ``mj_multiRay`` and still gives its distances and hits bit for bit:
+    poses near and 100 m from the origin, tilted every way, looking up past the horizon, and from below the plane
+    (every ray a miss or behind the camera)."""
+    renderer = DepthRenderer(profile.camera, None)
+    model, data = renderer._ray_model, renderer._ray_data
+    rng = np.random.default_rng(11)
+    cases = poses(rng, 20, (-0.5, 4.0)) + poses(rng, 10, (95.0, 105.0))
+    cases += [(np.array([1.0, 0.0, -0.3]), rpy_to_matrix(np.array([[0.0, 0.2, 0.0]]))[0])]
+    cases += [(np.array([0.0, 0.0, 0.4]), rpy_to_matrix(np.array([[0.0, -1.2, 0.0]]))[0])]  # nose far up
+    expected = []
+    for pos, rot in cases:
+        origin, axes = renderer.ray_pose(pos, rot)
+        vec = renderer.caster._rays_optical @ axes.T
+        n = len(vec)
+        dist, geomid = np.empty(n), np.empty(n, dtype=np.int32)
+        mujoco.mj_multiRay(model, data, origin, vec.reshape(-1), None, 1, -1, geomid, dist, None, n, 15.0)
+        expected.append((origin, axes, dist, np.minimum(geomid, 0)))
+
+    def no_multiray(*args):
+        raise AssertionError("flat ground went through mj_multiRay")
+
+    monkeypatch.setattr(mujoco, "mj_multiRay", no_multiray)
+    hits = 0
+    for origin, axes, dist, geomid in expected:
+        got_dist, got_geomid = renderer.caster.cast(model, data, origin, axes, 15.0)
+        np.testing.assert_array_equal(got_geomid, geomid)
+        assert got_dist.tobytes() == dist.tobytes()
+        hits += int((geomid == 0).sum())
+    assert 0 < hits < sum(len(e[2]) for e in expected)  # both hits and misses were compared
+
+
+def test_a_ground_plane_with_anything_else_on_it_is_not_flat_ground(profile):
+    from hal.sim.camera import flat_ground
+
+    renderer = DepthRenderer(profile.camera, build_track("step", 3))
+    origin = np.array([0.0, 0.0, 0.4])
+    assert not flat_ground(renderer._ray_model, renderer._ray_data, origin)
+    flat = DepthRenderer(profile.camera, None)
+    assert flat_ground(flat._ray_model, flat._ray_data, origin)
