@@ -136,8 +136,9 @@ def pixel_rays(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
 
 #: Geom group of a slot left out of the cast (never the terrain's group).
 CULLED_GROUP = 5
-#: Blocks of pixels (rows, columns) the rays are cast in, each against the geoms its sub-frustum can reach.
-BLOCKS = (2, 3)
+#: Blocks of pixels (rows, columns) the rays are cast in, each against the geoms its sub-frustum can reach: on the
+#: parkour student's 196-box patches 2.0 ms a 106x60 frame at 3 x 4, 2.5 at 2 x 3, 2.8 at 4 x 6 (one process).
+BLOCKS = (3, 4)
 #: Half size (m) of the box that makes a slot model's bounding volume hold every terrain (never cast against).
 _FAR = 1.0e4
 
@@ -257,6 +258,15 @@ class RayCaster:
         self._geomid = np.empty(n, dtype=np.int32)
         self._groups = np.zeros(6, dtype=np.uint8)
         self._groups[TERRAIN_GROUP] = 1
+        self._geoms: tuple[mujoco.MjModel, mujoco.MjData, TerrainGeoms] | None = None
+
+    def _terrain_geoms(self, model: mujoco.MjModel, data: mujoco.MjData) -> TerrainGeoms:
+        """`TerrainGeoms` of the model and data this caster was last given (a renderer's own: its terrain never
+        moves), built again for another pair; a few hundred microseconds of numpy and attribute reads a frame."""
+        cached = self._geoms
+        if cached is None or cached[0] is not model or cached[1] is not data:
+            cached = self._geoms = (model, data, TerrainGeoms.of(model, data))
+        return cached[2]
 
     def cast(
         self, model: mujoco.MjModel, data: mujoco.MjData, origin: np.ndarray, rot: np.ndarray, cutoff: float
@@ -264,19 +274,20 @@ class RayCaster:
         """(distance along each unit ray (H*W,) m, hit: 0, or -1 for none) in row-major pixel order, from ``origin``
         (world) with the optical axes ``rot`` (columns right, down, forward in the world); ``data`` holds the geoms'
         world poses (``mj_kinematics``); geoms farther than ``cutoff`` are ignored. Views of internal buffers."""
-        if flat_ground(model, data, origin):
-            return self._cast_flat(float(data.geom_xpos[0, 2]), origin, rot)
-        terrain = np.flatnonzero(model.geom_group == TERRAIN_GROUP)
+        geoms = self._terrain_geoms(model, data)
+        if geoms.flat_for(origin):
+            return self._cast_flat(geoms.ground_z, origin, rot)
+        terrain = geoms.terrain
         if len(terrain) <= PLAIN_CAST_MAX_GEOMS:
             return self._cast_plain(model, data, origin, rot, cutoff)
         vec = self._vec
         np.matmul(self._rays_blocked, rot.T, out=vec)
-        plane = model.geom_type[terrain] == mujoco.mjtGeom.mjGEOM_PLANE
-        rbound = model.geom_rbound[terrain]
-        centre = (data.geom_xpos[terrain] - origin) @ rot  # (G, 3) geom centres in the optical frame
+        centre = (geoms.xpos - origin) @ rot  # (G, 3) geom centres in the optical frame
         # keep (B, G): inside (up to its radius) all four planes of the block, with a margin for rounding
-        reach = -(rbound + 1e-6 * (1.0 + rbound))
-        keep = np.all(np.einsum("bkj,gj->bgk", self._normals, centre) >= reach[None, :, None], axis=2) | plane
+        keep = np.all(np.einsum("bkj,gj->bgk", self._normals, centre) >= geoms.reach[None, :, None], axis=2)
+        keep |= geoms.plane
+        if origin[2] > geoms.ground_z:  # (the boxes under the ground are never seen from above it)
+            keep &= ~geoms.sunk
         dist, geomid = np.empty_like(self._dist), np.empty_like(self._geomid)
         for b, sl in enumerate(self._slices):
             kept = terrain[keep[b]]
@@ -301,16 +312,13 @@ class RayCaster:
         np.minimum(geomid, 0, out=geomid)  # hit or not, as the culled cast reports it
         return dist, geomid
 
-
-    def _cast_flat(
-        self, ground_z: float, origin: np.ndarray, rot: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """`cast` for a model whose only geom is an infinite horizontal plane at height ``ground_z`` (`flat_ground`),
-        in closed form with ``mj_multiRay``'s own arithmetic, so the same bits: MuJoCo maps each ray into the
-        plane's frame (an identity rotation leaves the height difference and the ray's z component exactly as they
-        are), rejects a ray whose z component is above ``-mjMINVAL``, divides, and rejects a negative distance; an
-        infinite plane has no rectangle test and is never culled. A 106x60 frame: 0.52 ms by ``mj_multiRay``
-        (two arctangents and a bounding-sphere test per ray), a few hundredths of that here."""
+    def _cast_flat(self, ground_z: float, origin: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`cast` for a model whose only geom is an infinite horizontal plane at height ``ground_z``
+        (`TerrainGeoms.flat_for`), in closed form with ``mj_multiRay``'s own arithmetic, so the same bits: MuJoCo
+        maps each ray into the plane's frame (an identity rotation leaves the height difference and the ray's z
+        component exactly as they are), rejects a ray whose z component is above ``-mjMINVAL``, divides, and
+        rejects a negative distance; an infinite plane has no rectangle test and is never culled. A 106x60 frame:
+        0.52 ms by ``mj_multiRay`` (two arctangents and a bounding-sphere test per ray), 0.08 ms here."""
         # the caster's own buffers (this cast returns views of them, as the culled one does), few temporaries:
         # a frame's rays and their directions are 150 kB each, and a trial's physics and policy between two frames
         # leave none of it in cache
@@ -328,32 +336,78 @@ class RayCaster:
 
 #: MuJoCo's ``mjMINVAL`` (double precision build): the ray-plane test's threshold on the ray's z component.
 _MJ_MINVAL = 1e-15
-
-
-def flat_ground(model: mujoco.MjModel, data: mujoco.MjData, origin: np.ndarray) -> bool:
-    """Whether ``model`` is flat ground for a ray cast from ``origin``: its only geom an infinite (size 0 x 0),
-    visible, unrotated plane of the world body, and ``origin`` well inside the plane's bounding volumes, where
-    ``mj_multiRay`` culls nothing: inside the world body's bounding sphere (every ray passes its test) and above
-    the middle of the plane's bounding rectangle (the rectangle's corners lie all around it, so MuJoCo keeps the
-    plane for every direction). `RayCaster` casts such a model in closed form (`RayCaster._cast_flat`)."""
-    if model.ngeom != 1 or model.geom_type[0] != mujoco.mjtGeom.mjGEOM_PLANE or model.geom_bodyid[0] != 0:
-        return False
-    if model.geom_size[0, 0] > 0 or model.geom_size[0, 1] > 0 or model.body_bvhadr[0] < 0:
-        return False
-    mat = model.geom_matid[0]
-    alpha = model.geom_rgba[0, 3] if mat < 0 else model.mat_rgba[mat, 3]
-    if alpha == 0 or not np.array_equal(data.geom_xmat[0], _IDENTITY):
-        return False
-    aabb = model.geom_aabb[0]
-    offset = origin - data.geom_xpos[0] - aabb[:3]
-    if not (abs(offset[0]) < 0.5 * aabb[3] and abs(offset[1]) < 0.5 * aabb[4]):
-        return False
-    bvh = model.bvh_aabb[model.body_bvhadr[0]]
-    to_centre = origin - (bvh[:3] + data.xipos[0])
-    return bool(to_centre @ to_centre < 0.25 * (bvh[3:] @ bvh[3:]))
-
-
 _IDENTITY = np.eye(3).reshape(-1)
+
+
+@dataclass(frozen=True)
+class TerrainGeoms:
+    """What `RayCaster.cast` needs of a model's terrain geoms (group ``TERRAIN_GROUP``), read once: terrain is
+    static, so a renderer's model and data give the same answers frame after frame.
+
+    ``ground_z`` is the height of the ground, where it is one infinite (size 0 x 0), unrotated, visible plane
+    among the terrain geoms (else -inf: nothing is below it). ``sunk`` marks the boxes lying wholly under it: a
+    box's highest point (its world z plus its half sizes along the world's z) more than 1 um below. Every ray from
+    a camera above the ground that reaches such a box meets the plane first, far beyond rounding, so it is never a
+    ray's nearest surface and casting without it gives the same distances and hits (a training patch of a single
+    step sinks 164 of its 196 tiles). ``flat``: the ground plane is the model's only geom, on the world body, which
+    `flat_for` turns into "cast in closed form" (`RayCaster._cast_flat`)."""
+
+    terrain: np.ndarray  #: (G,) indices of the terrain geoms
+    xpos: np.ndarray  #: (G, 3) their world positions, m
+    reach: np.ndarray  #: (G,) minus each one's bounding radius and a rounding margin (the block culling's bound)
+    plane: np.ndarray  #: (G,) planes: no bounding radius, always kept
+    sunk: np.ndarray  #: (G,) boxes wholly under the ground
+    ground_z: float
+    flat: bool
+    _flat_box: tuple[np.ndarray, np.ndarray] | None = None  #: (centre, half size) of the plane's bounding box
+    _flat_sphere: tuple[np.ndarray, float] | None = None  #: (centre, radius^2 / 4) of the world body's volume
+
+    @classmethod
+    def of(cls, model: mujoco.MjModel, data: mujoco.MjData) -> TerrainGeoms:
+        terrain = np.flatnonzero(model.geom_group == TERRAIN_GROUP)
+        kinds = model.geom_type[terrain]
+        plane = kinds == mujoco.mjtGeom.mjGEOM_PLANE
+        rbound = model.geom_rbound[terrain]
+        xpos = data.geom_xpos[terrain].copy()
+        ground_z, ground = -math.inf, None
+        planes = terrain[plane]
+        if len(planes) == 1 and _infinite_level_visible_plane(model, data, int(planes[0])):
+            ground = int(planes[0])
+            ground_z = float(data.geom_xpos[ground, 2])
+        top = xpos[:, 2] + np.einsum("gj,gj->g", np.abs(data.geom_xmat[terrain, 6:9]), model.geom_size[terrain])
+        sunk = (kinds == mujoco.mjtGeom.mjGEOM_BOX) & (top < ground_z - 1e-6)
+        flat = ground is not None and model.ngeom == 1 and model.geom_bodyid[ground] == 0 and model.body_bvhadr[0] >= 0
+        box = sphere = None
+        if flat:
+            assert ground is not None
+            aabb = model.geom_aabb[ground]
+            box = (data.geom_xpos[ground] + aabb[:3], aabb[3:].copy())
+            bvh = model.bvh_aabb[model.body_bvhadr[0]]
+            sphere = (bvh[:3] + data.xipos[0], 0.25 * float(bvh[3:] @ bvh[3:]))
+        reach = -(rbound + 1e-6 * (1.0 + rbound))
+        return cls(terrain, xpos, reach, plane, sunk, ground_z, flat, box, sphere)
+
+    def flat_for(self, origin: np.ndarray) -> bool:
+        """Flat ground for a ray cast from ``origin``: `flat`, and ``origin`` well inside the plane's bounding
+        volumes, where ``mj_multiRay`` culls nothing: inside the world body's bounding sphere (every ray passes its
+        test) and above the middle of the plane's bounding rectangle (the rectangle's corners lie all around it, so
+        MuJoCo keeps the plane for every direction)."""
+        if not self.flat:
+            return False
+        assert self._flat_box is not None and self._flat_sphere is not None
+        centre, half = self._flat_box
+        if not (abs(origin[0] - centre[0]) < 0.5 * half[0] and abs(origin[1] - centre[1]) < 0.5 * half[1]):
+            return False
+        to_centre = origin - self._flat_sphere[0]
+        return bool(to_centre @ to_centre < self._flat_sphere[1])
+
+
+def _infinite_level_visible_plane(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> bool:
+    if model.geom_size[g, 0] > 0 or model.geom_size[g, 1] > 0:
+        return False
+    mat = model.geom_matid[g]
+    alpha = model.geom_rgba[g, 3] if mat < 0 else model.mat_rgba[mat, 3]
+    return bool(alpha != 0 and np.array_equal(data.geom_xmat[g], _IDENTITY))
 
 
 class DepthRenderer:

@@ -235,10 +235,44 @@ def test_flat_ground_is_cast_in_closed_form_with_the_same_bits(profile, monkeypa
 
 
 def test_a_ground_plane_with_anything_else_on_it_is_not_flat_ground(profile):
-    from hal.sim.camera import flat_ground
+    from hal.sim.camera import TerrainGeoms
 
     renderer = DepthRenderer(profile.camera, build_track("step", 3))
     origin = np.array([0.0, 0.0, 0.4])
-    assert not flat_ground(renderer._ray_model, renderer._ray_data, origin)
+    assert not TerrainGeoms.of(renderer._ray_model, renderer._ray_data).flat_for(origin)
     flat = DepthRenderer(profile.camera, None)
-    assert flat_ground(flat._ray_model, flat._ray_data, origin)
+    assert TerrainGeoms.of(flat._ray_model, flat._ray_data).flat_for(origin)
+
+
+#: The parkour student's patch mix (`pie_parkour_4.pt`'s): staircases, and as many single steps whose flat tiles
+#: are sunk, tracks of every kind.
+STUDENT_TERRAIN = TerrainConfig(size=7.0, max_level=10, stairs_p=0.7, step_share=0.5, redraw_top=True,
+                                size_jitter=1.0, track_p=0.5, approach=(0.5, 2.0), track_yaw=0.3, track_columns=True,
+                                pit_depth=(0.3, 1.0))  # fmt: skip
+
+
+def test_boxes_parked_under_the_ground_are_left_out_and_the_frames_keep_their_bits(profile):
+    """A single-step training patch sinks its flat tiles under the ground plane: `TerrainGeoms.sunk` names exactly
+    those, the culled cast leaves them out (for a camera above the ground), and its frames are still the plain
+    cast's bit for bit, from poses over the whole patch and from below the ground."""
+    from hal.sim.camera import TerrainGeoms
+
+    rng, pose_rng = np.random.default_rng(5), np.random.default_rng(6)  # levels 2, 3, 8: single steps
+    parked_seen = 0
+    for level in (1, 2, 3, 4, 6, 8):
+        patch = draw_patch(level, STUDENT_TERRAIN, rng)[0]
+        terrain = patch_terrain(patch, STUDENT_TERRAIN)
+        renderer = DepthRenderer(profile.camera, terrain)
+        model, data = renderer._ray_model, renderer._ray_data
+        geoms = TerrainGeoms.of(model, data)
+        np.testing.assert_array_equal(geoms.terrain, np.arange(model.ngeom))
+        assert geoms.ground_z == terrain.ground_z
+        tops = np.array([b.center[2] + b.half_size[2] for b in terrain.boxes])
+        np.testing.assert_array_equal(geoms.sunk[1:], tops < terrain.ground_z - 1e-6)  # geom 0 is the ground plane
+        assert not geoms.sunk[0]
+        parked_seen += int(geoms.sunk.sum())
+        below = (np.array([0.5, 0.0, terrain.ground_z - 0.2]), np.eye(3))
+        for pos, rot in [*poses(pose_rng, 5, (-3.0, 3.0)), below]:
+            frame = renderer.render(pos, rot, 0.0)
+            np.testing.assert_array_equal(frame.depth, brute_force_frame(renderer, terrain, pos, rot))
+    assert parked_seen >= 3 * 164
