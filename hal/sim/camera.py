@@ -136,9 +136,9 @@ def pixel_rays(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
 
 #: Geom group of a slot left out of the cast (never the terrain's group).
 CULLED_GROUP = 5
-#: Blocks of pixels (rows, columns) the rays are cast in, each against the geoms its sub-frustum can reach: on the
-#: parkour student's 196-box patches 2.0 ms a 106x60 frame at 3 x 4, 2.5 at 2 x 3, 2.8 at 4 x 6 (one process).
-BLOCKS = (3, 4)
+#: Blocks of pixels (rows, columns) the rays are cast in, each against the geoms its sub-frustum can reach (3 x 4
+#: was no faster on the parkour student's patches in one process: 1.74-2.02 against 1.67-2.24 ms a 106x60 frame).
+BLOCKS = (2, 3)
 #: Half size (m) of the box that makes a slot model's bounding volume hold every terrain (never cast against).
 _FAR = 1.0e4
 
