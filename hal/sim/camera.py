@@ -349,8 +349,8 @@ class TerrainGeoms:
     box's highest point (its world z plus its half sizes along the world's z) more than 1 um below. Every ray from
     a camera above the ground that reaches such a box meets the plane first, far beyond rounding, so it is never a
     ray's nearest surface and casting without it gives the same distances and hits (a training patch of a single
-    step sinks 164 of its 196 tiles). ``flat``: the ground plane is the model's only geom, on the world body, which
-    `flat_for` turns into "cast in closed form" (`RayCaster._cast_flat`)."""
+    step sinks 164 of its 196 tiles). Where the ground plane is the model's only geom, on the world body, `flat_for`
+    says when to cast in closed form (`RayCaster._cast_flat`)."""
 
     terrain: np.ndarray  #: (G,) indices of the terrain geoms
     xpos: np.ndarray  #: (G, 3) their world positions, m
@@ -358,9 +358,10 @@ class TerrainGeoms:
     plane: np.ndarray  #: (G,) planes: no bounding radius, always kept
     sunk: np.ndarray  #: (G,) boxes wholly under the ground
     ground_z: float
-    flat: bool
-    _flat_box: tuple[np.ndarray, np.ndarray] | None = None  #: (centre, half size) of the plane's bounding box
-    _flat_sphere: tuple[np.ndarray, float] | None = None  #: (centre, radius^2 / 4) of the world body's volume
+    #: flat ground only (else None): (centre, half size) of the plane's bounding box and (centre, radius^2 / 4) of
+    #: the world body's bounding sphere
+    _flat_box: tuple[np.ndarray, np.ndarray] | None = None
+    _flat_sphere: tuple[np.ndarray, float] | None = None
 
     @classmethod
     def of(cls, model: mujoco.MjModel, data: mujoco.MjData) -> TerrainGeoms:
@@ -385,16 +386,15 @@ class TerrainGeoms:
             bvh = model.bvh_aabb[model.body_bvhadr[0]]
             sphere = (bvh[:3] + data.xipos[0], 0.25 * float(bvh[3:] @ bvh[3:]))
         reach = -(rbound + 1e-6 * (1.0 + rbound))
-        return cls(terrain, xpos, reach, plane, sunk, ground_z, flat, box, sphere)
+        return cls(terrain, xpos, reach, plane, sunk, ground_z, box, sphere)
 
     def flat_for(self, origin: np.ndarray) -> bool:
-        """Flat ground for a ray cast from ``origin``: `flat`, and ``origin`` well inside the plane's bounding
-        volumes, where ``mj_multiRay`` culls nothing: inside the world body's bounding sphere (every ray passes its
-        test) and above the middle of the plane's bounding rectangle (the rectangle's corners lie all around it, so
-        MuJoCo keeps the plane for every direction)."""
-        if not self.flat:
+        """Flat ground for a ray cast from ``origin``: the ground plane the model's only geom, and ``origin`` well
+        inside the plane's bounding volumes, where ``mj_multiRay`` culls nothing: inside the world body's bounding
+        sphere (every ray passes its test) and above the middle of the plane's bounding rectangle (the rectangle's
+        corners lie all around it, so MuJoCo keeps the plane for every direction)."""
+        if self._flat_box is None or self._flat_sphere is None:
             return False
-        assert self._flat_box is not None and self._flat_sphere is not None
         centre, half = self._flat_box
         if not (abs(origin[0] - centre[0]) < 0.5 * half[0] and abs(origin[1] - centre[1]) < 0.5 * half[1]):
             return False

@@ -54,10 +54,9 @@ def numerics_fingerprint() -> str:
     import numpy as np
     import onnxruntime as ort
 
-    options = ort.SessionOptions()
-    options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    session = ort.InferenceSession(str(PIE_POLICY), options, providers=["CPUExecutionProvider"])
+    from pie_deploy.policy.runner import session_options
+
+    session = ort.InferenceSession(str(PIE_POLICY), session_options(1), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(0)
     feeds = {i.name: rng.uniform(-1.0, 1.0, [d if isinstance(d, int) else 1 for d in i.shape]).astype(np.float32)
              for i in session.get_inputs()}  # fmt: skip
