@@ -51,7 +51,7 @@ POLICY = ROOT / "policies" / "pie_sim.onnx"
 def report(label: str, records: list) -> None:
     t = [r.timings for r in records]
     print(f"{label} ({len(records)} policy periods):")
-    for name in ("compute", "read", "depth", "observation", "policy", "guard", "send"):
+    for name in ("compute", "read", "depth", "observation", "policy", "guard", "send", "prefetch"):
         values = np.asarray([getattr(x, f"{name}_s") for x in t]) * 1e3
         print(f"  {name:<12} p50 {np.percentile(values, 50):7.3f} ms   p99 {np.percentile(values, 99):7.3f} ms")
 

@@ -47,6 +47,8 @@ from hal.types import DepthFrame, JointCommand, RobotState
 MAX_OVERHEAD_MS = 0.15
 MAX_OVERHEAD_RATIO = 0.5
 MAX_PERIOD_P99_MS = 1.0
+#: The parts of a period reported (``total`` is the whole period's compute, `PeriodTimings.compute_s`).
+PARTS = ("total", "read", "depth", "observation", "policy", "guard", "send", "prefetch")
 #: Periods skipped at the start (first calls, warm caches).
 WARM_PERIODS = 10
 
@@ -172,13 +174,12 @@ def measure(policy_path: Path, periods: int, threads: int = 1, clock: str = "wal
     state, frame = recorded_inputs(profile, policy.card)
     with cpu_clock() if clock == "cpu" else contextlib.nullcontext():
         records = run_periods(policy, profile, state, frame, periods)
-    parts: dict[str, list[float]] = {k: [] for k in ("total", "read", "depth", "observation", "policy", "guard",
-                                                      "send")}  # fmt: skip
+    parts: dict[str, list[float]] = {k: [] for k in PARTS}
     for r in records:
         t = r.timings
-        for name, value in zip(parts, (t.compute_s, t.read_s, t.depth_s, t.observation_s, t.policy_s, t.guard_s,
-                                       t.send_s)):  # fmt: skip
-            parts[name].append(value)
+        parts["total"].append(t.compute_s)
+        for name in PARTS[1:]:  # (an older tree's timings, run as a baseline, may lack a part: 0 there)
+            parts[name].append(getattr(t, f"{name}_s", 0.0))
     build = observation_times(policy, profile, state, max(len(records), 1), clock)
     figures = {name: _pct(values) for name, values in parts.items()}
     figures["observation builder"] = _pct(build)
@@ -189,6 +190,10 @@ def measure(policy_path: Path, periods: int, threads: int = 1, clock: str = "wal
         "periods": len(records),
         "expected_periods": periods - WARM_PERIODS,  # WAIT_STATE hands over to POLICY within the first period
         "faults": faults,
+        # the depth frames taken, and the periods that computed the next stack's features ahead (after their send)
+        "frames": sum(bool(r.depth_changed) for r in records),
+        "prefetches": sum(r.timings.prefetch_s > 0 for r in records if hasattr(r.timings, "prefetch_s")),
+        "prefetch_expected": bool(policy.prefetches_depth and policy.card.depth.delay_frames > 0),
         "ms": figures,
     }
 
@@ -229,12 +234,16 @@ def print_report(label: str, result: dict[str, Any]) -> None:
 
 
 def check(result: dict[str, Any]) -> list[str]:
-    """What the run promised: the expected number of POLICY periods and no fault."""
+    """What the run promised: the expected number of POLICY periods, no fault, and (a policy that computes depth
+    features ahead) a prefetch after every taken frame."""
     problems = []
     if result["periods"] != result["expected_periods"]:
         problems.append(f"{result['periods']} POLICY periods timed, expected {result['expected_periods']}")
     if result["faults"]:
         problems.append(f"safety events during the run: {', '.join(result['faults'])}")
+    if result.get("prefetch_expected") and result["prefetches"] < result["frames"] - 1:
+        problems.append(f"the next stack's depth features were computed ahead after {result['prefetches']} of "
+                        f"{result['frames']} frames")  # fmt: skip
     return problems
 
 

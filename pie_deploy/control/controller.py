@@ -181,6 +181,7 @@ class Controller:
         self._last_frame_index: int | None = None
         self._depth_stale = self._depth_spec is not None  # until the first frame arrives
         self._depth_copy: np.ndarray | None = None  # the records' copy of the depth stack, renewed when it changes
+        self._prefetch_due = False  # a frame was taken since the last depth prefetch (see `step`, after the send)
         self._wait_problem = "no state yet"
         self._rest_periods = 0  # consecutive WAIT_STATE periods with every joint at rest
         self._fresh_since = math.nan  # WAIT_STATE: since when every period's state was fresh, no hiccup between
@@ -444,6 +445,19 @@ class Controller:
             # anything but damping on the robot. Every period of the hold, in case the request itself was lost.
             self.bus.retake_control()
         t, timings.send_s = _lap(t)
+
+        # After the send, so that the command is not late for it: a period after a frame was taken (never the
+        # frame's own period, which already pays its preprocessing and inference) computes the depth features
+        # of the stack the next frame will present, so that period runs only the rest of the graph.
+        if din is not None and din.changed:
+            self._prefetch_due = True
+        elif self._prefetch_due and self.mode == Mode.POLICY and self._policy_step is not None:
+            assert self._stack is not None
+            self._prefetch_due = False
+            upcoming = self._stack.upcoming() if self._policy_step.prefetches_depth else None
+            if upcoming is not None:
+                self._policy_step.prefetch_depth(upcoming)
+                t, timings.prefetch_s = _lap(t)
 
         record.command, record.safety = result.command, result
         record.transitions = self.transitions[n_transitions:]

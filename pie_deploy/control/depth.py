@@ -24,6 +24,8 @@ ring. The network sees ``stack`` frames (H2), oldest first on the channel axis, 
 before the newest (delay 1: the policy sees the previous frame, as trained). The first frame after a reset fills
 every slot. Each update reports the presented frame's age, a staleness flag (no frame yet, or older than
 ``max_age_s``) and ``changed`` (the stack moved this period; when False the runner may reuse its depth features).
+With a delay the stack the next frame will present holds only frames already taken (`DepthStack.upcoming`), so
+its depth features can be computed in a period before that frame arrives.
 
 Everything runs in preallocated buffers; `reference_preprocess` is the same definition written plainly
 (allocating, step by step), kept as the benchmark's baseline and the tests' cross-check.
@@ -170,6 +172,7 @@ class DepthStack:
         self._stamps = np.full(self.capacity, -np.inf)
         self._indices = np.full(self.capacity, -1, dtype=np.int64)
         self._out = np.zeros(spec.input_shape, dtype=np.float32)
+        self._next = np.zeros(spec.input_shape, dtype=np.float32)
         self._min_gap_s = (1.0 - self.CADENCE_SLACK) / spec.rate_hz
         self.reset()
 
@@ -222,3 +225,18 @@ class DepthStack:
             index = int(self._indices[presented])
         stale = not age <= self.spec.max_age_s
         return DepthInput(self._out, changed, age, latest_age, stale, index)
+
+    def upcoming(self) -> np.ndarray | None:
+        """The policy input the next taken frame will present (a view of an internal buffer, overwritten by the next
+        call), None where that input holds the next frame itself (``delay_frames`` 0) or no frame came yet.
+
+        With ``delay_frames`` d >= 1 a taken frame moves the presented window one slot on: it then ends d frames
+        before the new frame, at the newest frame here now, so every frame of it is already in the ring (and the
+        new frame's slot, ``stack + d - 1`` back, is not one of them).
+        """
+        stack, delay = self.spec.stack, self.spec.delay_frames
+        if delay == 0 or self._head < 0:
+            return None
+        for k in range(stack):  # oldest first, as `update` fills the presented stack one frame on
+            self._next[0, k] = self._ring[self._slot(delay + stack - 2 - k)]
+        return self._next

@@ -55,11 +55,15 @@ class PeriodTimings:
     policy_s: float = 0.0
     guard_s: float = 0.0
     send_s: float = 0.0
+    #: after the send: the depth features of the stack the next frame will present, computed ahead (a period
+    #: after a frame was taken; 0 in the others)
+    prefetch_s: float = 0.0
     period_error_s: float = 0.0  # wake-up minus deadline on the loop clock
 
     @property
     def compute_s(self) -> float:
-        return self.read_s + self.depth_s + self.observation_s + self.policy_s + self.guard_s + self.send_s
+        return (self.read_s + self.depth_s + self.observation_s + self.policy_s + self.guard_s + self.send_s
+                + self.prefetch_s)
 
 
 @dataclass

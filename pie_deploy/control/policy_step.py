@@ -77,6 +77,16 @@ class PolicyStep:
         self._last_action[:] = 0.0
         self._step = 0
 
+    @property
+    def prefetches_depth(self) -> bool:
+        """Whether the policy computes depth features ahead (`PolicyRunner.prefetches_depth`)."""
+        return bool(getattr(self.policy, "prefetches_depth", False))
+
+    def prefetch_depth(self, depth: np.ndarray) -> bool:
+        """Have the policy compute the depth features of ``depth``, the stack a coming step will be given, now
+        (`PolicyRunner.prefetch_depth`); False where it does not (`prefetches_depth`)."""
+        return self.prefetches_depth and bool(self.policy.prefetch_depth(depth))  # type: ignore[attr-defined]
+
     def __call__(
         self, state: RobotState, command: np.ndarray, depth: np.ndarray | None = None, depth_changed: bool = True
     ) -> PolicyTarget:

@@ -13,6 +13,9 @@ and the stand offset are the controller's, from ``card.control``) and the estima
 Depth-feature reuse: when the card names ``io.depth_features`` (every PIE file our exporter writes does), the file
 is carved at load time into a depth part (``depth -> features``) and the rest; the depth part runs only when
 ``depth_changed`` is true, and its last output is reused in between. The results are those of the whole graph.
+``prefetch_depth(stack)`` runs the depth part ahead, in a period before the step that will be given ``stack``
+(the controller does it for the stack a delayed camera input will present next); that step then uses those
+features when its depth equals the prefetched stack value for value, and runs the depth part itself otherwise.
 ``step()`` blocks for one inference (about a millisecond for the reference PIE on one core); no torch needed.
 """
 
@@ -207,6 +210,9 @@ class PolicyRunner:
         self._c: np.ndarray | None = None
         self._features: np.ndarray | None = None
         self._last_depth: np.ndarray | None = None
+        #: A prefetched depth stack (a copy) and its features (`prefetch_depth`), None when there is none.
+        self._prefetched_depth = None if self._run_depth is None else np.zeros(self._depth_shape, dtype=np.float32)
+        self._prefetched: np.ndarray | None = None
         self.reset()
         self.warm_up(warmup_steps)
 
@@ -260,6 +266,7 @@ class PolicyRunner:
         self._c = np.zeros(self._rec_shape, dtype=np.float32) if self._c_in else None
         self._features = None
         self._last_depth = None
+        self._prefetched = None
 
     def warm_up(self, steps: int) -> None:
         """Run ``steps`` zero-input steps (first-call allocation out of the control loop), then reset."""
@@ -268,11 +275,31 @@ class PolicyRunner:
         extras = {name: np.zeros(shape, dtype=np.float32) for name, shape in self._extra_shapes.items()}
         for _ in range(steps):
             self.step(proprio, depth, extras=extras or None)
+            if depth is not None and self._run_depth is not None:
+                self.prefetch_depth(depth)  # its binding too, out of the control loop
         self.reset()
 
     @property
     def uses_depth(self) -> bool:
         return self._depth_name is not None
+
+    @property
+    def prefetches_depth(self) -> bool:
+        """Whether `prefetch_depth` computes anything: a one-stage graph carved at its depth features."""
+        return self._run_depth is not None
+
+    def prefetch_depth(self, depth: np.ndarray) -> bool:
+        """Run the depth part on ``depth`` (float32 ``card.depth.input_shape``) now and keep its features for the
+        next step given a new stack equal to it; False (nothing run) for a policy without a carved depth part.
+        Blocks for one depth-part inference. The features are what that step would compute: the same session on
+        the same values."""
+        if not self.prefetches_depth or self._prefetched_depth is None:
+            return False
+        if depth.shape != self._depth_shape or depth.dtype != np.float32:
+            raise ValueError(f"depth must be float32 {self._depth_shape}, got {depth.dtype} {depth.shape}")
+        np.copyto(self._prefetched_depth, depth)
+        self._prefetched = self._run_depth({self._depth_name: self._prefetched_depth})[0]
+        return True
 
     @property
     def reuses_depth_features(self) -> bool:
@@ -378,7 +405,13 @@ class PolicyRunner:
                 if depth is None:
                     raise ValueError("no depth frame yet: the first step needs depth")
                 assert self._run_depth is not None
-                self._features = self._run_depth({self._depth_name: depth})[0]
+                prefetched, self._prefetched = self._prefetched, None
+                # equal values give the prefetch's features bit for bit; a stack that moved otherwise (a reset, a
+                # frame taken before the prefetch ran) is computed here
+                if prefetched is not None and fresh and np.array_equal(depth, self._prefetched_depth):
+                    self._features = prefetched
+                else:
+                    self._features = self._run_depth({self._depth_name: depth})[0]
             feeds[self._features_name] = self._features  # type: ignore[index]
         else:
             if fresh:

@@ -103,6 +103,7 @@ float64 observation
 float64 policy
 float64 guard
 float64 send
+float64 prefetch
 float64 compute
 float64 period_error
 """,
@@ -171,6 +172,7 @@ LOOP_TIMING_FIELDS = (
     "policy_s",
     "guard_s",
     "send_s",
+    "prefetch_s",
     "compute_s",
     "period_error_s",
 )

@@ -236,6 +236,49 @@ def test_pie_policy_with_depth_runs_and_reports_depth(pie):
     assert_all_safe(bus)
 
 
+class ChangingCamera(TestCamera):
+    """TestCamera whose frames differ: depth (mm) grows with the frame index."""
+
+    def latest(self) -> DepthFrame | None:
+        got = super().latest()
+        if got is not None and got.depth[0, 0] == 1200:
+            rng = np.random.default_rng(got.index)
+            got.depth[:] = rng.integers(300, 1900, got.depth.shape, dtype=np.uint16)
+        return got
+
+
+def test_depth_features_computed_ahead_leave_every_step_as_it_was(pie, monkeypatch):
+    """The period after a taken frame computes, after its send, the features of the stack the next frame will
+    present: the frame's own period then runs only the rest of the graph, and every action is the one computed
+    without the prefetch, bit for bit."""
+
+    def run():
+        robot = SimRobot(PROFILE, control_dt=0.02, spawn="standing")
+        bus = WatchedBus(robot)
+        ctrl = Controller(bus, ChangingCamera(bus.clock), pie, PROFILE, bus.clock, ConstantCommand(0.5),
+                          skip_stand_up=True)  # fmt: skip
+        records = []
+        ctrl.observers.append(records.append)
+        ctrl.run(duration_s=1.5)
+        return [r for r in records if r.mode == Mode.POLICY]
+
+    ahead = run()
+    with monkeypatch.context() as m:
+        m.setattr(PolicyRunner, "prefetches_depth", property(lambda self: False))
+        plain = run()
+    assert len(ahead) == len(plain) >= 70
+    for a, b in zip(ahead, plain):
+        np.testing.assert_array_equal(a.action, b.action)
+        np.testing.assert_array_equal(a.depth_input, b.depth_input)
+    prefetched = [i for i, r in enumerate(ahead) if r.timings.prefetch_s > 0]
+    taken = [i for i, r in enumerate(ahead) if r.depth_changed]
+    assert len(taken) >= 14 and not set(prefetched) & set(taken)
+    # one prefetch in the period after each taken frame (a frame taken in the policy phase's first period aside)
+    assert prefetched == [i + 1 for i in taken if i + 1 < len(ahead)][-len(prefetched):]
+    assert len(prefetched) >= len(taken) - 2
+    assert all(r.timings.prefetch_s == 0 for r in plain)
+
+
 def test_dry_run_computes_everything_and_sends_only_damping(blind):
     ctrl, bus = make(blind, dry_run=True, skip_stand_up=True)
     records = []

@@ -144,3 +144,33 @@ def test_stack_without_delay_and_longer_stack() -> None:
     assert inp.array.shape == (1, 3, 58, 87)
     assert list(_mm(inp.array)) == [200, 300, 400]
     assert inp.frame_index == 3 and inp.age_s == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("stack", [1, 2, 3])
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_upcoming_is_the_stack_the_next_frame_presents(stack: int, delay: int) -> None:
+    """What `DepthStack.upcoming` says before each taken frame is what that frame's update presents, bit for bit;
+    without a delay (the next frame itself is presented) and before the first frame there is none."""
+    spec = DepthSpec(stack=stack, delay_frames=delay, source_width=106, source_height=60)
+    s = DepthStack(spec)
+    rng = np.random.default_rng(stack * 10 + delay)
+    assert s.upcoming() is None  # no frame yet
+    for k in range(3 * (stack + delay) + 2):
+        ahead = s.upcoming()
+        ahead = None if ahead is None else ahead.copy()
+        raw = rng.uniform(200, 1900, (60, 106)).astype(np.uint16)
+        din = s.update(frame(raw, stamp=0.1 * k, index=k, shape=(60, 106)), 0.1 * k)
+        assert din.changed
+        if delay == 0 or k == 0:
+            assert ahead is None
+        else:
+            assert ahead is not None
+            np.testing.assert_array_equal(ahead, din.array)
+    # a camera restart (its stamps start over) moves the stack on the same way
+    ahead = s.upcoming()
+    ahead = None if ahead is None else ahead.copy()
+    din = s.update(frame(500.0, stamp=0.0, index=0, shape=(60, 106)), 5.0)
+    if delay:
+        np.testing.assert_array_equal(ahead, din.array)
+    s.reset()
+    assert s.upcoming() is None

@@ -196,6 +196,41 @@ def test_depth_feature_reuse_equals_whole_graph_every_step(pie_runner: PolicyRun
     pie_runner.reset()
 
 
+def test_prefetched_depth_features_give_the_same_steps(pie_runner: PolicyRunner):
+    """Depth features computed ahead (`prefetch_depth`, a period before the frame's step) give every step the
+    floats of a runner that computes them in the step; a prefetch of other values is not used."""
+    card = pie_runner.card
+    inputs = random_inputs(card, 60, seed=6)
+    frames = [depth for t, (_, depth) in enumerate(inputs) if t % 5 == 0]
+    plain = PolicyRunner.load(PIE_PATH)
+    pie_runner.reset()
+    calls = []
+    run_depth = pie_runner._run_depth
+    pie_runner._run_depth = lambda feeds: calls.append(1) or run_depth(feeds)  # counts the depth part's runs
+    try:
+        for t, (proprio, depth) in enumerate(inputs):
+            changed = t % 5 == 0
+            k = t // 5
+            if t % 5 == 1 and k + 1 < len(frames):
+                # the next frame's stack ahead; every third a wrong one (a stack that moved otherwise)
+                ahead = frames[k + 1] if k % 3 else frames[k + 1] + np.float32(0.25)
+                assert pie_runner.prefetch_depth(ahead)
+            got = pie_runner.step(proprio, depth if changed else None, depth_changed=changed)
+            ref = plain.step(proprio, depth if changed else None, depth_changed=changed)
+            np.testing.assert_array_equal(got.action, ref.action)
+            for name in ref.estimates:
+                np.testing.assert_array_equal(got.estimates[name], ref.estimates[name])
+    finally:
+        pie_runner._run_depth = run_depth
+    # 12 frames: the first computed in its step; of the 11 prefetches the 4 wrong ones are recomputed there
+    assert len(calls) == 1 + 11 + 4
+    np.testing.assert_array_equal(pie_runner.recurrent_state, plain.recurrent_state)
+    with pytest.raises(ValueError, match="depth must be float32"):
+        pie_runner.prefetch_depth(frames[0][:, :1])
+    pie_runner.reset()
+    assert not PolicyRunner.load(PIE_PATH, reuse_depth_features=False).prefetch_depth(frames[0])
+
+
 def test_step_refuses_wrong_inputs(pie_runner: PolicyRunner):
     proprio, depth = random_inputs(pie_runner.card, 1)[0]
     pie_runner.reset()
