@@ -260,10 +260,10 @@ class PolicyRunner:
 
     def reset(self) -> None:
         """Start of an episode: zero recurrent state, forget cached depth features."""
-        self._h = np.zeros(self._rec_shape, dtype=np.float32) if self._rec_in else None
+        self._h = _zeroed(self._h, self._rec_shape) if self._rec_in else None
         if getattr(self, "_encoder", None) is not None:
             self._encoder.reset()  # type: ignore[union-attr]
-        self._c = np.zeros(self._rec_shape, dtype=np.float32) if self._c_in else None
+        self._c = _zeroed(self._c, self._rec_shape) if self._c_in else None
         self._features = None
         self._last_depth = None
         self._prefetched = None
@@ -365,10 +365,11 @@ class PolicyRunner:
         else:
             assert self._run is not None
             outputs = self._run(feeds)
+        # the state is copied into the array the last step fed (bound in place: no new binding every period)
         if self._rec_in is not None:
-            self._h = outputs[1]
+            self._h = _carried(self._h, outputs[1])
         if self._c_in is not None:
-            self._c = outputs[2]
+            self._c = _carried(self._c, outputs[2])
         offset = self._est_offset
         estimates = {name: outputs[offset + i].reshape(-1) for i, (name, _) in enumerate(self._estimates)}
         action = outputs[0].reshape(-1)
@@ -437,6 +438,23 @@ class PolicyRunner:
                     if attr.t.dims:
                         total += int(np.prod(attr.t.dims))
         return total
+
+
+def _zeroed(state: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
+    """``state`` set to zeros where it has ``shape`` (float32), else a new zero array."""
+    if state is None or state.shape != tuple(shape) or state.dtype != np.float32:
+        return np.zeros(shape, dtype=np.float32)
+    state.fill(0.0)
+    return state
+
+
+def _carried(state: np.ndarray | None, new: np.ndarray) -> np.ndarray:
+    """``new`` written into ``state`` where their shapes and dtypes agree (the same array object fed again), else
+    ``new`` itself."""
+    if state is None or state.shape != new.shape or state.dtype != new.dtype:
+        return new
+    np.copyto(state, new)
+    return state
 
 
 def _describe(values: Any, skip: set[str]) -> list[tuple[str, list[Any], str]]:
