@@ -193,7 +193,7 @@ def measure(policy_path: Path, periods: int, threads: int = 1, clock: str = "wal
         # the depth frames taken, and the periods that computed the next stack's features ahead (after their send)
         "frames": sum(bool(r.depth_changed) for r in records),
         "prefetches": sum(r.timings.prefetch_s > 0 for r in records if hasattr(r.timings, "prefetch_s")),
-        "prefetch_expected": bool(policy.prefetches_depth and policy.card.depth.delay_frames > 0),
+        "prefetch_expected": bool(getattr(policy, "prefetches_depth", False) and policy.card.depth.delay_frames > 0),
         "ms": figures,
     }
 

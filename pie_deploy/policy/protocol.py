@@ -1,8 +1,8 @@
-"""What the controller needs from a policy, as a typed contract: `Policy` (the onnxruntime
-`PolicyRunner` implements it; tests and benchmarks pass their own) and the
-`PolicyOutput` of one step. A policy may also offer ``prefetches_depth`` and ``prefetch_depth(depth)`` (`PolicyRunner` does): the
-controller then hands it, in a period after a frame was taken, the stack the next frame will present. No torch,
-no onnxruntime here: a reader sees the whole interface in one file."""
+"""What the controller needs from a policy, as a typed contract: `Policy` (the onnxruntime `PolicyRunner`
+implements it; tests and benchmarks pass their own) and the `PolicyOutput` of one step. A policy may also offer
+``prefetches_depth`` and ``prefetch_depth(depth)`` (`PolicyRunner` does): the controller then hands it, in a period
+after a frame was taken, the stack the next frame will present. No torch, no onnxruntime here: a reader sees the
+whole interface in one file."""
 
 from __future__ import annotations
 
