@@ -593,10 +593,17 @@ def track_profile(terrain: Terrain, n_edges: int) -> TrackProfile:
 def profile_height(edges: np.ndarray, heights: np.ndarray, half_width: np.ndarray, ground_z: np.ndarray,
                    xy: np.ndarray) -> np.ndarray:  # fmt: skip
     """Heights (m) under world points ``xy`` (N, ..., 2) of N robots' track profiles stacked: ``edges`` (N, K),
-    ``heights`` (N, K + 1), ``half_width`` and ``ground_z`` (N,). Vectorised over robots."""
+    ascending in each row (`track_profile`'s), ``heights`` (N, K + 1), ``half_width`` and ``ground_z`` (N,).
+    Vectorised over points, one binary search per robot."""
     lead = (-1,) + (1,) * (xy.ndim - 2)
-    e = edges.reshape(lead + edges.shape[1:])
-    k = np.sum(xy[..., 0, None] >= e, axis=-1)  # the step each point is on
+    x = xy[..., 0]
+    # the step each point is on: how many edges lie at or below it. A binary search in each robot's sorted edges
+    # (a comparison of every point with every edge cost the student's rollout 8 % of its time: 2 x 196 edges a
+    # robot, 187 height-map points); a NaN compares false with every edge, so it is on the first step
+    k = np.empty(x.shape, dtype=np.intp)
+    for i in range(len(edges)):
+        k[i] = np.searchsorted(edges[i], x[i], side="right")
+    k[np.isnan(x)] = 0
     rows = np.arange(len(edges)).reshape(lead)
     h = heights[rows, k]
     inside = np.abs(xy[..., 1]) <= half_width.reshape(lead)

@@ -62,6 +62,26 @@ def test_the_profile_look_up_is_the_terrains_own_height():
     assert all(PARKED in t.boxes for t in tracks)
 
 
+def test_the_profile_look_up_counts_the_edges_at_or_below_each_point():
+    """The binary search gives each point the step a comparison with every edge gives it: points exactly on an
+    edge, between the padding's infinities, at +-inf and NaN (the first step) included."""
+    rng = np.random.default_rng(2)
+    n, k = 6, 12
+    edges = np.full((n, k), np.inf)
+    for i in range(n):
+        m = int(rng.integers(0, k + 1))
+        edges[i, :m] = np.sort(rng.choice(np.arange(-4.0, 12.0, 0.25), m, replace=False))
+    heights = rng.uniform(-1.0, 1.0, (n, k + 1))
+    x = rng.uniform(-6.0, 14.0, (n, 40))
+    x[:, :12] = edges[:, :12]  # on the edges (and on +inf where a row is padding)
+    x[:, 12], x[:, 13], x[:, 14] = -np.inf, np.inf, np.nan
+    xy = np.stack([x, rng.uniform(-0.5, 0.5, x.shape)], axis=-1)
+    half_width, ground = np.full(n, 1.0), rng.uniform(-0.5, 0.0, n)
+    got = profile_height(edges, heights, half_width, ground, xy)
+    step = np.sum(x[..., None] >= edges[:, None, :], axis=-1)  # the definition: edges at or below each point
+    np.testing.assert_array_equal(got, heights[np.arange(n)[:, None], step])
+
+
 def _env(n: int, seed: int = 3, **terrain) -> LeggedEnv:
     cfg = resolve_config("teacher", None, n, None, None)
     env_cfg = replace(cfg.env, threads=1, terrain=replace(cfg.env.terrain, track_p=1.0, initial_max_level=6,

@@ -299,9 +299,10 @@ class LeggedEnv(VecEnv):
     def terrain_height(self, xy: np.ndarray) -> np.ndarray:
         """Terrain height (m) under world points ``xy`` (N, ..., 2), robot by robot."""
         height = patch_height(self._tops, xy, self.cfg.terrain)
-        if self._track.any():
-            track = profile_height(self._edges, self._heights, self._half_width, self._ground, xy)
-            height = np.where(self._track.reshape((-1,) + (1,) * (xy.ndim - 2)), track, height)
+        if self._track.any():  # the robots on tracks only (their rows of the patch heights are replaced)
+            ids = np.flatnonzero(self._track)
+            height[ids] = profile_height(self._edges[ids], self._heights[ids], self._half_width[ids],
+                                         self._ground[ids], xy[ids])  # fmt: skip
         return height
 
     def _kinematic_state(self) -> dict[str, np.ndarray]:
