@@ -216,7 +216,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | int:
     env, steps = bench.env, bench.steps
     n = env.num_envs * steps
     runs: dict[str, list[float]] = {k: [] for k in ("bare", "rollout", "iteration", "bare_cpu", "rollout_cpu",
-                                                     "iteration_cpu")}  # fmt: skip
+                                                     "iteration_cpu", "update_s", "update_cpu_s")}  # fmt: skip
     for _ in range(args.repeats):
         wall, cpu = bare(env, steps)
         runs["bare"].append(n / wall)
@@ -226,6 +226,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | int:
         runs["iteration"].append(n / (roll + upd))
         runs["rollout_cpu"].append(n / roll_cpu)
         runs["iteration_cpu"].append(n / (roll_cpu + upd_cpu))
+        runs["update_s"].append(upd)
+        runs["update_cpu_s"].append(upd_cpu)
     env.close()
 
     def ratio(key: str, base: str) -> float:
@@ -246,7 +248,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | int:
         "iteration_vs_bare": round(ratio("iteration", "bare"), 3),
         "cpu_rollout_vs_bare": round(ratio("rollout_cpu", "bare_cpu"), 3),
         "cpu_iteration_vs_bare": round(ratio("iteration_cpu", "bare_cpu"), 3),
-        "per_repeat": {k: [round(v) for v in vs] for k, vs in runs.items()},
+        "update_s": round(statistics.median(runs["update_s"]), 3),  # one iteration's update, wall (median)
+        "update_cpu_s": round(statistics.median(runs["update_cpu_s"]), 3),
+        "per_repeat": {k: [round(v, 3) if k.endswith("_s") else round(v) for v in vs] for k, vs in runs.items()},
     }
     print(json.dumps(result))
     if args.json:

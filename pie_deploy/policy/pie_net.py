@@ -136,16 +136,25 @@ class GRU(nn.Module):
 
     def forward(self, x: torch.Tensor, h_in: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x [B, in], h_in [1, B, H] -> (output [B, H], h_out [1, B, H])."""
-        h = h_in[0]
-        gi = x @ self.weight_ih_l0.T + self.bias_ih_l0
+        h = h_in[0]  # (taken before the input's gates: the exported graph's node order, `policies/pie_reference.onnx`)
+        out = self.recur(self.input_gates(x), h)
+        return out, out.unsqueeze(0)
+
+    def input_gates(self, x: torch.Tensor) -> torch.Tensor:
+        """x [..., in] -> the input's gate pre-activations [..., 3H]: independent of the state, so training computes
+        them for a whole sequence in one product and runs only `recur` step by step."""
+        return x @ self.weight_ih_l0.T + self.bias_ih_l0
+
+    def recur(self, gi: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """One step from the input's gate pre-activations gi [B, 3H] (`input_gates`) and the state h [B, H] -> the
+        new state [B, H] (also the output)."""
         gh = h @ self.weight_hh_l0.T + self.bias_hh_l0
         i_r, i_z, i_n = gi.chunk(3, dim=1)
         h_r, h_z, h_n = gh.chunk(3, dim=1)
         r = torch.sigmoid(i_r + h_r)
         z = torch.sigmoid(i_z + h_z)
         n = torch.tanh(i_n + r * h_n)
-        out = (1 - z) * n + z * h
-        return out, out.unsqueeze(0)
+        return (1 - z) * n + z * h
 
 
 class Heads(nn.Module):
@@ -183,19 +192,20 @@ class PieModel(nn.Module):
     def visual_tokens(self, depth: torch.Tensor) -> torch.Tensor:
         return self.depth(depth)
 
-    def estimate(
-        self, proprio_history: torch.Tensor, visual_tokens: torch.Tensor, h_in: torch.Tensor
-    ) -> dict[str, torch.Tensor]:
-        """All estimator outputs, including the VAE ``z_logvar`` (training needs it; export drops it)."""
+    def features(self, proprio_history: torch.Tensor, visual_tokens: torch.Tensor) -> torch.Tensor:
+        """proprio_history [B, H, obs], visual_tokens [B, T, d] -> the shared transformer's tokens, flattened
+        [B, (P + T) * d]: the GRU's input. Independent of the recurrent state (training batches a sequence's steps)."""
         tokens = torch.cat([self.proprio(proprio_history), visual_tokens], dim=1)
-        g, h_out = self.gru(self.encoder(tokens).flatten(1), h_in)
+        return self.encoder(tokens).flatten(1)
+
+    def readout(self, g: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The estimator's outputs from the GRU's output g [B, gru_hidden], including the VAE ``z_logvar``."""
         v_hat = self.heads.v_hat(g)
         foot = self.heads.foot_clearance(g)
         z_m = self.heads.z_m(g)
         z = self.heads.z_mean(g)
         next_obs = self.obs_decoder(torch.cat([v_hat, foot, z_m, z], dim=1))
         return {
-            "h_out": h_out,
             "v_hat": v_hat,
             "foot_clearance": foot,
             "z_m": z_m,
@@ -205,13 +215,23 @@ class PieModel(nn.Module):
             "next_obs": next_obs,
         }
 
+    def estimate(
+        self, proprio_history: torch.Tensor, visual_tokens: torch.Tensor, h_in: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """All estimator outputs and ``h_out``, including the VAE ``z_logvar`` (training needs it; export drops it)."""
+        g, h_out = self.gru(self.features(proprio_history, visual_tokens), h_in)
+        return {"h_out": h_out, **self.readout(g)}
+
+    def act(self, o_t: torch.Tensor, est: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The actor: o_t [B, obs] and the estimates (`readout`) -> actions [B, 12]."""
+        return self.actor(torch.cat([o_t, est["v_hat"], est["foot_clearance"], est["z_m"], est["z"]], dim=1))
+
     def core(
         self, proprio_history: torch.Tensor, visual_tokens: torch.Tensor, h_in: torch.Tensor
     ) -> tuple[torch.Tensor, ...]:
         """(proprio_history, visual_tokens, h_in) -> the tensors of `OUTPUTS`, in that order."""
         est = self.estimate(proprio_history, visual_tokens, h_in)
-        o_t = proprio_history[:, -1]
-        action = self.actor(torch.cat([o_t, est["v_hat"], est["foot_clearance"], est["z_m"], est["z"]], dim=1))
+        action = self.act(proprio_history[:, -1], est)
         return action, est["h_out"], est["v_hat"], est["foot_clearance"], est["height_map"], est["next_obs"], est["z"]
 
     def forward(

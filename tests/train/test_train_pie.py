@@ -345,3 +345,62 @@ def test_the_ablation_without_the_successor_state_estimate_trains_no_next_obs_he
     assert "w/o o_hat_{t+1}" in report.card.description
     teacher_cfg = config_from_dict(load_checkpoint(teacher_path(tiny.dagger))["config"])
     assert student_card_dict(teacher_cfg)["name"] == "pie-sim"
+
+
+def test_the_batched_update_losses_are_the_model_stepped_through_each_sequence():
+    """`DaggerTrainer.losses` runs everything but the GRU's recurrence over all steps at once: the losses and their
+    gradients are those of stepping the deployed `PieModel.estimate` through each sequence (episode starts zero the
+    state, next_obs counts only where the episode went on, per step). A student from scratch: an actor started as
+    the teacher matches its labels exactly, and the action term would test nothing."""
+    cfg = tiny_pie_config(1, init_actor=False)
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    tr = DaggerTrainer(cfg, card, load_profile(), load_teacher(teacher_path(cfg.dagger))[0])
+    r = tr.rollout(beta=0.5)
+    tr.env.close()
+    rng = np.random.default_rng(3)
+    r.h_in[:] = rng.normal(0.0, 0.5, r.h_in.shape).astype(np.float32)  # a state to carry, and to zero at starts
+    r.start[rng.random(r.start.shape) < 0.1] = True
+    r.next_valid[rng.random(r.next_valid.shape) < 0.2] = False
+    r.next_valid[:, 0] = False  # a robot whose whole sequence has no valid successor counts zero, not NaN
+    length = tr.d.seq_len
+    batch = [(r, 0, 0), (r, 3, 1), (r, STEPS - length, 2), (r, 7, 3), (r, 5, 0)]
+    model = tr.model
+
+    def stepped() -> dict[str, torch.Tensor]:
+        sums: dict[str, torch.Tensor] = {}
+        h = torch.from_numpy(np.stack([x.h_in[t0, i] for x, t0, i in batch]))[None]
+        for s in range(length):
+            rows = [(x, t0 + s, i) for x, t0, i in batch]
+            hist = torch.from_numpy(np.stack([x.history[t, i] for x, t, i in rows]))
+            depth = torch.from_numpy(np.stack([x.frames[x.frame_index[t, i]] for x, t, i in rows]))
+            starts = torch.tensor([bool(x.start[t, i]) for x, t, i in rows])
+            h = torch.where(starts[None, :, None], torch.zeros_like(h), h)
+            est = model.estimate(hist, model.visual_tokens(depth), h)
+            h = est["h_out"]
+            action = model.act(hist[:, -1], est)
+            label = torch.from_numpy(np.stack([x.action[t, i] for x, t, i in rows]))
+            terms = {"action": ((action - label) ** 2).mean()}
+            for k in ("v_hat", "foot_clearance", "height_map"):
+                truth = torch.from_numpy(np.stack([x.targets[k][t, i] for x, t, i in rows]))
+                terms[k] = ((est[k] - truth) ** 2).mean()
+            valid = torch.tensor([float(x.next_valid[t, i]) for x, t, i in rows])
+            err = ((est["next_obs"] - torch.from_numpy(np.stack([x.next_obs[t, i] for x, t, i in rows]))) ** 2).mean(1)
+            terms["next_obs"] = (err * valid).sum() / valid.sum().clamp(min=1.0)
+            mu, logvar = est["z"], est["z_logvar"]
+            terms["kl"] = (0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(1)).mean()
+            for k, v in terms.items():
+                sums[k] = sums[k] + v if k in sums else v
+        return {k: v / length for k, v in sums.items()}
+
+    def with_grads(losses: dict[str, torch.Tensor]) -> tuple[dict[str, float], list[torch.Tensor]]:
+        model.zero_grad()
+        sum(losses.values()).backward()
+        return {k: float(v.detach()) for k, v in losses.items()}, [p.grad.clone() for p in model.parameters()]
+
+    batched, grads = with_grads(tr.losses(batch))
+    reference, ref_grads = with_grads(stepped())
+    assert set(batched) == set(reference) and all(v > 0 for v in reference.values()), reference
+    for k, v in reference.items():
+        assert batched[k] == pytest.approx(v, rel=1e-5), k
+    for g, ref in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(g, ref, rtol=1e-4, atol=1e-6)

@@ -272,15 +272,21 @@ class DaggerTrainer:
     def losses(self, batch: list[tuple[Rollout, int, int]]) -> dict[str, torch.Tensor]:
         """Mean losses over ``batch``: (rollout, first step, robot) sequences of ``seq_len`` steps, run through the
         GRU from the state the rollout had there. Each depth stack goes through the CNN once (it stays in force for
-        several steps, as on the robot)."""
-        length = self.d.seq_len
+        several steps, as on the robot).
 
-        def seq(get) -> torch.Tensor:  # (L, B, ...) of one field
-            return torch.from_numpy(np.stack([get(r)[t0 : t0 + length, i] for r, t0, i in batch], axis=1))
+        Everything but the GRU's recurrence is independent of the recurrent state, so the proprio encoder, the
+        transformer, the GRU's input gates, the heads and the actor run once over all ``seq_len`` x batch steps;
+        only `GRU.recur` (one matrix product and the gates) runs step by step. The same sums as stepping
+        `PieModel.estimate` (``tests/train/test_train_pie.py``): per-op overhead of small per-step batches was most
+        of an update, and the update most of a 64-robot iteration."""
+        length, count = self.d.seq_len, len(batch)
+
+        def seq(get) -> torch.Tensor:  # (L * B, ...) of one field, step-major
+            return torch.from_numpy(np.stack([get(r)[t0 : t0 + length, i] for r, t0, i in batch], axis=1)).flatten(0, 1)
 
         keys: dict[tuple[int, int], int] = {}
         frames: list[np.ndarray] = []
-        where = np.zeros((length, len(batch)), dtype=np.int64)
+        where = np.zeros((length, count), dtype=np.int64)
         for b, (r, t0, i) in enumerate(batch):
             for s, f in enumerate(r.frame_index[t0 : t0 + length, i]):
                 key = (id(r), int(f))
@@ -288,28 +294,30 @@ class DaggerTrainer:
                     keys[key] = len(frames)
                     frames.append(r.frames[f])
                 where[s, b] = keys[key]
-        tokens = self.model.visual_tokens(torch.from_numpy(np.stack(frames)))
+        model = self.model
+        # Channels-last frames take oneDNN's faster convolution kernels (the CNN's forward and backward were half of
+        # an update; about 1.5x faster this way on one thread), the same sums to float rounding.
+        tokens = model.visual_tokens(torch.from_numpy(np.stack(frames)).contiguous(memory_format=torch.channels_last))
         hist, start, label = seq(lambda r: r.history), seq(lambda r: r.start), seq(lambda r: r.action)
         truth = {k: seq(lambda r, k=k: r.targets[k]) for k in ESTIMATE_TARGETS}
-        nxt, valid = seq(lambda r: r.next_obs), seq(lambda r: r.next_valid).float()
-        h = torch.from_numpy(np.stack([r.h_in[t0, i] for r, t0, i in batch]))[None]
-        sums: dict[str, torch.Tensor] = {}
+        nxt, valid = seq(lambda r: r.next_obs), seq(lambda r: r.next_valid).float().view(length, count)
+        gates = model.gru.input_gates(model.features(hist, tokens[torch.from_numpy(where.reshape(-1))]))
+        gates, start = gates.view(length, count, -1), start.view(length, count, 1)
+        h = torch.from_numpy(np.stack([r.h_in[t0, i] for r, t0, i in batch]))
+        outputs = []
         for s in range(length):
-            h = torch.where(start[s][None, :, None], torch.zeros_like(h), h)
-            est = self.model.estimate(hist[s], tokens[torch.from_numpy(where[s])], h)
-            o_t = hist[s][:, -1]
-            action = self.model.actor(torch.cat([o_t, est["v_hat"], est["foot_clearance"], est["z_m"], est["z"]], 1))
-            h = est["h_out"]
-            terms = {"action": ((action - label[s]) ** 2).mean()}
-            for k in ESTIMATE_TARGETS:
-                terms[k] = ((est[k] - truth[k][s]) ** 2).mean()
-            err = ((est["next_obs"] - nxt[s]) ** 2).mean(1)
-            terms["next_obs"] = (err * valid[s]).sum() / valid[s].sum().clamp(min=1.0)
-            mu, logvar = est["z"], est["z_logvar"]
-            terms["kl"] = (0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(1)).mean()
-            for k, v in terms.items():
-                sums[k] = sums[k] + v if k in sums else v
-        return {k: v / length for k, v in sums.items()}
+            h = model.gru.recur(gates[s], torch.where(start[s], torch.zeros_like(h), h))
+            outputs.append(h)
+        est = model.readout(torch.cat(outputs))
+        action = model.act(hist[:, -1], est)
+        terms = {"action": ((action - label) ** 2).mean()}
+        for k in ESTIMATE_TARGETS:
+            terms[k] = ((est[k] - truth[k]) ** 2).mean()
+        err = ((est["next_obs"] - nxt) ** 2).mean(1).view(length, count)
+        terms["next_obs"] = ((err * valid).sum(1) / valid.sum(1).clamp(min=1.0)).mean()  # per step, as stepped
+        mu, logvar = est["z"], est["z_logvar"]
+        terms["kl"] = (0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(1)).mean()
+        return terms
 
     def update(self) -> dict[str, float]:
         d = self.d
