@@ -128,6 +128,13 @@ class Rollout:
     near: np.ndarray  # (T, N) the robot was near its track's obstacle at step t (`DaggerConfig.focus_window_m`)
 
 
+def cnn_input(stacks: np.ndarray) -> torch.Tensor:
+    """Depth stacks (B, H2, H, W) as the CNN's input tensor, channels-last: oneDNN's convolutions are faster on it
+    (on one thread: 100 stacks forward 15-30 % faster, 96 forward and backward about 1.5x), the same sums to float
+    rounding."""
+    return torch.from_numpy(stacks).contiguous(memory_format=torch.channels_last)
+
+
 def build_student(card: PolicyCard, seed: int) -> PieModel:
     torch.manual_seed(seed)
     return PieModel(PieConfig.from_card(card))
@@ -217,8 +224,7 @@ class DaggerTrainer:
                 view.observe(obs["policy"].numpy()[:, : self.card.obs_size])
                 new = np.flatnonzero(view.changed | (self.tokens is None))
                 if len(new):
-                    depth = torch.from_numpy(view.depth[new])
-                    tok = self.model.visual_tokens(depth)
+                    tok = self.model.visual_tokens(cnn_input(view.depth[new]))
                     if self.tokens is None:
                         self.tokens = torch.zeros(n, *tok.shape[1:])
                     self.tokens[new] = tok
@@ -295,9 +301,7 @@ class DaggerTrainer:
                     frames.append(r.frames[f])
                 where[s, b] = keys[key]
         model = self.model
-        # Channels-last frames take oneDNN's faster convolution kernels (the CNN's forward and backward were half of
-        # an update; about 1.5x faster this way on one thread), the same sums to float rounding.
-        tokens = model.visual_tokens(torch.from_numpy(np.stack(frames)).contiguous(memory_format=torch.channels_last))
+        tokens = model.visual_tokens(cnn_input(np.stack(frames)))
         hist, start, label = seq(lambda r: r.history), seq(lambda r: r.start), seq(lambda r: r.action)
         truth = {k: seq(lambda r, k=k: r.targets[k]) for k in ESTIMATE_TARGETS}
         nxt, valid = seq(lambda r: r.next_obs), seq(lambda r: r.next_valid).float().view(length, count)
