@@ -22,6 +22,7 @@ import signal
 import sys
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -90,7 +91,8 @@ class _StopFlag:
 #: environment's thread pool (physics, depth rays), never both at once, so torch could use every core; but its
 #: OpenMP workers spin for a while after each parallel region and take the cores from the pool's threads that run
 #: next (two torch threads beside the rollout threads on a loaded 2-core machine slowed iterations tenfold). The
-#: networks are small: one thread, and ``benchmarks/bench_train.py --torch-threads`` to measure another count.
+#: networks are small: one thread, and ``benchmarks/bench_train.py --torch-threads`` to measure another count. The
+#: student's update is the exception (`UPDATE_THREADS`).
 TORCH_THREADS = 1
 
 
@@ -101,6 +103,24 @@ def configure_torch_threads(threads: int = TORCH_THREADS) -> None:
     torch.set_num_threads(threads)
     with contextlib.suppress(RuntimeError):  # already set, or parallel work has started
         torch.set_num_interop_threads(1)
+
+
+#: torch's intra-op threads in the student's update (`update_threads`): the environment's threads are idle then,
+#: and the update's batched products and convolutions (`DaggerTrainer.losses`) are big enough to share, 1.3x
+#: faster on two threads (0.53-0.65 s against 0.63-0.92 s an update); at most the machine's cores.
+UPDATE_THREADS = min(2, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """torch's intra-op thread count set to ``threads`` inside the block, restored after it (blocking phases only:
+    nothing else may run torch meanwhile)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def build_ppo(env: LeggedEnv, cfg: TrainConfig) -> Any:

@@ -404,3 +404,28 @@ def test_the_batched_update_losses_are_the_model_stepped_through_each_sequence()
         assert batched[k] == pytest.approx(v, rel=1e-5), k
     for g, ref in zip(grads, ref_grads, strict=True):
         torch.testing.assert_close(g, ref, rtol=1e-4, atol=1e-6)
+
+
+def test_the_update_runs_on_its_own_thread_count_and_gives_the_rollout_back_its_one(monkeypatch):
+    """torch's threads are `UPDATE_THREADS` inside the update (the environment idles then) and the rollout's count
+    after it, also when the update raises."""
+    import pie_deploy.train.student.dagger as dagger_module
+    from pie_deploy.train.trainer import UPDATE_THREADS, torch_threads
+
+    assert 1 <= UPDATE_THREADS <= 2
+    before = torch.get_num_threads()
+    seen: list[int] = []
+    cfg = tiny_pie_config(1)
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    tr = DaggerTrainer(cfg, card, load_profile(), load_teacher(teacher_path(cfg.dagger))[0])
+    tr.buffer.append(tr.rollout(beta=1.0))
+    tr.env.close()
+    losses = tr.losses
+    monkeypatch.setattr(dagger_module, "UPDATE_THREADS", 2)
+    monkeypatch.setattr(tr, "losses", lambda batch: seen.append(torch.get_num_threads()) or losses(batch))
+    tr.update()
+    assert seen == [2] * tr.d.updates_per_iter and torch.get_num_threads() == before
+    with pytest.raises(RuntimeError, match="boom"), torch_threads(2):
+        assert torch.get_num_threads() == 2
+        raise RuntimeError("boom")
+    assert torch.get_num_threads() == before

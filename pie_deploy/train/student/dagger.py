@@ -39,6 +39,7 @@ from pie_deploy.train.student.perception import StudentView
 from pie_deploy.train.trainer import (
     CHECKPOINT,
     CURVES,
+    UPDATE_THREADS,
     TrainResult,
     _log,
     _Progress,
@@ -50,6 +51,7 @@ from pie_deploy.train.trainer import (
     plot_kind_levels,
     record_levels,
     save_checkpoint_dict,
+    torch_threads,
 )
 
 ESTIMATE_TARGETS = ("v_hat", "foot_clearance", "height_map")
@@ -329,15 +331,16 @@ class DaggerTrainer:
                    "height_map": d.w_height_map, "next_obs": d.w_next_obs, "kl": d.kl}  # fmt: skip
         last: dict[str, float] = {}
         focused = round(d.focus * d.batch_seqs)  # the first `focused` sequences of each batch
-        for _ in range(d.updates_per_iter):
-            batch = [self._sequence(focused=s < focused) for s in range(d.batch_seqs)]
-            terms = self.losses(batch)
-            loss = sum(weights[k] * v for k, v in terms.items())
-            self.optim.zero_grad()
-            loss.backward()
-            nn.utils.clip_grad_norm_(self.model.parameters(), d.max_grad_norm)
-            self.optim.step()
-            last = {k: float(v.detach()) for k, v in terms.items()}
+        with torch_threads(UPDATE_THREADS):  # (the rollout's one thread leaves the cores to the physics pool)
+            for _ in range(d.updates_per_iter):
+                batch = [self._sequence(focused=s < focused) for s in range(d.batch_seqs)]
+                terms = self.losses(batch)
+                loss = sum(weights[k] * v for k, v in terms.items())
+                self.optim.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.model.parameters(), d.max_grad_norm)
+                self.optim.step()
+                last = {k: float(v.detach()) for k, v in terms.items()}
         return last
 
     def _sequence(self, focused: bool) -> tuple[Rollout, int, int]:
