@@ -1,15 +1,15 @@
 # proportions suite: three gaps with 0.5 m landings between them (the built-in gap: 1.5 m of flat ground after it,
-# then 1.5 m of run-up to the next). The level is a placeholder until a policy succeeds at it in `levels` (at least
-# 0.8): then set it to that level.
+# then 1.5 m of run-up to the next). Level 3 (0.3 m): the highest gap level where policies/pie_parkour.onnx succeeds
+# at least 0.8 in `levels`.
 name: prop_gap_landing05
 description: Three gaps, 0.5 m platforms between them.
 segments:
   - kind: gap
-    level: 1
+    level: 3
   - kind: gap
-    level: 1
+    level: 3
   - kind: gap
-    level: 1
+    level: 3
 shapes:
   - {landing: 0.5}
   - {segment: 1, approach: 0.0}
