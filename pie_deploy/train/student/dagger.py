@@ -132,7 +132,7 @@ class Rollout:
 
 def cnn_input(stacks: np.ndarray) -> torch.Tensor:
     """Depth stacks (B, H2, H, W) as the CNN's input tensor, channels-last: oneDNN's convolutions are faster on it
-    (on one thread: 100 stacks forward 15-30 % faster, 96 forward and backward about 1.5x), the same sums to float
+    (on one thread: 13-100 stacks forward 12-27 % faster, 96 forward and backward about 1.5x), the same sums to float
     rounding."""
     return torch.from_numpy(stacks).contiguous(memory_format=torch.channels_last)
 
