@@ -105,7 +105,7 @@ def configure_torch_threads(threads: int = TORCH_THREADS) -> None:
         torch.set_num_interop_threads(1)
 
 
-#: torch's intra-op threads in the student's update (`update_threads`): the environment's threads are idle then,
+#: torch's intra-op threads in the student's update (set by `torch_threads`): the environment's threads are idle then,
 #: and the update's batched products and convolutions (`DaggerTrainer.losses`) are big enough to share, 1.3x
 #: faster on two threads (0.53-0.65 s against 0.63-0.92 s an update); at most the machine's cores.
 UPDATE_THREADS = min(2, os.cpu_count() or 1)
