@@ -116,6 +116,10 @@ def train_command(
         None, "--focus", help="pie, new or resumed: the share 0-1 of each DAgger update's sequences drawn around a "
         "moment near a track's obstacle (default 0: uniform); a pit is in the student's map for a second an episode.",
     ),
+    learning_rate: float | None = typer.Option(
+        None, "--learning-rate", help="pie, new or resumed: the student's Adam step size, 1e-6 to 1e-2 (default "
+        "5e-4); a lower one late in a run lets its weights wander less between checkpoints.",
+    ),
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="blind, teacher, new or resumed: PPO's entropy bonus 0-0.1 (default 0.01; a "
         "lower one lets the action noise fall where a fine motion, a jump's take-off, needs it).",
@@ -143,6 +147,7 @@ def train_command(
     check_number("--updates-per-iter", updates_per_iter, 1, 64)
     check_number("--height-map-weight", height_map_weight, 0.0, 100.0)
     check_number("--focus", focus, 0.0, 1.0)
+    check_number("--learning-rate", learning_rate, 1e-6, 1e-2)
     # --seq-len: its bound is the run's rollout length (DaggerConfig.steps_per_iter), checked in resolve_config
     # --step-spread: its bound comes from the terrain (train.stages.spread_steps), checked there before any work
     specialists = _kind_teachers(teacher_for or [])
@@ -158,7 +163,7 @@ def train_command(
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
                          revisit_p=revisit, realsense=realsense, size_jitter=size_jitter,
                          realsense_share=realsense_share, seq_len=seq_len, batch_seqs=batch_seqs,
-                         updates_per_iter=updates_per_iter,
+                         updates_per_iter=updates_per_iter, learning_rate=learning_rate,
                          height_map_weight=height_map_weight, focus=focus)
     report = run_stage(cfg, out, resume=resume, progress=progress)
     r = report.result

@@ -65,7 +65,7 @@ def resolve_config(
     init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None, entropy_coef: float | None = None,
     revisit_p: float | None = None, realsense: float | None = None, size_jitter: float | None = None,
     realsense_share: float | None = None, seq_len: int | None = None, batch_seqs: int | None = None,
-    updates_per_iter: int | None = None,
+    updates_per_iter: int | None = None, learning_rate: float | None = None,
     height_map_weight: float | None = None, focus: float | None = None,
 ) -> TrainConfig:  # fmt: skip
     """The run's config: the checkpoint's when resuming (``steps``/``envs`` may change it), else the defaults;
@@ -98,7 +98,9 @@ def resolve_config(
     resumed) the DAgger update's sequence length and count and the updates per iteration (`DaggerConfig`);
     ``height_map_weight`` (stage ``pie``, new or resumed) the height-map estimate's loss weight
     (`DaggerConfig.w_height_map`); ``focus`` (stage ``pie``, new or resumed) the share of the update's sequences
-    drawn near an obstacle (`DaggerConfig.focus`); ``size_jitter`` (stages ``teacher`` and ``pie``, new or resumed)
+    drawn near an obstacle (`DaggerConfig.focus`); ``learning_rate`` (stage ``pie``, new or
+    resumed) the student's Adam step size (`DaggerConfig.learning_rate`: a resumed run's optimiser keeps its moments
+    and takes this rate); ``size_jitter`` (stages ``teacher`` and ``pie``, new or resumed)
     track obstacles drawn between their level's size and the level below's (`TerrainConfig.size_jitter`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
@@ -187,7 +189,8 @@ def resolve_config(
     updates = (("--seq-len", seq_len, "seq_len", int), ("--batch-seqs", batch_seqs, "batch_seqs", int),
                ("--updates-per-iter", updates_per_iter, "updates_per_iter", int),
                ("--height-map-weight", height_map_weight, "w_height_map", float),
-               ("--focus", focus, "focus", float))  # fmt: skip
+               ("--focus", focus, "focus", float),
+               ("--learning-rate", learning_rate, "learning_rate", float))  # fmt: skip
     for option, value, _, _ in updates:
         if value is not None and stage != "pie":
             raise UserError(f"{option} is for train pie (the student's DAgger updates)")

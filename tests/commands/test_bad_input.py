@@ -223,6 +223,8 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("train teacher", TRAIN, "--height-map-weight", ("1",)),
     *_row("train pie", TRAIN, "--focus", ("-0.1", "nan", "inf", "1.5", "abc")),
     *_row("train teacher", TRAIN, "--focus", ("0.5",)),
+    *_row("train pie", TRAIN, "--learning-rate", ("0", "-1e-4", "nan", "inf", "0.1", "abc")),
+    *_row("train teacher", TRAIN, "--learning-rate", ("1e-4",)),
     *_row("train teacher", TRAIN, "--size-jitter", ("nan", "inf", "-0.1", "1.5", "abc")),
     *_row("train blind", TRAIN, "--size-jitter", ("0.5",)),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--max-s", ("nan", "inf", "0", "-1")),

@@ -302,6 +302,16 @@ def test_the_students_updates_may_back_propagate_through_a_whole_rollout(tmp_pat
     assert weighted.dagger.w_height_map == 1.0 and resumed.dagger.w_height_map == tiny.dagger.w_height_map
     with pytest.raises(UserError, match="--height-map-weight is for train pie"):
         resolve_config("teacher", None, None, None, None, height_map_weight=1.0)
+    # A resume at a lower rate: the optimiser's moments go on, at the new rate (not the checkpoint's own).
+    slower = resolve_config("pie", ENVS * STEPS * 3, None, None, tmp_path, learning_rate=1e-4)
+    assert slower.dagger.learning_rate == 1e-4 and resumed.dagger.learning_rate == tiny.dagger.learning_rate != 1e-4
+    report = run_stage(slower, tmp_path, resume=tmp_path, progress=False)
+    ckpt = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert report.result.iterations == 3 and ckpt["iteration"] == 3
+    assert [g["lr"] for g in ckpt["optimizer_state_dict"]["param_groups"]] == [1e-4]
+    assert config_from_dict(ckpt["config"]).dagger.learning_rate == 1e-4
+    with pytest.raises(UserError, match="--learning-rate is for train pie"):
+        resolve_config("teacher", None, None, None, None, learning_rate=1e-4)
 
 
 def test_focused_sequences_are_centred_on_steps_near_an_obstacle_the_rest_uniform(tmp_path: Path):

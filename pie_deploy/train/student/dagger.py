@@ -397,6 +397,8 @@ def train_student(
         ckpt = load_checkpoint(checkpoint_path(resume))
         tr.model.load_state_dict(ckpt["student_state_dict"])
         tr.optim.load_state_dict(ckpt["optimizer_state_dict"])
+        for group in tr.optim.param_groups:  # the run's rate, which a resume may lower (Adam's moments stay)
+            group["lr"] = cfg.dagger.learning_rate
         iteration, env_steps, wall0 = int(ckpt["iteration"]), int(ckpt["env_steps"]), float(ckpt["wall_s"])
         history = DaggerHistory(**ckpt["history"])
         if tr.average is not None and "average_state_dict" in ckpt:
