@@ -1,5 +1,5 @@
 # proportions suite: three gaps with 0.5 m landings between them (the built-in gap: 1.5 m of flat ground after it,
-# then 1.5 m of run-up to the next). Level 3 (0.3 m): the highest gap level where policies/pie_parkour.onnx succeeds
+# then 1.5 m of run-up to the next). Level 3 (0.3 m): the highest gap level where policies/pie_sim.onnx succeeds
 # at least 0.8 in `levels`.
 name: prop_gap_landing05
 description: Three gaps, 0.5 m platforms between them.

@@ -1,5 +1,5 @@
 # proportions suite: eight steps up and eight down on 0.45 m treads (the built-in stairs: three on 0.30 m). Level 4
-# (0.1 m rises): the highest stairs level where policies/pie_parkour.onnx succeeds at least 0.8 in `levels`.
+# (0.1 m rises): the highest stairs level where policies/pie_sim.onnx succeeds at least 0.8 in `levels`.
 name: prop_stairs8_tread045
 description: Eight stairs up and eight down, 0.45 m treads.
 segments:

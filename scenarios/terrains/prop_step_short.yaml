@@ -1,5 +1,5 @@
 # proportions suite: a step block 0.3 m long, up and straight down again (the built-in step: 1.0 m long). Level 3
-# (0.225 m): the highest step level where policies/pie_parkour.onnx succeeds at least 0.8 in `levels`.
+# (0.225 m): the highest step level where policies/pie_sim.onnx succeeds at least 0.8 in `levels`.
 name: prop_step_short
 description: A step 0.3 m long.
 segments:

@@ -41,7 +41,9 @@ REF = _reference_module()
 
 def record(path: Path, card_dict: dict, profile=PROFILE):
     """Run the tool (PolicyStep, DepthStack, guard) on the simulated robot; returns the raw inputs of each period
-    with the tool's action and guarded target."""
+    with the tool's action and guarded target, up to the first period the guard faults in (a fault's damping is the
+    deployment's state machine, which a runner from the card alone does not reproduce: a mutated card can make a
+    policy thrash its joints past their speed limit)."""
     card = card_from_dict(card_dict)
     runner = PolicyRunner(read_onnx(path), card, str(path), profile=profile)
     period = card.control.period_s
@@ -64,6 +66,8 @@ def record(path: Path, card_dict: dict, profile=PROFILE):
         din = stack.update(frame, state.stamp) if stack is not None else None
         out = step(state, command, din.array if din else None, din.changed if din else True)
         res = guard(limits, state, state.stamp, out.q_sdk, step.kp_sdk, step.kd_sdk, prev, over_travel=True)
+        if res.fault is not None:
+            break
         raw = REF.Raw(state.q.copy(), state.dq.copy(), state.imu.rpy.copy(), state.imu.gyro.copy(),
                       state.imu.acc.copy(), command.copy(), None if prev is None else prev.copy(), state.stamp,
                       None if frame is None else frame.depth.copy(), -1.0 if frame is None else frame.stamp,
@@ -83,6 +87,7 @@ def embedded(name: str) -> dict:
 
 def agree(path: Path, card_dict: dict, profile=PROFILE) -> tuple[float, float]:
     rows = record(path, card_dict, profile)
+    assert len(rows) >= STEPS // 2, f"the guard faulted after {len(rows)} periods: too few to compare"
     ref = REF.ReferenceRunner(str(path), card=card_dict)
     worst_a = worst_t = 0.0
     for raw, action, target in rows:

@@ -4,8 +4,10 @@ every figure recorded from commit 3f931ab (before the trial path was optimised),
 
 A figure may only differ when it is listed in `CHANGED` with the reason, and then by a relative 1e-9 at most.
 
-Two things changed since the recording on purpose, neither of them speed work, and the test undoes both:
+Three things changed since the recording on purpose, none of them speed work, and the test undoes each:
 
+- the PIE weights of the recording, then ``pie_sim.onnx``, are now ``pie_walker.onnx`` (``pie_sim.onnx`` became the
+  parkour student): the test runs that file;
 - the shipped files carry card version 3 (the same weights, a longer card), so their sha256, which a trial id
   carries, moved: trials are matched on their id with the hash replaced by the file's name (`match_key`);
 - ``lite3_blind_sim``'s card says training applied no travel check, so the guard now holds its torque at the sampled
@@ -41,13 +43,13 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[3]
 DATA_DIR = Path(__file__).resolve().parent / "data"
-BLIND_POLICY, PIE_POLICY = REPO / "policies" / "lite3_blind_sim.onnx", REPO / "policies" / "pie_sim.onnx"
+BLIND_POLICY, PIE_POLICY = REPO / "policies" / "lite3_blind_sim.onnx", REPO / "policies" / "pie_walker.onnx"
 #: The first recording: for a machine whose numerics have no recording of their own (`recording_path`).
 DEFAULT_DATA = DATA_DIR / "result_identity_3f931ab.json"
 
 
 def numerics_fingerprint() -> str:
-    """16 hex digits of the sha256 of ``pie_sim.onnx``'s outputs for a fixed seeded input (onnxruntime, one thread,
+    """16 hex digits of the sha256 of ``pie_walker.onnx``'s outputs for a fixed seeded input (onnxruntime, one thread,
     every graph optimisation, as a trial runs it): the same on machines whose kernels give the same floats."""
     import hashlib
 
@@ -97,7 +99,7 @@ def identity_specs() -> list[Any]:
 
 
 #: The shipped files' sha256 (the id's ``policy_sha256``) at the recording, card version 2, and the file each is now.
-RECORDED_FILES = {"f2dc708e1025af3e": "lite3_blind_sim.onnx", "1ae0b40d4c604c44": "pie_sim.onnx"}
+RECORDED_FILES = {"f2dc708e1025af3e": "lite3_blind_sim.onnx", "1ae0b40d4c604c44": "pie_walker.onnx"}
 
 
 def match_key(trial_id: str) -> str:
