@@ -199,8 +199,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("policy", type=Path, nargs="?", help="the policy (.onnx); --short: lite3_blind_sim.onnx")
     parser.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated names")
-    parser.add_argument("--seeds", type=int, default=1, help="trials per variant (spawn and noise seeds)")
-    parser.add_argument("--first-seed", type=int, default=0, help="the first trial's seed (then one up per trial)")
+    parser.add_argument("--seeds", type=int, default=1, help="trials per variant, seeds 0 to N-1 (the nominal walk "
+                        "on flat ground draws nothing from its seed: its trials agree)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     parser.add_argument("--short", action="store_true", help="CI: 2 s walks of two variants, checks only")
     args = parser.parse_args()
@@ -208,24 +208,17 @@ def main() -> int:
         return short_check(args.policy or ROOT / "policies" / "lite3_blind_sim.onnx")
     if args.policy is None:
         parser.error("the policy is required (or --short)")
-    if args.seeds < 1 or not 0 <= args.first_seed <= 2**32 - 1 - args.seeds:
-        parser.error("--seeds must be at least 1 and --first-seed a seed (0 to 2^32 - 1) with room for them")
     rows = {}
     print(f"{'variant':34s} {'speed m/s':>9s} {'err m/s':>8s} {'lateral':>8s} {'yaw deg':>8s}  outcome")
     for name in args.variants.split(","):
         figures = []
         with spec_variant(VARIANTS[name]):
-            for seed in range(args.first_seed, args.first_seed + args.seeds):
+            for seed in range(args.seeds):
                 figures.append(walk_figures(args.policy, seed=seed))
-                if args.seeds > 1:  # each trial too: a mean of yaw drifts may hide two large ones of either sign
-                    g = figures[-1]
-                    print(f"  seed {seed:<27d} {g.mean_speed:9.3f} {g.speed_error:8.3f} {g.lateral_speed:8.3f} "
-                          f"{g.yaw_drift_deg:8.1f}  {g.outcome}")  # fmt: skip
         f = figures[0]
         keys = ("mean_speed", "speed_error", "lateral_speed", "yaw_drift_deg")
         mean = {k: float(np.mean([getattr(g, k) for g in figures])) for k in keys}
-        rows[name] = {**mean, "outcomes": [g.outcome for g in figures],
-                      "seeds": list(range(args.first_seed, args.first_seed + args.seeds))}
+        rows[name] = {**mean, "outcomes": [g.outcome for g in figures]}
         print(f"{name:34s} {mean['mean_speed']:9.3f} {mean['speed_error']:8.3f} {mean['lateral_speed']:8.3f} "
               f"{mean['yaw_drift_deg']:8.1f}  {f.outcome}")  # fmt: skip
     if args.json:
