@@ -1,6 +1,7 @@
 # proportions: obstacles of other proportions than the built-in tracks': 8-step stairs with 0.20 m and with 0.45 m
 # treads, steps 0.3 m and 2 m long, gaps with 0.5 m landings, a 4 m approach. Each track file sits at the highest
-# level of its terrain where policies/pie_sim.onnx succeeds at least 0.8 in `levels` (stairs 4, step and gap 3).
+# level of its terrain where policies/pie_sim.onnx succeeded at least 0.8 in `levels` on the development seeds
+# (stairs 4, step and gap 3; on the unused seed 1000 the gap's was 2).
 # 40 robots per track, Table II randomisation; a trial succeeds when the robot crosses the track's finish line (1 m
 # past the last obstacle) without a fall or a body collision.
 # The operator holds the track's heading (heading_gain, as in paper-table3): the 8-step stairs and the 4 m approach
