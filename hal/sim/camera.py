@@ -22,6 +22,7 @@ import copy
 import functools
 import math
 import threading
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -248,7 +249,7 @@ class RayCaster:
     def __init__(self, intrinsics: CameraIntrinsics, blocks: tuple[int, int] = BLOCKS) -> None:
         g = _ray_geometry(intrinsics.width, intrinsics.height, intrinsics.fx, intrinsics.fy, intrinsics.cx,
                           intrinsics.cy, tuple(blocks))  # fmt: skip
-        self._rays_optical, self.cos = g.rays_optical, g.cos
+        self.rays_optical, self.cos = g.rays_optical, g.cos
         self._order, self._slices, self._normals = g.order, g.slices, g.normals
         self._rays_blocked, self.min_cos = g.rays_blocked, g.min_cos
         n = len(self._order)
@@ -307,7 +308,7 @@ class RayCaster:
         track: 1-31 boxes, 0.45-1.07 ms a 87x58 frame against 0.73-1.29 ms culled, same process)."""
         n = len(self._order)
         vec, dist, geomid = np.empty((n, 3)), np.empty(n), np.empty(n, dtype=np.int32)
-        np.matmul(self._rays_optical, rot.T, out=vec)
+        np.matmul(self.rays_optical, rot.T, out=vec)
         mujoco.mj_multiRay(model, data, origin, vec.reshape(-1), self._groups, 1, -1, geomid, dist, None, n, cutoff)
         np.minimum(geomid, 0, out=geomid)  # hit or not, as the culled cast reports it
         return dist, geomid
@@ -323,7 +324,7 @@ class RayCaster:
         # a frame's rays and their directions are 150 kB each, and a trial's physics and policy between two frames
         # leave none of it in cache
         vec, dist, geomid = self._vec, self._dist, self._geomid
-        np.matmul(self._rays_optical, rot.T, out=vec)  # the very directions `_cast_plain` hands to MuJoCo
+        np.matmul(self.rays_optical, rot.T, out=vec)  # the very directions `_cast_plain` hands to MuJoCo
         vz = vec[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             np.divide(-(origin[2] - ground_z), vz, out=dist)
@@ -432,6 +433,7 @@ class DepthRenderer:
         seed: int = 0,
         min_range: float | None = None,
         max_range: float | None = None,
+        grid_caster: bool = False,
     ) -> None:
         intr = camera.intrinsics.scaled(width, height)
         self.intrinsics = CameraIntrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
@@ -444,14 +446,21 @@ class DepthRenderer:
         self._rng = np.random.default_rng(seed)
         self.caster = RayCaster(self.intrinsics)
         self._cos = self.caster.cos
+        self._index = 0
+        self._grid: Any = None
+        self._ray_data: mujoco.MjData | None = None
+        model = terrain if isinstance(terrain, mujoco.MjModel) else build_terrain_model(terrain)
+        if grid_caster:
+            from hal.sim.grid_caster import GridCaster  # (numba, the train extra's: the trials never load it)
+
+            grid = GridCaster(self.caster.rays_optical, self.caster.cos)
+            if grid.grid(model) is not None:  # it only reads the model: no copy, no data
+                self._grid, self._ray_model = grid, model
+                return
         # Rays go against a terrain-only model (terrain is static): the robot's geoms are never seen nor tested.
-        if isinstance(terrain, mujoco.MjModel):
-            self._ray_model = copy.copy(terrain)  # its own geom groups (culling writes them)
-        else:
-            self._ray_model = build_terrain_model(terrain)
+        self._ray_model = copy.copy(model) if model is terrain else model  # its own geom groups (culling writes them)
         self._ray_data = mujoco.MjData(self._ray_model)
         mujoco.mj_kinematics(self._ray_model, self._ray_data)
-        self._index = 0
 
     def ray_pose(self, base_pos: np.ndarray, base_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(optical centre (3,), optical axes (3, 3)) in the world for the torso's pose, with this frame's pose
@@ -474,6 +483,9 @@ class DepthRenderer:
     def cast(self, origin: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distances and geom ids of every pixel's ray (see `RayCaster.cast`); releases the GIL."""
         cutoff = self.max_range / self.caster.min_cos  # the farthest a ray inside max_range (z-depth) can reach
+        if self._grid is not None:
+            return self._grid.cast(self._ray_model, origin, rot, cutoff)
+        assert self._ray_data is not None
         return self.caster.cast(self._ray_model, self._ray_data, origin, rot, cutoff)
 
     def frame(self, dist: np.ndarray, geomid: np.ndarray, stamp: float) -> DepthFrame:
@@ -518,28 +530,58 @@ class BatchDepthRenderer:
     """Frames of many robots at once, each by its own `DepthRenderer` (its terrain, seed and errors), so that
     every frame is bit-identical to the one its renderer alone would give for the same pose: the poses and errors
     are drawn robot by robot in the order given, the rays of all robots are cast on a pool of ``threads`` threads
-    (``mj_multiRay`` releases the GIL, one model per robot), then each frame is finished in the same order. Blocking:
-    `render` returns when every frame is done."""
+    (``mj_multiRay`` and the grid caster release the GIL, one model per robot), then each frame is finished in the
+    same order. `render` blocks until every frame is done; `submit` returns at once, the rays being cast while the
+    caller does other work, and its `PendingFrames` blocks when asked for them."""
+
+    #: A pool task casts this many frames (a task costs the pool some 10-20 us; a frame 0.1-0.7 ms).
+    FRAMES_PER_TASK = 8
 
     def __init__(self, threads: int = 1) -> None:
         self._pool = ThreadPoolExecutor(threads, "depth-rays") if threads > 1 else None
+
+    def submit(self, renderers: list[DepthRenderer], base_pos: np.ndarray, base_rot: np.ndarray) -> PendingFrames:
+        """Start one frame per renderer: torso positions (M, 3) m and rotations (M, 3, 3) base to world. The poses
+        (and their errors) are drawn here; the rays are cast on the pool (in `PendingFrames.frames` without one)."""
+        poses = [r.ray_pose(p, q) for r, p, q in zip(renderers, base_pos, base_rot)]
+
+        def cast(ks: range) -> list[tuple[np.ndarray, np.ndarray]]:
+            out = []
+            for k in ks:
+                dist, geomid = renderers[k].cast(*poses[k])
+                out.append((dist.copy(), geomid.copy()))
+            return out
+
+        step = self.FRAMES_PER_TASK
+        chunks = [range(k, min(k + step, len(renderers))) for k in range(0, len(renderers), step)]
+        if self._pool is None:
+            return PendingFrames(renderers, lambda: [ray for ks in chunks for ray in cast(ks)])
+        futures = [self._pool.submit(cast, ks) for ks in chunks]
+        return PendingFrames(renderers, lambda: [ray for f in futures for ray in f.result()])
 
     def render(
         self, renderers: list[DepthRenderer], base_pos: np.ndarray, base_rot: np.ndarray, stamps: np.ndarray
     ) -> list[DepthFrame]:
         """One frame per renderer: torso positions (M, 3) m and rotations (M, 3, 3) base to world, stamps (M,) s."""
-        poses = [r.ray_pose(p, q) for r, p, q in zip(renderers, base_pos, base_rot)]
-
-        def cast(k: int) -> tuple[np.ndarray, np.ndarray]:
-            dist, geomid = renderers[k].cast(*poses[k])
-            return dist.copy(), geomid.copy()
-
-        rays = list((self._pool.map if self._pool else map)(cast, range(len(renderers))))
-        return [r.frame(d, g, float(t)) for r, (d, g), t in zip(renderers, rays, stamps)]
+        return self.submit(renderers, base_pos, base_rot).frames(stamps)
 
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown()
+
+
+class PendingFrames:
+    """Frames `BatchDepthRenderer.submit` started: `frames` waits for their rays and finishes them, once."""
+
+    def __init__(self, renderers: list[DepthRenderer], rays: Callable[[], list[tuple[np.ndarray, np.ndarray]]]
+                 ) -> None:  # fmt: skip
+        self._renderers, self._rays = renderers, rays
+
+    def frames(self, stamps: np.ndarray) -> list[DepthFrame]:
+        """The frames, stamped ``stamps`` (M,) s, each finished by its renderer (its pixel errors drawn) in order;
+        blocks until every ray is cast."""
+        rays = self._rays()
+        return [r.frame(d, g, float(t)) for r, (d, g), t in zip(self._renderers, rays, stamps)]
 
 
 class SimDepthCamera(DepthCamera):

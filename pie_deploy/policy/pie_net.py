@@ -69,6 +69,19 @@ class DepthEncoder(nn.Module):
         x = x.flatten(2).transpose(1, 2)  # [B, N, C], row-major cells
         return self.proj(x)
 
+    def forward_inference(self, depth: torch.Tensor) -> torch.Tensor:
+        """`forward` without autograd (under ``torch.inference_mode``: the training rollout), each ELU evaluated in
+        place as max(x, 0) + (exp(min(x, 0)) - 1): on the CPU about twice as fast as torch's ELU kernel, whose
+        first layer alone took 9 ms on 102 stacks on one thread; equal to it within 1e-7 (``exp - 1`` for ``expm1``)."""
+        x = depth
+        for layer in self.convs:
+            if isinstance(layer, nn.ELU):
+                negative = torch.clamp_max(x, 0.0).exp_().sub_(1.0)
+                x = x.clamp_min_(0.0).add_(negative)
+            else:
+                x = layer(x)
+        return self.proj(x.flatten(2).transpose(1, 2))
+
 
 class ProprioEncoder(nn.Module):
     """[B, H1, obs] history -> [B, P, d_model] proprio tokens."""

@@ -92,7 +92,7 @@ class _StopFlag:
 #: OpenMP workers spin for a while after each parallel region and take the cores from the pool's threads that run
 #: next (two torch threads beside the rollout threads on a loaded 2-core machine slowed iterations tenfold). The
 #: networks are small: one thread, and ``benchmarks/bench_train.py --torch-threads`` to measure another count. The
-#: student's update is the exception (`UPDATE_THREADS`).
+#: student's update and its rollout's CNN and core are the exception (`UPDATE_THREADS`).
 TORCH_THREADS = 1
 
 
@@ -107,7 +107,8 @@ def configure_torch_threads(threads: int = TORCH_THREADS) -> None:
 
 #: torch's intra-op threads in the student's update (set by `torch_threads`): the environment's threads are idle then,
 #: and the update's batched products and convolutions (`DaggerTrainer.losses`) are big enough to share, 1.3x
-#: faster on two threads (0.53-0.65 s against 0.63-0.92 s an update); at most the machine's cores.
+#: faster on two threads (0.53-0.65 s against 0.63-0.92 s an update); at most the machine's cores. The rollout's
+#: CNN and core over all robots take them too (160-163 ms a step of 512 robots against 177-203 ms on one).
 UPDATE_THREADS = min(2, os.cpu_count() or 1)
 
 

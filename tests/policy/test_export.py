@@ -92,6 +92,19 @@ def test_gru_follows_nn_gru_layout_and_maths():
     torch.testing.assert_close(h, h_theirs)
 
 
+def test_the_cnns_inference_form_is_its_forward():
+    """`DepthEncoder.forward_inference` (the training rollout's, ELU in place) gives `forward`'s tokens to float
+    rounding, channels-last input included, and leaves its input as it was."""
+    torch.manual_seed(2)
+    model = PieModel(PieConfig()).eval()
+    depth = torch.rand(9, 2, 58, 87) * 2.0 - 1.0
+    with torch.inference_mode():
+        want = model.visual_tokens(depth)
+        for x in (depth.clone(), depth.contiguous(memory_format=torch.channels_last)):
+            torch.testing.assert_close(model.depth.forward_inference(x), want, rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(x, depth)
+
+
 def test_deployment_uses_the_vae_mean_and_o_t_is_the_newest_row():
     torch.manual_seed(1)
     model = PieModel(PieConfig()).eval()

@@ -225,6 +225,40 @@ def test_depth_rendered_on_threads_is_the_serial_rendering():
     assert len({robot.tobytes() for robot in runs[0][0][-1]}) > 1  # robots see different frames: no mix-up hides
 
 
+def test_the_students_frames_are_the_trials_mujoco_cast_frames(monkeypatch):
+    """The student's renderers cast with the compiled grid caster, its frames started before the step's labels and
+    taken after them (`StudentView.start_frames`): its depth inputs, RealSense errors on half the cameras, are those
+    of renderers casting with ``mj_multiRay`` as the trials do, step by step, bit for bit."""
+    from hal.sim import camera
+    from pie_deploy.train.student import perception
+    from pie_deploy.train.student.perception import StudentView
+
+    cfg = tiny_pie_config(1)
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    errors = camera.CameraErrors(realsense=1.0)
+    runs = []
+    for grid in (True, False):
+        if not grid:
+            monkeypatch.setattr(perception, "DepthRenderer",
+                                lambda *a, **k: camera.DepthRenderer(*a, **{**k, "grid_caster": False}))  # fmt: skip
+        env_cfg = replace(cfg.env, threads=2, num_envs=6)
+        tr = DaggerTrainer(replace(cfg, env=env_cfg), card, load_profile(), load_teacher(teacher_path(cfg.dagger))[0])
+        view = StudentView(tr.env, card, errors=errors, errors_share=0.5)
+        view.reset(np.arange(6))
+        depths = []
+        obs = tr.env.get_observations()["policy"]
+        for _ in range(12):
+            view.start_frames()
+            view.observe(obs[:, :45].numpy())
+            depths.append(view.depth.copy())
+            obs = tr.env.step(torch.zeros(6, 12))[0]["policy"]
+        assert all((r._grid is not None) == grid for r in view._renderers)
+        tr.env.close()
+        runs.append(np.stack(depths))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert len({robot.tobytes() for robot in runs[0][-1]}) > 1
+
+
 def test_the_student_may_see_depth_as_a_realsense_gives_it():
     """DaggerConfig.realsense puts the D435's errors on every robot's frames (the invalid band along the left edge,
     where the right imager does not look, is the plainest sign); 0 keeps the ideal camera."""

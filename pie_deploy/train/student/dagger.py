@@ -222,11 +222,20 @@ class DaggerTrainer:
         obs = env.get_observations()
         with torch.inference_mode():
             for t in range(t_len):
+                # The frames due now are cast on the renderer pool while this thread labels the step and takes the
+                # estimator's targets (neither needs them).
+                view.start_frames()
+                near[t] = env.near_obstacle(*d.focus_window_m)
+                for k, v in view.targets().items():
+                    targets[k].append(v)
+                teacher_action = self.label(obs["policy"])
+                labels[t] = teacher_action.numpy()
                 # The env's policy observation is the teacher's: o_t, then (a privileged teacher) the height map.
                 view.observe(obs["policy"].numpy()[:, : self.card.obs_size])
                 new = np.flatnonzero(view.changed | (self.tokens is None))
                 if len(new):
-                    tok = self.model.visual_tokens(cnn_input(view.depth[new]))
+                    with torch_threads(UPDATE_THREADS):  # (both cores: the physics and ray pools wait meanwhile)
+                        tok = self.model.depth.forward_inference(cnn_input(view.depth[new]))
                     if self.tokens is None:
                         self.tokens = torch.zeros(n, *tok.shape[1:])
                     self.tokens[new] = tok
@@ -236,12 +245,8 @@ class DaggerTrainer:
                 hist[t] = view.history
                 h_in[t] = self.h[0].numpy()
                 start[t] = self.start
-                near[t] = env.near_obstacle(*d.focus_window_m)
-                for k, v in view.targets().items():
-                    targets[k].append(v)
-                teacher_action = self.label(obs["policy"])
-                labels[t] = teacher_action.numpy()
-                out = self.model.core(torch.from_numpy(view.history), self.tokens, self.h)
+                with torch_threads(UPDATE_THREADS):
+                    out = self.model.core(torch.from_numpy(view.history), self.tokens, self.h)
                 use_teacher = torch.from_numpy(self.rng.random(n) < beta)[:, None]
                 action = torch.where(use_teacher, teacher_action, out[0])
                 if on_step is not None:

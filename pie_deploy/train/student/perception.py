@@ -2,11 +2,12 @@
 
 Inputs are made by the deployment's own classes, one set per robot: `ProprioHistory` (the card's H1 history,
 order and reset) and `DepthStack` over `DepthPipeline` (cadence, delay, H2 stack, crop, clip,
-normalisation), fed by `hal.sim.camera.DepthRenderer` (the trials' ray caster) looking at the robot's own
-terrain (the terrain geoms of its own physics model, so a new patch costs no second model) at the card's depth
-rate, in each robot's episode time; the frames due at a step are rendered together by
-`hal.sim.camera.BatchDepthRenderer`, bit-identical to one renderer's alone. So the student trains on the
-arrays the runner gives it on the robot, not on a re-implementation of them.
+normalisation), fed by `hal.sim.camera.DepthRenderer` (the trials' renderer, casting with the compiled
+`hal.sim.grid_caster`: the trials' ``mj_multiRay`` distances, bit for bit) looking at the robot's own terrain (the
+terrain geoms of its own physics model, so a new patch costs no second model) at the card's depth rate, in each
+robot's episode time; the frames due at a step are rendered together by `hal.sim.camera.BatchDepthRenderer`,
+bit-identical to one renderer's alone. So the student trains on the arrays the runner gives it on the robot, not on
+a re-implementation of them.
 
 Targets come from the simulator, in the units of the card's outputs:
 
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hal.sim.camera import BatchDepthRenderer, CameraErrors, DepthRenderer
+from hal.sim.camera import BatchDepthRenderer, CameraErrors, DepthRenderer, PendingFrames
 from hal.types import DepthFrame
 from pie_deploy.control.depth import DepthStack
 from pie_deploy.control.observation import ProprioHistory
@@ -61,10 +62,12 @@ class StudentView:
         legs = [name.split("_")[0] for name in card.joint_names[::3]]
         self.foot_order = np.array([SDK_LEGS.index(leg) for leg in legs])
         self._seed = env.seed
-        # Ray casting is much of a DAgger rollout; mj_multiRay releases the GIL, so the due frames render on as many
-        # threads as the physics uses. Each robot's renderer has its own random stream: the frames are the same
-        # whatever the threads' order.
+        # Ray casting is much of a DAgger rollout: the renderers cast with the compiled grid caster (the trials'
+        # mj_multiRay distances, bit for bit, 3-5x faster; hal.sim.grid_caster), which releases the GIL, so the due
+        # frames render on as many threads as the physics uses. Each robot's renderer has its own random stream: the
+        # frames are the same whatever the threads' order.
         self.batch = BatchDepthRenderer(env.cfg.threads)
+        self._pending: tuple[np.ndarray, np.ndarray, PendingFrames] | None = None
 
     def reset(self, ids: np.ndarray) -> None:
         """Episode starts for robots ``ids``: empty histories and stacks, a depth frame at once."""
@@ -82,19 +85,31 @@ class StudentView:
             self.with_errors[i] = errors is not None
             self._renderers[i] = DepthRenderer(self.env.profile.camera, model, self.card.depth.source_width,
                                                self.card.depth.source_height, seed=self._seed * 7919 + i,
-                                               errors=errors)  # fmt: skip
+                                               errors=errors, grid_caster=True)  # fmt: skip
             self._rendered_model[i] = model
         return self._renderers[i]
 
-    def observe(self, obs: np.ndarray) -> None:
-        """Push o_t (N, 45) and render the frames that are due; fills `history`, `depth`,
-        `changed` (a new frame entered the stack) and `stale` (the stack is older than the card allows)."""
+    def start_frames(self) -> None:
+        """Start rendering the frames that are due now: their rays are cast on the renderer pool while the caller
+        does other work (nothing may step the environment before `observe` takes them)."""
         k = self.env.kinematics
         now = self.env.episode_time_s
         due = np.flatnonzero(now + 1e-9 >= self._next_frame)
         renderers = [self._renderer(int(i)) for i in due]
+        self._pending = (due, now[due], self.batch.submit(renderers, k["pos"][due], k["rot"][due]))
+
+    def observe(self, obs: np.ndarray) -> None:
+        """Push o_t (N, 45) and take the frames that are due (started by `start_frames`, else rendered here);
+        fills `history`, `depth`, `changed` (a new frame entered the stack) and `stale` (the stack is older than
+        the card allows). Blocks until the frames are done."""
+        if self._pending is None:
+            self.start_frames()
+        assert self._pending is not None
+        due, stamps, pending = self._pending
+        self._pending = None
+        now = self.env.episode_time_s
         self.frames = [None] * self.env.num_envs
-        for i, frame in zip(due, self.batch.render(renderers, k["pos"][due], k["rot"][due], now[due])):
+        for i, frame in zip(due, pending.frames(stamps)):
             self.frames[i] = frame
             self._next_frame[i] = now[i] + self.period_s
         for i in range(self.env.num_envs):

@@ -31,7 +31,7 @@ def brute_force_frame(renderer: DepthRenderer, terrain, base_pos, base_rot) -> n
     m = build_terrain_model(terrain)
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
-    rays, cos = renderer.caster._rays_optical, renderer.caster.cos
+    rays, cos = renderer.caster.rays_optical, renderer.caster.cos
     origin = base_pos + base_rot @ np.asarray(renderer.mount.position)
     vec = rays @ (base_rot @ optical_rotation(renderer.mount)).T
     n = len(rays)
@@ -194,7 +194,7 @@ def test_casters_of_one_camera_share_its_rays_read_only_and_keep_buffers_of_thei
     intr = CameraIntrinsics(106, 60, 55.85, 55.85, 53.0, 30.0)
     a, b = RayCaster(intr), RayCaster(CameraIntrinsics(106, 60, 55.85, 55.85, 53.0, 30.0))
     assert a._rays_blocked is b._rays_blocked and a.cos is b.cos  # computed once for these intrinsics
-    for shared in (a._rays_optical, a.cos, a._order, a._normals, a._rays_blocked):
+    for shared in (a.rays_optical, a.cos, a._order, a._normals, a._rays_blocked):
         assert not shared.flags.writeable
     for mine, theirs in ((a._vec, b._vec), (a._dist, b._dist), (a._geomid, b._geomid)):
         assert not np.shares_memory(mine, theirs)
@@ -215,7 +215,7 @@ def test_flat_ground_is_cast_in_closed_form_with_the_same_bits(profile, monkeypa
     expected = []
     for pos, rot in cases:
         origin, axes = renderer.ray_pose(pos, rot)
-        vec = renderer.caster._rays_optical @ axes.T
+        vec = renderer.caster.rays_optical @ axes.T
         n = len(vec)
         dist, geomid = np.empty(n), np.empty(n, dtype=np.int32)
         mujoco.mj_multiRay(model, data, origin, vec.reshape(-1), None, 1, -1, geomid, dist, None, n, 15.0)
