@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import operator
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Literal, Protocol
 
 import numpy as np
@@ -438,7 +438,8 @@ class PatchConfig(Protocol):
     obstacle of ``track_kinds`` at the trials' size for the level, its proportions drawn uniformly in the ranges
     ``stair_count`` (integers, inclusive), ``tread``, ``block_length``, ``landing``, ``approach`` and ``width`` (m),
     a gap's floor ``pit_depth`` (m) below the track; where the config has ``size_jitter`` J > 0, a track's obstacle
-    above level 1 is its level's size less a share U(0, J) of the step to the level below's."""
+    above level 1 is its level's size less a share U(0, J) of the step to the level below's; where it has
+    ``track_chain`` C > 1, a track chains 1 to C such obstacles."""
 
     size: float
     tile: float
@@ -529,12 +530,18 @@ def patch_height(tops: np.ndarray, xy: np.ndarray, cfg: PatchConfig) -> np.ndarr
 PARKED = Box((1000.0, 0.0, -10.0), (0.01, 0.01, 0.01))
 
 
+#: The most obstacles a training track chains (`PatchConfig`'s optional ``track_chain``).
+MAX_TRACK_CHAIN = 4
+
+
 def draw_track_patch(
     level: int, cfg: PatchConfig, rng: np.random.Generator, n_boxes: int, kind: str | None = None
 ) -> Terrain:
     """A training track from the trials' generator (`chain`): one obstacle of ``kind`` (None: a kind drawn from
     ``cfg.track_kinds``) at its size for ``level`` (1-10, the trials' levels), proportions drawn per patch (see
-    `PatchConfig`), the robot's start at x = 0 facing +x; padded with `PARKED` boxes to ``n_boxes``."""
+    `PatchConfig`), the robot's start at x = 0 facing +x; padded with `PARKED` boxes to ``n_boxes``. Where ``cfg``
+    has a ``track_chain`` above 1, 1 to that many such obstacles, drawn after the first's draws (so one obstacle
+    leaves the random stream as it was): each later one with its own size and landing and no run-up."""
     if kind is None:
         kind = cfg.track_kinds[int(rng.integers(len(cfg.track_kinds)))]
     lv = int(np.clip(level, 1, 10))
@@ -549,12 +556,23 @@ def draw_track_patch(
     # a gap's depth drawn only where the range is not one value, so that runs without it keep their random stream
     low, high = cfg.pit_depth
     depth = float(rng.uniform(low, high)) if kind == "gap" and high > low else float(high)
-    size = size_for_level(kind, lv)
     jitter = float(getattr(cfg, "size_jitter", 0.0))
-    if jitter > 0 and lv > 1:  # drawn only when on, so that runs without it keep their random stream
-        # between the level's size and the level below's: the curriculum's next obstacle is not a step of a level
-        size -= float(rng.uniform(0.0, jitter)) * (size - size_for_level(kind, lv - 1))
-    t = chain([(kind, lv, size, shape)], width=width, name=f"{kind}_{lv}", pit_depth=depth)
+
+    def draw_size() -> float:
+        size = size_for_level(kind, lv)
+        if jitter > 0 and lv > 1:  # drawn only when on, so that runs without it keep their random stream
+            # between the level's size and the level below's: the curriculum's next obstacle is not a step of a level
+            size -= float(rng.uniform(0.0, jitter)) * (size - size_for_level(kind, lv - 1))
+        return size
+
+    pieces: list[Piece] = [(kind, lv, draw_size(), shape)]
+    most = int(getattr(cfg, "track_chain", 1))
+    count = int(rng.integers(1, most + 1)) if most > 1 else 1  # (drawn only when on, as the jitter)
+    for _ in range(count - 1):
+        later = replace(shape, approach=0.0, landing=float(rng.uniform(*cfg.landing)))
+        pieces.append((kind, lv, draw_size(), later))
+    name = f"{kind}_{lv}" if count == 1 else f"{kind}_{lv}x{count}"
+    t = chain(pieces, width=width, name=name, pit_depth=depth)
     if len(t.boxes) > n_boxes:
         raise ValueError(f"a {kind} track of {len(t.boxes)} boxes does not fit a patch of {n_boxes}")
     t.boxes = t.boxes + [PARKED] * (n_boxes - len(t.boxes))

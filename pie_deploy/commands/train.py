@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from hal.sim.terrain import MAX_TRACK_CHAIN
 from pie_deploy.errors import UserError
 from pie_deploy.grammar import TrainStage, check_number, check_output, check_seed
 from pie_deploy.output import ok
@@ -96,6 +97,11 @@ def train_command(
         None, "--size-jitter", help="teacher, pie, new or resumed: a track's obstacle drawn between its level's size "
         "and the level below's, up to this share 0-1 of the difference (default 0: the trials' sizes).",
     ),
+    track_chain: int | None = typer.Option(
+        None, "--track-chain", help=f"teacher, pie, new or resumed: a track chains 1 to this many obstacles of its "
+        f"kind and level (1-{MAX_TRACK_CHAIN}, drawn per patch), each after the first right after the previous one's "
+        "landing with no run-up (default 1), as the proportions suite's gap chain.",
+    ),
     seq_len: int | None = typer.Option(
         None, "--seq-len", help="pie, new or resumed: the steps a DAgger update back-propagates through the GRU, "
         "2 to the rollout's 50 (default 25): the longest memory the student can learn, e.g. of a gap's edge after "
@@ -143,6 +149,7 @@ def train_command(
     check_number("--realsense", realsense, 0.0, 10.0)
     check_number("--realsense-share", realsense_share, 0.0, 1.0)
     check_number("--size-jitter", size_jitter, 0.0, 1.0)
+    check_number("--track-chain", track_chain, 1, MAX_TRACK_CHAIN)
     check_number("--batch-seqs", batch_seqs, 1, 1024)
     check_number("--updates-per-iter", updates_per_iter, 1, 64)
     check_number("--height-map-weight", height_map_weight, 0.0, 100.0)
@@ -161,7 +168,7 @@ def train_command(
                          max_level, end_past, step_spread, redraw_top, tracks, recipe, no_next_obs=no_next_obs,
                          kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
-                         revisit_p=revisit, realsense=realsense, size_jitter=size_jitter,
+                         revisit_p=revisit, realsense=realsense, size_jitter=size_jitter, track_chain=track_chain,
                          realsense_share=realsense_share, seq_len=seq_len, batch_seqs=batch_seqs,
                          updates_per_iter=updates_per_iter, learning_rate=learning_rate,
                          height_map_weight=height_map_weight, focus=focus)

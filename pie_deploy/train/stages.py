@@ -64,6 +64,7 @@ def resolve_config(
     profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
     init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None, entropy_coef: float | None = None,
     revisit_p: float | None = None, realsense: float | None = None, size_jitter: float | None = None,
+    track_chain: int | None = None,
     realsense_share: float | None = None, seq_len: int | None = None, batch_seqs: int | None = None,
     updates_per_iter: int | None = None, learning_rate: float | None = None,
     height_map_weight: float | None = None, focus: float | None = None,
@@ -101,7 +102,9 @@ def resolve_config(
     drawn near an obstacle (`DaggerConfig.focus`); ``learning_rate`` (stage ``pie``, new or
     resumed) the student's Adam step size (`DaggerConfig.learning_rate`: a resumed run's optimiser keeps its moments
     and takes this rate); ``size_jitter`` (stages ``teacher`` and ``pie``, new or resumed)
-    track obstacles drawn between their level's size and the level below's (`TerrainConfig.size_jitter`)."""
+    track obstacles drawn between their level's size and the level below's (`TerrainConfig.size_jitter`);
+    ``track_chain`` (stages ``teacher`` and ``pie``, new or resumed) up to that many obstacles a track
+    (`TerrainConfig.track_chain`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
@@ -204,6 +207,8 @@ def resolve_config(
         cfg = _obstacle_terrain(cfg, stage, "--revisit", revisit_p=float(revisit_p))
     if size_jitter is not None:
         cfg = _obstacle_terrain(cfg, stage, "--size-jitter", size_jitter=float(size_jitter))
+    if track_chain is not None:
+        cfg = _obstacle_terrain(cfg, stage, "--track-chain", track_chain=int(track_chain))
     if entropy_coef is not None:
         if stage == "pie":
             raise UserError("--entropy-coef is for train blind and train teacher (PPO; the student learns by DAgger)")

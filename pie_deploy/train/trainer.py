@@ -107,8 +107,8 @@ def configure_torch_threads(threads: int = TORCH_THREADS) -> None:
 
 #: torch's intra-op threads in the student's update (set by `torch_threads`): the environment's threads are idle then,
 #: and the update's batched products and convolutions (`DaggerTrainer.losses`) are big enough to share, 1.3x
-#: faster on two threads (0.53-0.65 s against 0.63-0.92 s an update); at most the machine's cores. The rollout's
-#: CNN and core over all robots take them too (160-163 ms a step of 512 robots against 177-203 ms on one).
+#: faster on two threads (0.53-0.65 s against 0.63-0.92 s an update); at most the machine's cores. A large
+#: rollout's CNN and core take them too (`dagger.SHARED_ROLLOUT_ROBOTS`).
 UPDATE_THREADS = min(2, os.cpu_count() or 1)
 
 

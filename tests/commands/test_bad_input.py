@@ -227,6 +227,8 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("train teacher", TRAIN, "--learning-rate", ("1e-4",)),
     *_row("train teacher", TRAIN, "--size-jitter", ("nan", "inf", "-0.1", "1.5", "abc")),
     *_row("train blind", TRAIN, "--size-jitter", ("0.5",)),
+    *_row("train teacher", TRAIN, "--track-chain", ("nan", "0", "-1", "5", "1.5", "abc")),
+    *_row("train blind", TRAIN, "--track-chain", ("2",)),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--max-s", ("nan", "inf", "0", "-1")),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--iterations", ("0", "-1", "abc")),
     ("sysid missing runs", ["sysid", "missing-dir", "--no-write"]),

@@ -172,3 +172,58 @@ def test_teacher_ppo_on_tracks_smoke(tmp_path: Path):
     assert report.result.iterations == 2 and np.isfinite(report.result.history.step_reward).all()
     resumed = resolve_config("teacher", None, None, None, tmp_path)
     assert resumed.env.terrain.track_p == 0.5 and resumed.env.terrain.tread == terrain.tread
+
+
+def test_a_track_may_chain_obstacles_with_short_landings_and_one_leaves_the_stream_as_it_was():
+    """``track_chain`` 3: 1-3 obstacles of the track's kind and level, each after the first with no run-up and a
+    landing drawn from ``landing`` before it, every one its own size within the level's jitter; the finish line past
+    the last. ``track_chain`` 1 gives the very terrains of a config without it (the runs before the option)."""
+    from hal.sim.terrain import size_for_level
+
+    n_boxes = round(TRACKS.size / TRACKS.tile) ** 2
+    single = replace(TRACKS, size_jitter=1.0)
+    for seed in range(6):
+        a = draw_track_patch(4, single, np.random.default_rng(seed), n_boxes)
+        b = draw_track_patch(4, replace(single, track_chain=1), np.random.default_rng(seed), n_boxes)
+        assert a.boxes == b.boxes and a.segments == b.segments
+    chained = replace(single, track_chain=3)
+    counts = set()
+    for seed in range(40):
+        for kind in ("gap", "step", "hurdle", "stairs"):
+            t = draw_track_patch(4, chained, np.random.default_rng(seed), n_boxes, kind)
+            assert len(t.boxes) == n_boxes
+            segs = t.segments
+            counts.add(len(segs))
+            assert all(s.kind == kind and s.level == 4 for s in segs)
+            assert all(size_for_level(kind, 3) <= s.size <= size_for_level(kind, 4) for s in segs)
+            for before, s in zip(segs, segs[1:]):
+                assert s.x_start == before.x_end and s.obstacle_start == s.x_start  # no run-up of its own
+                assert chained.landing[0] <= before.x_end - before.obstacle_end <= chained.landing[1] + 1e-9
+            assert t.finish_x > segs[-1].obstacle_end
+            if len(segs) > 1:
+                assert t.name == f"{kind}_4x{len(segs)}"
+    assert counts == {1, 2, 3}
+    with pytest.raises(ValueError, match="track_chain"):
+        replace(TRACKS, track_chain=5)
+
+
+def test_a_chained_track_counts_every_obstacle_near_and_promotes_past_the_last():
+    env = _env(8, track_chain=3, track_kinds=("gap",), track_columns=False)
+    try:
+        ids = np.flatnonzero(env._track & np.array([len(t.segments) > 1 for t in env.terrains]))
+        assert len(ids)
+        for i in ids:
+            segs = env.terrains[i].segments
+            assert env._obstacle_start[i] == segs[0].obstacle_start
+            assert env._last_obstacle_start[i] == segs[-1].obstacle_start
+        x = env._kin["pos"][:, 0]
+        x[ids] = env._last_obstacle_start[ids] + 0.4  # between the chain's obstacles or on the last one
+        assert np.all(env.near_obstacle(1.5, 1.0)[ids])
+        x[ids] = env._last_obstacle_start[ids] + 1.1
+        assert not env.near_obstacle(1.5, 1.0)[ids].any()
+        x[ids] = env._finish[ids] + 0.1
+        before = env.levels[ids].copy()
+        env._curriculum(ids, np.ones(len(ids), dtype=bool))
+        assert np.all(env.levels[ids] == np.minimum(before + 1, env.cfg.terrain.max_level))
+    finally:
+        env.close()

@@ -117,7 +117,8 @@ class LeggedEnv(VecEnv):
         self._half_width = np.zeros(n)
         self._ground = np.zeros(n)
         self._finish = np.full(n, np.inf)
-        self._obstacle_start = np.zeros(n)
+        self._obstacle_start = np.zeros(n)  # (a chain's first obstacle; `_last_obstacle_start` its last)
+        self._last_obstacle_start = np.zeros(n)
         #: Each robot's track kind (index into ``track_kinds``) with a per-kind curriculum, else -1 (drawn per patch).
         t = cfg.terrain
         self.columns = np.arange(n) % len(t.track_kinds) if t.track_columns else np.full(n, -1)
@@ -203,6 +204,7 @@ class LeggedEnv(VecEnv):
             self._half_width[i], self._ground[i] = prof.half_width, prof.ground_z
             self._finish[i] = self.terrains[i].finish_x
             self._obstacle_start[i] = self.terrains[i].segments[0].obstacle_start
+            self._last_obstacle_start[i] = self.terrains[i].segments[-1].obstacle_start
             self._track_kind[i] = KINDS.index(self.terrains[i].segments[0].kind)
             self._tops[i], self._stairs[i] = 0.0, True
         else:
@@ -384,9 +386,9 @@ class LeggedEnv(VecEnv):
 
     def near_obstacle(self, before_m: float, after_m: float) -> np.ndarray:
         """(N,) bool: the robot is on a track, its base from ``before_m`` before its obstacle's start to ``after_m``
-        past it (world x, m; a new array)."""
-        x = self._kin["pos"][:, 0] - self._obstacle_start
-        return self._track & (x >= -before_m) & (x <= after_m)
+        past it (a chain's: before its first, past its last obstacle's start; world x, m; a new array)."""
+        x = self._kin["pos"][:, 0]
+        return self._track & (x - self._obstacle_start >= -before_m) & (x - self._last_obstacle_start <= after_m)
 
     def height_map(self, spec: HeightMapSpec | None = None) -> np.ndarray:
         """(N, P) the terrain around each robot on ``spec``'s grid (default `height_spec`), in its units:

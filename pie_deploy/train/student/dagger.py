@@ -55,6 +55,11 @@ from pie_deploy.train.trainer import (
 )
 
 ESTIMATE_TARGETS = ("v_hat", "foot_clearance", "height_map")
+#: A rollout of at least this many robots runs the student's CNN and core on `UPDATE_THREADS` torch threads (the
+#: physics and ray pools wait meanwhile), a smaller one on one: 512 robots' core and CNN on two threads took 160-163
+#: ms a step against 177-203 ms on one, but 64 robots' core took 25-36 ms on two against 6 ms on one with the other
+#: core busy (each parallel region waits for a thread the machine gives to other work).
+SHARED_ROLLOUT_ROBOTS = 256
 #: ``on_step(t, action)``: called at every rollout step with the actions (N, 12) about to be taken.
 StepHook = Callable[[int, np.ndarray], None]
 
@@ -220,6 +225,7 @@ class DaggerTrainer:
         near = np.zeros((t_len, n), dtype=bool)
         current = np.zeros(n, dtype=np.int64)
         obs = env.get_observations()
+        net_threads = UPDATE_THREADS if n >= SHARED_ROLLOUT_ROBOTS else 1
         with torch.inference_mode():
             for t in range(t_len):
                 # The frames due now are cast on the renderer pool while this thread labels the step and takes the
@@ -234,7 +240,7 @@ class DaggerTrainer:
                 view.observe(obs["policy"].numpy()[:, : self.card.obs_size])
                 new = np.flatnonzero(view.changed | (self.tokens is None))
                 if len(new):
-                    with torch_threads(UPDATE_THREADS):  # (both cores: the physics and ray pools wait meanwhile)
+                    with torch_threads(net_threads):
                         tok = self.model.depth.forward_inference(cnn_input(view.depth[new]))
                     if self.tokens is None:
                         self.tokens = torch.zeros(n, *tok.shape[1:])
@@ -245,7 +251,7 @@ class DaggerTrainer:
                 hist[t] = view.history
                 h_in[t] = self.h[0].numpy()
                 start[t] = self.start
-                with torch_threads(UPDATE_THREADS):
+                with torch_threads(net_threads):
                     out = self.model.core(torch.from_numpy(view.history), self.tokens, self.h)
                 use_teacher = torch.from_numpy(self.rng.random(n) < beta)[:, None]
                 action = torch.where(use_teacher, teacher_action, out[0])
