@@ -5,6 +5,7 @@ the teacher's PPO on them (well under 60 s)."""
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 from pathlib import Path
 
@@ -196,7 +197,7 @@ def test_a_track_may_chain_obstacles_with_short_landings_and_one_leaves_the_stre
             counts.add(len(segs))
             assert all(s.kind == kind and s.level == 4 for s in segs)
             assert all(size_for_level(kind, 3) <= s.size <= size_for_level(kind, 4) for s in segs)
-            for before, s in zip(segs, segs[1:]):
+            for before, s in itertools.pairwise(segs):
                 assert s.x_start == before.x_end and s.obstacle_start == s.x_start  # no run-up of its own
                 assert chained.landing[0] <= before.x_end - before.obstacle_end <= chained.landing[1] + 1e-9
             assert t.finish_x > segs[-1].obstacle_end
