@@ -16,6 +16,10 @@ trials' level, the robots starting on the track facing along it (heading within 
 the run's heading command where it has one), 0.6 m/s ahead, the deployment's attitude cutoff (the profile's roll and
 pitch limits) as a fall, 500 policy steps (10 s). Figures: the share of robots that crossed the finish line (1 m past
 the obstacle) without a fall first, the share that fell, and the mean progress along the track of the others (m).
+The obstacle is the trials' size for the level exactly (a run's ``size_jitter`` is off here; before 2026-12-25 a
+checkpoint trained with ``--size-jitter`` was studied on obstacles drawn between its level's size and the level
+below's). ``--chain N --landing M``: N such obstacles one after another, M m of flat ground after each and no run-up
+before the later ones (the ``proportions`` suite's gap chain: ``--kind gap --level 3 --chain 3 --landing 0.5``).
 Usage::
 
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_teacher.pt --level 3
@@ -23,6 +27,8 @@ Usage::
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_sim.pt --level 6 --patch step --rise-out 3
     python benchmarks/study_teacher_stairs.py runs/parkour/checkpoint.pt --patch track --kind gap --level 2
     python benchmarks/study_teacher_stairs.py runs/gap1/checkpoint.pt --patch track --kind gap --level 4 --no-blind
+    python benchmarks/study_teacher_stairs.py runs/gapchain1/checkpoint.pt --patch track --kind gap --level 3 \
+        --chain 3 --landing 0.5 --no-blind
     python benchmarks/study_teacher_stairs.py --short
 
 ``--short`` (CI): 4 robots for 50 policy steps at level 3, the blind walker and the shipped teacher
@@ -61,12 +67,13 @@ TRACK_STEPS = 500  #: policy steps on a track (10 s: 4-5 m at 0.6 m/s, the longe
 STEP_TOP_TILES = 2  #: a single step's top (training terrain: 1 m of 0.5 m tiles)
 
 
-def track_terrain(base: TerrainConfig, level: int, kind: str) -> TerrainConfig:
-    """Every robot on a track of ``kind`` at ``level`` with the trials' proportions (see the module docstring)."""
+def track_terrain(base: TerrainConfig, level: int, kind: str, chain: int = 1, landing: float = 1.5) -> TerrainConfig:
+    """Every robot on a track of ``kind`` at ``level`` with the trials' proportions (see the module docstring);
+    ``chain`` obstacles one after another, ``landing`` m of flat ground after each (the trials': 1.5)."""
     tr = training_terrain
     fixed = {"stair_count": (tr.STAIR_COUNT, tr.STAIR_COUNT), "tread": (tr.STAIR_TREAD, tr.STAIR_TREAD),
-             "block_length": (tr.STEP_LENGTH, tr.STEP_LENGTH), "landing": (1.5, 1.5), "approach": (1.5, 1.5),
-             "width": (2.0, 2.0)}  # fmt: skip
+             "block_length": (tr.STEP_LENGTH, tr.STEP_LENGTH), "landing": (landing, landing), "approach": (1.5, 1.5),
+             "width": (2.0, 2.0), "track_chain": (chain, chain), "size_jitter": 0.0}  # fmt: skip
     return replace(base, track_p=1.0, track_kinds=(kind,), track_columns=False, initial_max_level=level,
                    max_level=level, redraw_top=False, **fixed)  # fmt: skip
 
@@ -124,12 +131,13 @@ def walk(env: LeggedEnv, act: Callable[[], np.ndarray], level: int) -> dict[str,
             "past_landing": float((dist > 2.5).mean()) if len(dist) else 0.0}  # fmt: skip
 
 
-def ppo_figures(checkpoint: Path, level: int, patch: str, kind: str | None = None) -> dict[str, float]:
+def ppo_figures(checkpoint: Path, level: int, patch: str, kind: str | None = None, chain: int = 1,
+                landing: float = 1.5) -> dict[str, float]:  # fmt: skip
     policy, cfg = load_teacher(checkpoint)
     profile = load_profile()
     if patch == "track":  # the policy's own training environment (its heading command), on the study's track
         limits = (profile.safety.max_roll_deg, profile.safety.max_pitch_deg)
-        env_cfg = replace(cfg.env, num_envs=ROBOTS, terrain=track_terrain(cfg.env.terrain, level, kind),
+        env_cfg = replace(cfg.env, num_envs=ROBOTS, terrain=track_terrain(cfg.env.terrain, level, kind, chain, landing),
                           attitude_limits_deg=limits)  # fmt: skip
     else:
         base = teacher_config(config_from_dict(load_checkpoint(checkout_path(BLIND_CHECKPOINT))["config"]))
@@ -149,14 +157,15 @@ def ppo_figures(checkpoint: Path, level: int, patch: str, kind: str | None = Non
     return figures
 
 
-def student_figures(checkpoint: Path, level: int, patch: str, kind: str | None = None) -> dict[str, float]:
+def student_figures(checkpoint: Path, level: int, patch: str, kind: str | None = None, chain: int = 1,
+                    landing: float = 1.5) -> dict[str, float]:  # fmt: skip
     ckpt = load_checkpoint(checkpoint)
     cfg: TrainConfig = config_from_dict(ckpt["config"])
     teacher, teacher_cfg = load_teacher(teacher_path(cfg.dagger))
     profile = load_profile()
     card = card_from_dict(student_card_dict(teacher_cfg, profile.safety.max_target_step), "student card")
     if patch == "track":
-        terrain = track_terrain(cfg.env.terrain, level, kind)
+        terrain = track_terrain(cfg.env.terrain, level, kind, chain, landing)
     else:
         terrain = study_terrain(cfg.env.terrain, level, patch)
     cfg = replace(cfg, seed=SEED, env=replace(cfg.env, num_envs=ROBOTS, terrain=terrain))
@@ -268,6 +277,9 @@ def main() -> int:
     ap.add_argument("--level", type=int, default=3)
     ap.add_argument("--patch", choices=("stairs", "step", "track"), default="stairs")
     ap.add_argument("--kind", choices=("step", "gap", "stairs", "hurdle"), help="track: the obstacle's kind")
+    ap.add_argument("--chain", type=int, default=1, choices=range(1, training_terrain.MAX_TRACK_CHAIN + 1),
+                    help="track: obstacles one after another, each with no run-up after the previous one's landing")
+    ap.add_argument("--landing", type=float, default=1.5, help="track: flat ground after each obstacle, m (0-20)")
     ap.add_argument("--rise-out", type=int, default=1, choices=range(1, 4), help="single step: tiles to the rise")
     ap.add_argument("--short", action="store_true", help="CI: 4 robots, 50 steps, the shipped policies; checks only")
     ap.add_argument("--no-blind", action="store_true", help="the checkpoint alone, without the blind walker's row")
@@ -281,15 +293,19 @@ def main() -> int:
         ap.error("--kind goes with --patch track (and --patch track needs it)")
     if args.patch == "track" and not 1 <= args.level <= 10:
         ap.error("--patch track: --level 1-10 (the trials' levels)")
+    if not (0.0 <= args.landing <= 20.0) or ((args.chain != 1 or args.landing != 1.5) and args.patch != "track"):
+        ap.error("--chain and --landing go with --patch track; --landing 0-20 m")
     place_step(args.rise_out)
     extra = {"rise_out_m": args.rise_out * 0.5} if args.patch == "step" else {}
     if args.patch == "track":
-        extra = {"kind": args.kind, "size_m": training_terrain.size_for_level(args.kind, args.level)}
+        extra = {"kind": args.kind, "size_m": training_terrain.size_for_level(args.kind, args.level),
+                 "chain": args.chain, "landing_m": args.landing}
     runs = [("policy", args.checkpoint)] if args.no_blind else [("blind", checkout_path(BLIND_CHECKPOINT)),
                                                                  ("policy", args.checkpoint)]  # fmt: skip
     for name, path in runs:
         stage = load_checkpoint(path)["stage"]
-        figures = (student_figures if stage == "pie" else ppo_figures)(path, args.level, args.patch, args.kind)
+        study = student_figures if stage == "pie" else ppo_figures
+        figures = study(path, args.level, args.patch, args.kind, args.chain, args.landing)
         row = {"policy": name, "stage": stage, "patch": args.patch, "level": args.level, **extra, **figures}
         print(json.dumps(row))
     return 0

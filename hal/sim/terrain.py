@@ -439,7 +439,7 @@ class PatchConfig(Protocol):
     ``stair_count`` (integers, inclusive), ``tread``, ``block_length``, ``landing``, ``approach`` and ``width`` (m),
     a gap's floor ``pit_depth`` (m) below the track; where the config has ``size_jitter`` J > 0, a track's obstacle
     above level 1 is its level's size less a share U(0, J) of the step to the level below's; where it has
-    ``track_chain`` C > 1, a track chains 1 to C such obstacles."""
+    ``track_chain`` (low, high), a track chains low to high such obstacles."""
 
     size: float
     tile: float
@@ -540,8 +540,9 @@ def draw_track_patch(
     """A training track from the trials' generator (`chain`): one obstacle of ``kind`` (None: a kind drawn from
     ``cfg.track_kinds``) at its size for ``level`` (1-10, the trials' levels), proportions drawn per patch (see
     `PatchConfig`), the robot's start at x = 0 facing +x; padded with `PARKED` boxes to ``n_boxes``. Where ``cfg``
-    has a ``track_chain`` above 1, 1 to that many such obstacles, drawn after the first's draws (so one obstacle
-    leaves the random stream as it was): each later one with its own size and landing and no run-up."""
+    has a ``track_chain`` (low, high) other than (1, 1), low to high such obstacles, drawn after the first's draws
+    (so one obstacle leaves the random stream as it was): each later one with its own size and landing and no
+    run-up."""
     if kind is None:
         kind = cfg.track_kinds[int(rng.integers(len(cfg.track_kinds)))]
     lv = int(np.clip(level, 1, 10))
@@ -566,8 +567,8 @@ def draw_track_patch(
         return size
 
     pieces: list[Piece] = [(kind, lv, draw_size(), shape)]
-    most = int(getattr(cfg, "track_chain", 1))
-    count = int(rng.integers(1, most + 1)) if most > 1 else 1  # (drawn only when on, as the jitter)
+    fewest, most = (int(c) for c in getattr(cfg, "track_chain", (1, 1)))
+    count = int(rng.integers(fewest, most + 1)) if most > fewest else fewest  # (drawn only when a range, as the jitter)
     for _ in range(count - 1):
         later = replace(shape, approach=0.0, landing=float(rng.uniform(*cfg.landing)))
         pieces.append((kind, lv, draw_size(), later))

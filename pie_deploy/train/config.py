@@ -104,13 +104,13 @@ class TerrainConfig:
     #: difference off the level's): the trials' levels step by 7.5 cm of a step or hurdle, and a step specialist's
     #: curriculum stopped at 0.3 m, every robot falling at the next, 0.375 m. 0: the trials' sizes exactly.
     size_jitter: float = 0.0
-    #: Obstacles per track: a track patch chains 1 to ``track_chain`` obstacles of its kind and level (the count drawn
-    #: uniformly per patch, each obstacle's size and landing drawn for it), each after the first starting right after
-    #: the previous one's landing with no run-up of its own, as the proportions suite's gap chain (three 0.3 m gaps
-    #: on 0.5 m platforms): a robot that lands must take off again within its landing. The episode's success and
-    #: promotion are past the last obstacle, its demotion short of the first. 1: one obstacle a track (and the random
-    #: stream of the runs before this option).
-    track_chain: int = 1
+    #: Obstacles per track: a track patch chains ``track_chain[0]`` to ``track_chain[1]`` obstacles of its kind and
+    #: level (the count drawn uniformly per patch, each obstacle's size and landing drawn for it), each after the
+    #: first starting right after the previous one's landing with no run-up of its own, as the proportions suite's gap
+    #: chain (three 0.3 m gaps on 0.5 m platforms): a robot that lands must take off again within its landing. The
+    #: episode's success and promotion are past the last obstacle, its demotion short of the first. (1, 1): one
+    #: obstacle a track (and the random stream of the runs before this option).
+    track_chain: tuple[int, int] = (1, 1)
     #: Probability that a patch above level 0 is a track instead (`hal.sim.terrain.draw_track_patch`: the trials'
     #: generator): one obstacle of ``track_kinds`` at the trials' size for the level (training level L = trial level
     #: L), with its proportions drawn per patch in the ranges below (m; ``stair_count`` inclusive). The robot starts
@@ -158,8 +158,10 @@ class TerrainConfig:
             raise ValueError(f"revisit_p must be within [0, 1], got {self.revisit_p}")
         if not 0.0 <= self.size_jitter <= 1.0:
             raise ValueError(f"size_jitter must be within [0, 1], got {self.size_jitter}")
-        if not 1 <= self.track_chain <= MAX_TRACK_CHAIN:
-            raise ValueError(f"track_chain must be within [1, {MAX_TRACK_CHAIN}], got {self.track_chain}")
+        low, high = self.track_chain
+        if not 1 <= low <= high <= MAX_TRACK_CHAIN:
+            raise ValueError(f"track_chain must be (low, high) with 1 <= low <= high <= {MAX_TRACK_CHAIN}, "
+                             f"got {self.track_chain}")  # fmt: skip
         unknown = [k for k in self.track_kinds if k not in ("step", "gap", "stairs", "hurdle")]
         if unknown or not self.track_kinds:
             raise ValueError(f"track_kinds: step, gap, stairs, hurdle (ramps are not untilted boxes), got {unknown}")

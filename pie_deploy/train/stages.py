@@ -103,7 +103,7 @@ def resolve_config(
     resumed) the student's Adam step size (`DaggerConfig.learning_rate`: a resumed run's optimiser keeps its moments
     and takes this rate); ``size_jitter`` (stages ``teacher`` and ``pie``, new or resumed)
     track obstacles drawn between their level's size and the level below's (`TerrainConfig.size_jitter`);
-    ``track_chain`` (stages ``teacher`` and ``pie``, new or resumed) up to that many obstacles a track
+    ``track_chain`` (stages ``teacher`` and ``pie``, new or resumed) 1 to that many obstacles a track
     (`TerrainConfig.track_chain`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
@@ -208,7 +208,7 @@ def resolve_config(
     if size_jitter is not None:
         cfg = _obstacle_terrain(cfg, stage, "--size-jitter", size_jitter=float(size_jitter))
     if track_chain is not None:
-        cfg = _obstacle_terrain(cfg, stage, "--track-chain", track_chain=int(track_chain))
+        cfg = _obstacle_terrain(cfg, stage, "--track-chain", track_chain=(1, int(track_chain)))
     if entropy_coef is not None:
         if stage == "pie":
             raise UserError("--entropy-coef is for train blind and train teacher (PPO; the student learns by DAgger)")

@@ -75,8 +75,8 @@ def test_an_unknown_term_or_a_non_finite_weight_is_refused(bad):
 @pytest.mark.parametrize(("field", "value"), [("heading_gain", -1.0), ("heading_gain", math.nan),
                                               ("pit_fall_z", 0.5), ("pit_fall_z", -2.0), ("revisit_p", -0.1),
                                               ("revisit_p", 1.5), ("revisit_p", math.nan), ("size_jitter", -0.1),
-                                              ("size_jitter", 2.0), ("track_chain", 0),
-                                              ("track_chain", 5)])  # fmt: skip
+                                              ("size_jitter", 2.0), ("track_chain", (0, 1)),
+                                              ("track_chain", (1, 5)), ("track_chain", (3, 2))])  # fmt: skip
 def test_terrain_fields_of_the_recipe_are_range_checked(field, value):
     with pytest.raises(ValueError, match=field):
         TerrainConfig(**{field: value})
@@ -280,7 +280,7 @@ def test_jittered_sizes_lie_between_the_levels_and_only_with_jitter():
         assert draw_track_patch(1, jittered, np.random.default_rng(0), 196, kind).segments[0].size == size_for_level(
             kind, 1)
     cfg = resolve_config("teacher", None, None, None, None, recipe="parkour", size_jitter=0.5, track_chain=3)
-    assert cfg.env.terrain.size_jitter == 0.5 and cfg.env.terrain.track_chain == 3
+    assert cfg.env.terrain.size_jitter == 0.5 and cfg.env.terrain.track_chain == (1, 3)
 
 
 def test_training_gaps_have_floors_drawn_in_the_recipes_depths_and_the_trials_keep_1_m():

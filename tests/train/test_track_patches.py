@@ -176,18 +176,18 @@ def test_teacher_ppo_on_tracks_smoke(tmp_path: Path):
 
 
 def test_a_track_may_chain_obstacles_with_short_landings_and_one_leaves_the_stream_as_it_was():
-    """``track_chain`` 3: 1-3 obstacles of the track's kind and level, each after the first with no run-up and a
+    """``track_chain`` (1, 3): 1-3 obstacles of the track's kind and level, each after the first with no run-up and a
     landing drawn from ``landing`` before it, every one its own size within the level's jitter; the finish line past
-    the last. ``track_chain`` 1 gives the very terrains of a config without it (the runs before the option)."""
+    the last; (3, 3) exactly 3. (1, 1) gives the very terrains of a config without it (the runs before the option)."""
     from hal.sim.terrain import size_for_level
 
     n_boxes = round(TRACKS.size / TRACKS.tile) ** 2
     single = replace(TRACKS, size_jitter=1.0)
     for seed in range(6):
         a = draw_track_patch(4, single, np.random.default_rng(seed), n_boxes)
-        b = draw_track_patch(4, replace(single, track_chain=1), np.random.default_rng(seed), n_boxes)
+        b = draw_track_patch(4, replace(single, track_chain=(1, 1)), np.random.default_rng(seed), n_boxes)
         assert a.boxes == b.boxes and a.segments == b.segments
-    chained = replace(single, track_chain=3)
+    chained = replace(single, track_chain=(1, 3))
     counts = set()
     for seed in range(40):
         for kind in ("gap", "step", "hurdle", "stairs"):
@@ -204,12 +204,15 @@ def test_a_track_may_chain_obstacles_with_short_landings_and_one_leaves_the_stre
             if len(segs) > 1:
                 assert t.name == f"{kind}_4x{len(segs)}"
     assert counts == {1, 2, 3}
-    with pytest.raises(ValueError, match="track_chain"):
-        replace(TRACKS, track_chain=5)
+    exact = replace(single, track_chain=(3, 3))
+    assert {len(draw_track_patch(4, exact, np.random.default_rng(s), n_boxes).segments) for s in range(6)} == {3}
+    for bad in ((0, 1), (1, 5), (3, 2)):
+        with pytest.raises(ValueError, match="track_chain"):
+            replace(TRACKS, track_chain=bad)
 
 
 def test_a_chained_track_counts_every_obstacle_near_and_promotes_past_the_last():
-    env = _env(8, track_chain=3, track_kinds=("gap",), track_columns=False)
+    env = _env(8, track_chain=(1, 3), track_kinds=("gap",), track_columns=False)
     try:
         ids = np.flatnonzero(env._track & np.array([len(t.segments) > 1 for t in env.terrains]))
         assert len(ids)
