@@ -236,6 +236,27 @@ def _ray_box(pos, mat, size, g, ox, oy, oz, vx, vy, vz) -> float:  # type: ignor
     return _face(lp2, lv2, s2, lp0, lv0, s0, lp1, lv1, s1, x)
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def _clip_axis(o, v, lo, hi, t_lo, t_hi):  # type: ignore[no-untyped-def]
+    # the ray's stretch (t_lo, t_hi) narrowed to where its coordinate o + t v lies in [lo, hi] (empty: t_hi -1)
+    if v != 0.0:
+        ta, tb = (lo - o) / v, (hi - o) / v
+        return max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
+    if o < lo or o > hi:
+        return t_lo, -1.0
+    return t_lo, t_hi
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _walk_axis(o, v, g0, i, cell):  # type: ignore[no-untyped-def]
+    # one axis of the cell walk from cell i: (step, ray parameter at the next cell boundary, parameter per cell)
+    if v > 0:
+        return 1, (g0 + (i + 1) * cell - o) / v, cell / v
+    if v < 0:
+        return -1, (g0 + i * cell - o) / v, -cell / v
+    return 0, math.inf, math.inf
+
+
 @numba.njit(nogil=True, cache=True)
 def _cast_rays(origin, vecs, cutoff, plane_pos, plane_mat, plane_size, box_pos, box_mat, box_size, top_z,
                grid_origin, nx, ny, cell, cell_start, cell_boxes, cell_top, dist, geomid):  # type: ignore[no-untyped-def]  # fmt: skip
@@ -261,34 +282,16 @@ def _cast_rays(origin, vecs, cutoff, plane_pos, plane_mat, plane_size, box_pos, 
             t_lo = (top_z - oz) / vz
         elif oz > top_z:
             t_hi = -1.0
-        if vx != 0.0:
-            ta, tb = (gx0 - ox) / vx, (gx1 - ox) / vx
-            t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
-        elif ox < gx0 or ox > gx1:
-            t_hi = -1.0
-        if vy != 0.0:
-            ta, tb = (gy0 - oy) / vy, (gy1 - oy) / vy
-            t_lo, t_hi = max(t_lo, min(ta, tb)), min(t_hi, max(ta, tb))
-        elif oy < gy0 or oy > gy1:
-            t_hi = -1.0
+        t_lo, t_hi = _clip_axis(ox, vx, gx0, gx1, t_lo, t_hi)
+        t_lo, t_hi = _clip_axis(oy, vy, gy0, gy1, t_lo, t_hi)
         if best >= 0:
             t_hi = min(t_hi, best)
         if t_lo <= t_hi:
             # Amanatides and Woo's walk over the cells from the entry point
             ix = min(max(int(math.floor((ox + t_lo * vx - gx0) / cell)), 0), nx - 1)
             iy = min(max(int(math.floor((oy + t_lo * vy - gy0) / cell)), 0), ny - 1)
-            if vx > 0:
-                step_x, t_max_x, t_dx = 1, (gx0 + (ix + 1) * cell - ox) / vx, cell / vx
-            elif vx < 0:
-                step_x, t_max_x, t_dx = -1, (gx0 + ix * cell - ox) / vx, -cell / vx
-            else:
-                step_x, t_max_x, t_dx = 0, math.inf, math.inf
-            if vy > 0:
-                step_y, t_max_y, t_dy = 1, (gy0 + (iy + 1) * cell - oy) / vy, cell / vy
-            elif vy < 0:
-                step_y, t_max_y, t_dy = -1, (gy0 + iy * cell - oy) / vy, -cell / vy
-            else:
-                step_y, t_max_y, t_dy = 0, math.inf, math.inf
+            step_x, t_max_x, t_dx = _walk_axis(ox, vx, gx0, ix, cell)
+            step_y, t_max_y, t_dy = _walk_axis(oy, vy, gy0, iy, cell)
             t_enter = t_lo
             while True:
                 c = ix * ny + iy
