@@ -40,6 +40,8 @@ SHORT_PRINTS = [
         for stage, steps, learner in (("teacher", 24, "MLPModel"), ("pie", 50, "PieModel"), ("blind", 24, "MLPModel"))
     ]),
     ("bench_train_pie.py", ("rsl_rl",), ["short: pie: 4 robots, bare physics 50 periods, rollout 50 steps"]),
+    ("bench_ray_caster.py", ("numba",), ["short: the grid caster's distances and hits are mj_multiRay's on patches "
+                                         "6 frames, tracks 36 frames: ok"]),
     ("study_foot_contact.py", (), ["short: baseline and radius_0.026 walked 2 s at 0.5 m/s, trials completed, "
                                    "figures finite", "the variant in force for its trial only: ok"]),
     ("study_teacher_stairs.py", ("rsl_rl",), [
