@@ -76,7 +76,7 @@ class PpoBench:
 
     def __init__(self, stage: str, envs: int, threads: int) -> None:
         from pie_deploy.train.export import blind_card_dict
-        from pie_deploy.train.trainer import build_ppo, load_checkpoint
+        from pie_deploy.train.trainer import UPDATE_THREADS, build_ppo, load_checkpoint, torch_threads
 
         ckpt = load_checkpoint(TEACHER if stage == "teacher" else BLIND)
         from pie_deploy.train.config import config_from_dict
@@ -94,6 +94,7 @@ class PpoBench:
         self.steps = cfg.ppo.num_steps_per_env
         self.obs = self.env.get_observations()
         self.learner: torch.nn.Module = self.alg.actor  #: what the update trains (the short mode's check)
+        self._update_threads = lambda: torch_threads(UPDATE_THREADS)
 
     def iteration(self) -> tuple[float, float, float, float]:
         """(rollout wall s, update wall s, rollout CPU s, update CPU s) of one PPO iteration."""
@@ -106,7 +107,8 @@ class PpoBench:
                 alg.process_env_step(self.obs, rew, dones, extras)
             t1, c1 = time.perf_counter(), time.process_time()
             alg.compute_returns(self.obs)
-        alg.update()
+        with self._update_threads():  # as `pie_deploy.train.trainer.train` updates
+            alg.update()
         return t1 - t0, time.perf_counter() - t1, c1 - c0, time.process_time() - c1
 
 

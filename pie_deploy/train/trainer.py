@@ -92,7 +92,7 @@ class _StopFlag:
 #: OpenMP workers spin for a while after each parallel region and take the cores from the pool's threads that run
 #: next (two torch threads beside the rollout threads on a loaded 2-core machine slowed iterations tenfold). The
 #: networks are small: one thread, and ``benchmarks/bench_train.py --torch-threads`` to measure another count. The
-#: student's update and its rollout's CNN and core are the exception (`UPDATE_THREADS`).
+#: updates (PPO's and the student's) and a large student rollout's CNN and core are the exception (`UPDATE_THREADS`).
 TORCH_THREADS = 1
 
 
@@ -108,7 +108,8 @@ def configure_torch_threads(threads: int = TORCH_THREADS) -> None:
 #: torch's intra-op threads in the student's update (set by `torch_threads`): the environment's threads are idle then,
 #: and the update's batched products and convolutions (`DaggerTrainer.losses`) are big enough to share, 1.3x
 #: faster on two threads (0.53-0.65 s against 0.63-0.92 s an update); at most the machine's cores. A large
-#: rollout's CNN and core take them too (`dagger.SHARED_ROLLOUT_ROBOTS`).
+#: rollout's CNN and core take them too (`dagger.SHARED_ROLLOUT_ROBOTS`), and so does PPO's update: 512 robots'
+#: 24 steps, 5 epochs of 4 minibatches, took 0.78-1.09 s on two threads against 1.31-1.83 s on one.
 UPDATE_THREADS = min(2, os.cpu_count() or 1)
 
 
@@ -309,7 +310,8 @@ def train(
                     alg.process_env_step(obs, rew, dones, extras)
                     reward_sum += float(rew.mean())
                 alg.compute_returns(obs)
-            losses = alg.update()
+            with torch_threads(UPDATE_THREADS):  # (the environment's threads idle during the update)
+                losses = alg.update()
             iteration += 1
             env_steps += per_iter
             stats = env.pop_stats()
