@@ -25,7 +25,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
@@ -36,6 +36,9 @@ from hal.sim.model import TERRAIN_GROUP, build_terrain_model, optical_rotation
 from hal.sim.robot import SimRobot
 from hal.sim.terrain import Terrain
 from hal.types import CameraIntrinsics, DepthFrame
+
+if TYPE_CHECKING:
+    from hal.sim.grid_caster import GridCaster
 
 
 @dataclass(frozen=True)
@@ -447,7 +450,7 @@ class DepthRenderer:
         self.caster = RayCaster(self.intrinsics)
         self._cos = self.caster.cos
         self._index = 0
-        self._grid: Any = None
+        self._grid: GridCaster | None = None
         self._ray_data: mujoco.MjData | None = None
         model = terrain if isinstance(terrain, mujoco.MjModel) else build_terrain_model(terrain)
         if grid_caster:
@@ -576,10 +579,14 @@ class PendingFrames:
     def __init__(self, renderers: list[DepthRenderer], rays: Callable[[], list[tuple[np.ndarray, np.ndarray]]]
                  ) -> None:  # fmt: skip
         self._renderers, self._rays = renderers, rays
+        self._taken = False
 
     def frames(self, stamps: np.ndarray) -> list[DepthFrame]:
         """The frames, stamped ``stamps`` (M,) s, each finished by its renderer (its pixel errors drawn) in order;
-        blocks until every ray is cast."""
+        blocks until every ray is cast. Once only: a renderer's random stream and frame count move on with it."""
+        if self._taken:
+            raise RuntimeError("PendingFrames.frames: these frames were taken already")
+        self._taken = True
         rays = self._rays()
         return [r.frame(d, g, float(t)) for r, (d, g), t in zip(self._renderers, rays, stamps)]
 

@@ -119,6 +119,8 @@ def test_grid_frames_with_errors_on_a_robots_own_model_match_mujocos_renderer(pr
             for frame, want in zip(pending.frames(np.full(len(models), 0.1 * step)), expected):
                 np.testing.assert_array_equal(frame.depth, want.depth)
                 assert (frame.index, frame.stamp) == (want.index, want.stamp)
+            with pytest.raises(RuntimeError, match="taken already"):  # (the random streams moved on once)
+                pending.frames(np.zeros(len(models)))
     finally:
         batch.close()
 
