@@ -32,7 +32,13 @@ import numpy as np
 
 from hal.base import DepthCamera
 from hal.realsense.configuration import CameraMount
-from hal.sim.model import TERRAIN_GROUP, build_terrain_model, optical_rotation
+from hal.sim.model import (
+    MJ_MINVAL,
+    TERRAIN_GROUP,
+    build_terrain_model,
+    infinite_level_visible_plane,
+    optical_rotation,
+)
 from hal.sim.robot import SimRobot
 from hal.sim.terrain import Terrain
 from hal.types import CameraIntrinsics, DepthFrame
@@ -331,16 +337,13 @@ class RayCaster:
         vz = vec[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             np.divide(-(origin[2] - ground_z), vz, out=dist)
-        hit = vz <= -_MJ_MINVAL
+        hit = vz <= -MJ_MINVAL
         hit &= dist >= 0.0
         np.copyto(dist, -1.0, where=~hit)
         np.subtract(hit, 1, out=geomid, casting="unsafe")  # 0 where hit, -1 where not
         return dist, geomid
 
 
-#: MuJoCo's ``mjMINVAL`` (double precision build): the ray-plane test's threshold on the ray's z component.
-_MJ_MINVAL = 1e-15
-_IDENTITY = np.eye(3).reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -376,7 +379,7 @@ class TerrainGeoms:
         xpos = data.geom_xpos[terrain].copy()
         ground_z, ground = -math.inf, None
         planes = terrain[plane]
-        if len(planes) == 1 and _infinite_level_visible_plane(model, data, int(planes[0])):
+        if len(planes) == 1 and infinite_level_visible_plane(model, data, int(planes[0])):
             ground = int(planes[0])
             ground_z = float(data.geom_xpos[ground, 2])
         top = xpos[:, 2] + np.einsum("gj,gj->g", np.abs(data.geom_xmat[terrain, 6:9]), model.geom_size[terrain])
@@ -404,14 +407,6 @@ class TerrainGeoms:
             return False
         to_centre = origin - self._flat_sphere[0]
         return bool(to_centre @ to_centre < self._flat_sphere[1])
-
-
-def _infinite_level_visible_plane(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> bool:
-    if model.geom_size[g, 0] > 0 or model.geom_size[g, 1] > 0:
-        return False
-    mat = model.geom_matid[g]
-    alpha = model.geom_rgba[g, 3] if mat < 0 else model.mat_rgba[mat, 3]
-    return bool(alpha != 0 and np.array_equal(data.geom_xmat[g], _IDENTITY))
 
 
 class DepthRenderer:

@@ -33,7 +33,7 @@ import mujoco
 import numba
 import numpy as np
 
-from hal.sim.model import TERRAIN_GROUP
+from hal.sim.model import MJ_MINVAL, TERRAIN_GROUP, geom_visible, infinite_level_visible_plane
 
 #: Grid cell size (m) in x and y. Half a training tile (0.5 m), and the grid's origin is offset from the tiles'
 #: boundaries (`_GRID_OFFSET_M`), so a cell overlaps one to four tiles rather than every neighbour of its tile (a
@@ -42,8 +42,6 @@ CELL_M = 0.25
 _GRID_OFFSET_M = 0.0917
 #: Bounding boxes are grown by this much (m) before binning: a rounding error in a ray's cell walk is ~1e-15 m.
 _BIN_MARGIN_M = 1e-7
-#: MuJoCo's ``mjMINVAL`` (double precision).
-_MJ_MINVAL = 1e-15
 
 
 @dataclass(frozen=True)
@@ -122,10 +120,8 @@ class BoxGrid:
         planes = np.flatnonzero(is_plane)
         boxes = np.flatnonzero(~is_plane)
         ground_z = -math.inf
-        if len(planes) == 1:
-            p = planes[0]
-            if size[p, 0] <= 0 and size[p, 1] <= 0 and np.array_equal(mats[p], np.eye(3).reshape(-1)):
-                ground_z = float(pos[p, 2])
+        if len(planes) == 1 and infinite_level_visible_plane(model, data, geoms[planes[0]]):
+            ground_z = float(pos[planes[0], 2])
         box_pos, box_mat, box_size = pos[boxes], mats[boxes], size[boxes]
         # world axis-aligned half extents of each box: |R| @ half sizes
         extent = np.einsum("bij,bj->bi", np.abs(box_mat.reshape(-1, 3, 3)), box_size)
@@ -140,9 +136,7 @@ class BoxGrid:
 def _cast_against(model: mujoco.MjModel, g: int) -> bool:
     """``mj_multiRay``'s inclusion as `RayCaster` calls it (the terrain group, static geoms included): a visible
     plane of any group, or a visible geom of the terrain group."""
-    mat = model.geom_matid[g]
-    alpha = model.geom_rgba[g, 3] if mat < 0 else model.mat_rgba[mat, 3]
-    if alpha == 0:
+    if not geom_visible(model, g):
         return False
     return int(model.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_PLANE) or int(model.geom_group[g]) == TERRAIN_GROUP
 
@@ -201,7 +195,7 @@ def _ray_map(pos, mat, g, ox, oy, oz, vx, vy, vz):  # type: ignore[no-untyped-de
 @numba.njit(nogil=True, cache=True, inline="always")
 def _ray_plane(pos, mat, size, g, ox, oy, oz, vx, vy, vz) -> float:  # type: ignore[no-untyped-def]
     lp0, lp1, lp2, lv0, lv1, lv2 = _ray_map(pos, mat, g, ox, oy, oz, vx, vy, vz)
-    if lv2 > -_MJ_MINVAL:
+    if lv2 > -MJ_MINVAL:
         return -1.0
     x = -lp2 / lv2
     if x < 0:
@@ -216,7 +210,7 @@ def _ray_plane(pos, mat, size, g, ox, oy, oz, vx, vy, vz) -> float:  # type: ign
 @numba.njit(nogil=True, cache=True, inline="always")
 def _face(lpi, lvi, si, lpa, lva, sa, lpb, lvb, sb, x):  # type: ignore[no-untyped-def]
     # engine_ray.c ray_box, one axis: both faces, each accepted within its rectangle
-    if abs(lvi) > _MJ_MINVAL:
+    if abs(lvi) > MJ_MINVAL:
         for side in (-1.0, 1.0):
             sol = (side * si - lpi) / lvi
             if sol >= 0:

@@ -43,6 +43,23 @@ TERRAIN_GROUP = 0
 ROBOT_GROUP = 1
 TERRAIN_CONTYPE, TERRAIN_CONAFFINITY = 1, 2
 TERRAIN_RGBA = (0.55, 0.6, 0.65, 1.0)
+#: MuJoCo's ``mjMINVAL`` (double precision build): its ray tests' threshold on a ray's component along an axis.
+MJ_MINVAL = 1e-15
+_IDENTITY_MAT = np.eye(3).reshape(-1)
+
+
+def geom_visible(model: mujoco.MjModel, g: int) -> bool:
+    """What ``mj_ray`` and ``mj_multiRay`` see of geom ``g``: its alpha (its material's where it has one) not 0."""
+    mat = model.geom_matid[g]
+    alpha = model.geom_rgba[g, 3] if mat < 0 else model.mat_rgba[mat, 3]
+    return bool(alpha != 0)
+
+
+def infinite_level_visible_plane(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> bool:
+    """Geom ``g`` (a plane) is infinite (size 0 x 0), visible and unrotated in ``data`` (``mj_kinematics``'s)."""
+    if model.geom_size[g, 0] > 0 or model.geom_size[g, 1] > 0:
+        return False
+    return geom_visible(model, g) and bool(np.array_equal(data.geom_xmat[g], _IDENTITY_MAT))
 
 
 LEGS = ("FL", "FR", "HL", "HR")

@@ -109,7 +109,7 @@ def configure_torch_threads(threads: int = TORCH_THREADS) -> None:
 #: and the update's batched products and convolutions (`DaggerTrainer.losses`) are big enough to share, 1.3x
 #: faster on two threads (0.53-0.65 s against 0.63-0.92 s an update); at most the machine's cores. A large
 #: rollout's CNN and core take them too (`dagger.SHARED_ROLLOUT_ROBOTS`), and so does PPO's update: 512 robots'
-#: 24 steps, 5 epochs of 4 minibatches, took 0.78-1.09 s on two threads against 1.31-1.83 s on one.
+#: 24 steps, 5 epochs of 4 minibatches, took 0.78-1.27 s on two threads against 1.28-1.83 s on one.
 UPDATE_THREADS = min(2, os.cpu_count() or 1)
 
 
