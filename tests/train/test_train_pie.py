@@ -225,6 +225,34 @@ def test_depth_rendered_on_threads_is_the_serial_rendering():
     assert len({robot.tobytes() for robot in runs[0][0][-1]}) > 1  # robots see different frames: no mix-up hides
 
 
+def test_the_students_depth_input_is_what_each_robots_stack_presents_through_resets():
+    """`StudentView.observe` copies a robot's stack only when it moved (`DepthInput.changed`): its `depth` is still
+    every robot's presented stack at every step, reset robots included (their stack zeroed, then their first
+    frame in every slot)."""
+    from pie_deploy.train.student.perception import StudentView
+
+    cfg = tiny_pie_config(1)
+    card = card_from_dict(student_card_dict(config_from_dict(load_checkpoint(teacher_path(cfg.dagger))["config"])))
+    tr = DaggerTrainer(replace(cfg, env=replace(cfg.env, num_envs=4)), card, load_profile(),
+                       load_teacher(teacher_path(cfg.dagger))[0])  # fmt: skip
+    try:
+        view = StudentView(tr.env, card)
+        obs = tr.env.get_observations()["policy"]
+        moved = 0
+        for step in range(20):
+            view.observe(obs[:, :45].numpy())
+            now = tr.env.episode_time_s
+            for i, stack in enumerate(view.stacks):
+                np.testing.assert_array_equal(view.depth[i], stack.update(None, float(now[i])).array[0])
+            moved += int(view.changed.sum())
+            obs = tr.env.step(torch.zeros(4, 12))[0]["policy"]
+            if step == 7:  # an episode start for two robots mid-way (not aligned to their frames)
+                view.reset(np.array([1, 3]))
+        assert 4 < moved < 4 * 20  # frames came, and not every step
+    finally:
+        tr.env.close()
+
+
 def test_the_students_frames_are_the_trials_mujoco_cast_frames(monkeypatch):
     """The student's renderers cast with the compiled grid caster, its frames started before the step's labels and
     taken after them (`StudentView.start_frames`): its depth inputs, RealSense errors on half the cameras, are those

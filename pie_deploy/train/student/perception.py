@@ -115,7 +115,8 @@ class StudentView:
         for i in range(self.env.num_envs):
             frame = self.frames[i]
             din = self.stacks[i].update(frame, float(now[i]))
-            self.depth[i] = din.array[0]
+            if din.changed:  # (the stack's array moves only then: copying every robot's was 20 MB a step)
+                self.depth[i] = din.array[0]
             self.changed[i] = din.changed
             self.stale[i] = din.stale
             self.history[i] = self.histories[i].push(obs[i])[0]
