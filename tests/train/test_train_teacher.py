@@ -143,6 +143,44 @@ def test_staircase_robots_climb_straight_and_move_by_distance():
         env.close()
 
 
+def test_the_height_map_asked_again_in_the_same_state_is_the_same_and_follows_every_step_and_reset():
+    """`LeggedEnv.height_map` keeps the privileged map its observation computed for the same state (a student's
+    targets ask for it again): asked again it gives the same numbers in a new array, and after each step (the
+    physics writes the state in place) and each reset it is the terrain under the robots' new poses."""
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.card import card_from_dict
+    from pie_deploy.train.envs.legged import LeggedEnv
+    from pie_deploy.train.export import blind_card_dict
+
+    cfg = resolve_config("teacher", None, 4, None, None)
+    env_cfg = replace(cfg.env, threads=1)
+    env = LeggedEnv(card_from_dict(blind_card_dict(env_cfg, cfg.ppo.actor_hidden)), load_profile(), env_cfg, seed=2)
+
+    def fresh(spec: HeightMapSpec) -> np.ndarray:  # the map computed from the state now, no memo
+        k = env.kinematics
+        pts = spec.world_points(k["pos"][:, :2], k["rpy"][:, 2])
+        return (spec.metres(k["pos"][:, 2], env.terrain_height(pts)) * spec.scale).astype(np.float32)
+
+    try:
+        spec = env.height_spec
+        assert spec is not None
+        other = replace(spec, spacing=0.2)
+        for step in range(6):
+            first = env.height_map(spec)
+            first[:] = 99.0  # a caller's array is its own
+            np.testing.assert_array_equal(env.height_map(spec), fresh(spec))
+            np.testing.assert_array_equal(env.height_map(other), fresh(other))  # another grid is its own map
+            np.testing.assert_array_equal(env.height_map(spec), fresh(spec))
+            if step == 3:
+                env._reset(np.arange(env.num_envs))  # new patches and poses, before the next observation
+                np.testing.assert_array_equal(env.height_map(spec), fresh(spec))
+            env.physics(env.prev_target + 0.2)  # the state moves under the same kinematics dict
+            np.testing.assert_array_equal(env.height_map(spec), fresh(spec))
+            env.step(torch.zeros(env.num_envs, 12) + 0.3 * step)
+    finally:
+        env.close()
+
+
 def test_with_redraw_top_a_robot_that_solves_the_top_level_goes_to_a_random_one():
     """legged_gym's rule: promoted from ``max_level``, a robot lands on a level drawn in 0..max_level (rebuilt);
     below the top, or without ``redraw_top``, promotion is one level up and capped."""

@@ -92,6 +92,7 @@ class LeggedEnv(VecEnv):
         self.builder = ObservationBuilder(card, profile)
         #: The privileged height map's grid (``cfg.height_map``): the PIE card's, which the student's head learns.
         self.height_spec = HeightMapSpec() if cfg.height_map else None
+        self._map_memo: tuple[dict[str, np.ndarray], HeightMapSpec, np.ndarray] | None = None  # see `height_map`
         hm = self.height_spec or HeightMapSpec()
         self._height_centre = float(hm.metres(cfg.rewards.base_height_target, np.zeros(1))[0] * hm.scale)
         jm = self.builder.joint_map
@@ -242,6 +243,7 @@ class LeggedEnv(VecEnv):
     def _reset(self, ids: np.ndarray, redraw: bool = True, rebuild: np.ndarray | None = None) -> None:
         if len(ids) == 0:
             return
+        self._map_memo = None
         rng = self._rng
         for k, i in enumerate(ids):
             # (a revisited patch, below the robot's level, is never kept: only with revisits on is there one)
@@ -392,11 +394,18 @@ class LeggedEnv(VecEnv):
 
     def height_map(self, spec: HeightMapSpec | None = None) -> np.ndarray:
         """(N, P) the terrain around each robot on ``spec``'s grid (default `height_spec`), in its units:
-        ``HeightMapSpec.metres`` times its scale (what a PIE card's ``height_map`` output means)."""
+        ``HeightMapSpec.metres`` times its scale (what a PIE card's ``height_map`` output means). A new array."""
         hm = spec or self.height_spec or HeightMapSpec()
         k = self._kin
+        memo = self._map_memo
+        # A student's targets ask for the privileged map's grid in the state the observation was built from: the
+        # same numbers (the physics and resets write the state in place, so they drop the memo).
+        if memo is not None and memo[0] is k and memo[1] == hm:
+            return memo[2].copy()
         pts = hm.world_points(k["pos"][:, :2], k["rpy"][:, 2])
-        return (hm.metres(k["pos"][:, 2], self.terrain_height(pts)) * hm.scale).astype(np.float32)
+        out = (hm.metres(k["pos"][:, 2], self.terrain_height(pts)) * hm.scale).astype(np.float32)
+        self._map_memo = (k, hm, out)
+        return out.copy()
 
     def get_observations(self) -> TensorDict:
         return self._obs
@@ -408,6 +417,7 @@ class LeggedEnv(VecEnv):
         hold = self._substep[None, :] < self._delay[:, None]
         np.copyto(self._control, np.where(hold[..., None], self.prev_target[:, None], target[:, None]))
         states, sensordata = self._roller.rollout(self.models, self._datas, self.state, self._control)
+        self._map_memo = None
         self.state[:] = states[:, -1]
         return sensordata
 
