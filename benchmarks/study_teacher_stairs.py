@@ -18,8 +18,11 @@ pitch limits) as a fall, 500 policy steps (10 s). Figures: the share of robots t
 the obstacle) without a fall first, the share that fell, and the mean progress along the track of the others (m).
 The obstacle is the trials' size for the level exactly (a run's ``size_jitter`` is off here; before 2026-12-25 a
 checkpoint trained with ``--size-jitter`` was studied on obstacles drawn between its level's size and the level
-below's). ``--chain N --landing M``: N such obstacles one after another, M m of flat ground after each and no run-up
-before the later ones (the ``proportions`` suite's gap chain: ``--kind gap --level 3 --chain 3 --landing 0.5``).
+below's), and so is its ``revisit_p`` (before 2026-12-25 11:30 UTC a checkpoint trained with ``--revisit P`` had
+that share of its robots studied on a level below, level 0 included, where no track is drawn); a torso contact
+ends a robot's run as a fall whatever the run's ``track_torso`` (as a body collision ends a trial). ``--chain N
+--landing M``: N such obstacles one after another, M m of flat ground after each and no run-up before the later
+ones (the ``proportions`` suite's gap chain: ``--kind gap --level 3 --chain 3 --landing 0.5``).
 Usage::
 
     python benchmarks/study_teacher_stairs.py policies/checkpoints/pie_teacher.pt --level 3
@@ -73,7 +76,8 @@ def track_terrain(base: TerrainConfig, level: int, kind: str, chain: int = 1, la
     tr = training_terrain
     fixed = {"stair_count": (tr.STAIR_COUNT, tr.STAIR_COUNT), "tread": (tr.STAIR_TREAD, tr.STAIR_TREAD),
              "block_length": (tr.STEP_LENGTH, tr.STEP_LENGTH), "landing": (landing, landing), "approach": (1.5, 1.5),
-             "width": (2.0, 2.0), "track_chain": (chain, chain), "size_jitter": 0.0}  # fmt: skip
+             "width": (2.0, 2.0), "track_chain": (chain, chain), "size_jitter": 0.0, "revisit_p": 0.0,
+             "track_torso": "end"}  # fmt: skip
     return replace(base, track_p=1.0, track_kinds=(kind,), track_columns=False, initial_max_level=level,
                    max_level=level, redraw_top=False, **fixed)  # fmt: skip
 
@@ -84,6 +88,9 @@ def cross(env: LeggedEnv, act: Callable[[], tuple[np.ndarray, np.ndarray]], leve
     n = env.num_envs
     env.levels[:] = level
     env._reset(np.arange(n), rebuild=np.ones(n, dtype=bool))
+    kind = env.cfg.terrain.track_kinds[0]
+    if not env.on_track(kind).all() or env._revisit.any():  # every robot on the named track, at the named level
+        raise RuntimeError(f"the study's robots are not all on a level-{level} {kind} track")
     env.commands[:] = COMMAND
     env._obs = env._observe()
     outcome = np.zeros(n, dtype=np.int64)  # 0 running, 1 crossed, -1 fell (the first end of each robot)

@@ -102,6 +102,11 @@ def train_command(
         f"kind and level (1-{MAX_TRACK_CHAIN}, drawn per patch), each after the first right after the previous one's "
         "landing with no run-up (default 1), as the proportions suite's gap chain.",
     ),
+    track_torso: str | None = typer.Option(
+        None, "--track-torso", help="teacher, pie, new or resumed: what a torso contact does on a track: end (the "
+        "episode ends as a fall, as a trial's body collision; default) or penalty (it counts in the collision "
+        "penalty instead, as the parkour lineage trains: a climber may graze a step's edge while it learns).",
+    ),
     seq_len: int | None = typer.Option(
         None, "--seq-len", help="pie, new or resumed: the steps a DAgger update back-propagates through the GRU, "
         "2 to the rollout's 50 (default 25): the longest memory the student can learn, e.g. of a gap's edge after "
@@ -169,6 +174,7 @@ def train_command(
                          kinds=None if kinds is None else tuple(k.strip() for k in kinds.split(",")),
                          init_from=init_from, kind_teachers=specialists, entropy_coef=entropy_coef,
                          revisit_p=revisit, realsense=realsense, size_jitter=size_jitter, track_chain=track_chain,
+                         track_torso=track_torso,
                          realsense_share=realsense_share, seq_len=seq_len, batch_seqs=batch_seqs,
                          updates_per_iter=updates_per_iter, learning_rate=learning_rate,
                          height_map_weight=height_map_weight, focus=focus)

@@ -17,6 +17,8 @@ from hal.sim.randomisation import RandomisationRanges
 #: The committed checkpoints (relative to the checkout): the blind walker's, and the privileged teacher's.
 BLIND_CHECKPOINT = "policies/checkpoints/lite3_blind_sim.pt"
 TEACHER_CHECKPOINT = "policies/checkpoints/pie_teacher.pt"
+#: `TerrainConfig.track_torso`'s choices.
+TRACK_TORSO = ("end", "penalty")
 #: The project's checkout (where the committed checkpoints are).
 CHECKOUT = Path(__file__).resolve().parents[2]
 
@@ -148,9 +150,19 @@ class TerrainConfig:
     #: (at level 0 a robot gets the rough patches, which hold no gap or hurdle: a gap robot demoted there learnt
     #: nothing of gaps). 0: down to the rough patches, as without columns.
     column_min_level: int = 0
+    #: What a torso contact does on a track. ``end``: the episode ends as a fall, as a body collision ends a trial.
+    #: ``penalty``: it does not end the episode but counts as one more colliding body in the ``collision`` reward
+    #: (the parkour lineage's training: Extreme Parkour ends episodes on attitude and height only and penalises base
+    #: contacts). A step specialist rearing at the 0.375 m step touched its edge with its torso, and every one of
+    #: its 48 robots ended there, 0.25 m short of the face, so it never learnt what comes after. Off tracks a torso
+    #: contact always ends the episode; the studies and the trials always end it.
+    track_torso: str = "end"
 
     def __post_init__(self) -> None:
         from hal.sim.terrain import MAX_STAIR_COUNT, MAX_TRACK_CHAIN, Shape
+
+        if self.track_torso not in TRACK_TORSO:
+            raise ValueError(f"track_torso: one of {', '.join(TRACK_TORSO)}, got {self.track_torso!r}")
 
         if not 0.0 <= self.track_p <= 1.0:
             raise ValueError(f"track_p must be within [0, 1], got {self.track_p}")

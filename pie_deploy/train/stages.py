@@ -21,6 +21,7 @@ from pie_deploy.policy.pie_net import BlindMLP
 from pie_deploy.train.config import (
     BLIND_CHECKPOINT,
     TEACHER_CHECKPOINT,
+    TRACK_TORSO,
     DaggerConfig,
     TerrainConfig,
     TrainConfig,
@@ -64,7 +65,7 @@ def resolve_config(
     profile: RobotProfile | None = None, no_next_obs: bool = False, kinds: tuple[str, ...] | None = None,
     init_from: Path | None = None, kind_teachers: dict[str, Path] | None = None, entropy_coef: float | None = None,
     revisit_p: float | None = None, realsense: float | None = None, size_jitter: float | None = None,
-    track_chain: int | None = None,
+    track_chain: int | None = None, track_torso: str | None = None,
     realsense_share: float | None = None, seq_len: int | None = None, batch_seqs: int | None = None,
     updates_per_iter: int | None = None, learning_rate: float | None = None,
     height_map_weight: float | None = None, focus: float | None = None,
@@ -104,7 +105,8 @@ def resolve_config(
     and takes this rate); ``size_jitter`` (stages ``teacher`` and ``pie``, new or resumed)
     track obstacles drawn between their level's size and the level below's (`TerrainConfig.size_jitter`);
     ``track_chain`` (stages ``teacher`` and ``pie``, new or resumed) 1 to that many obstacles a track
-    (`TerrainConfig.track_chain`)."""
+    (`TerrainConfig.track_chain`); ``track_torso`` (stages ``teacher`` and ``pie``, new or resumed) what a torso
+    contact does on a track (`TerrainConfig.track_torso`)."""
     if stage not in STAGES:
         raise UserError(f"unknown training stage {stage!r} ({', '.join(STAGES)})")
     if recipe is not None and (stage != "teacher" or resume is not None or recipe not in RECIPES):
@@ -209,6 +211,10 @@ def resolve_config(
         cfg = _obstacle_terrain(cfg, stage, "--size-jitter", size_jitter=float(size_jitter))
     if track_chain is not None:
         cfg = _obstacle_terrain(cfg, stage, "--track-chain", track_chain=(1, int(track_chain)))
+    if track_torso is not None:
+        if track_torso not in TRACK_TORSO:
+            raise UserError(f"--track-torso {track_torso}: one of {', '.join(TRACK_TORSO)}")
+        cfg = _obstacle_terrain(cfg, stage, "--track-torso", track_torso=track_torso)
     if entropy_coef is not None:
         if stage == "pie":
             raise UserError("--entropy-coef is for train blind and train teacher (PPO; the student learns by DAgger)")

@@ -229,6 +229,8 @@ CASES: list[tuple[str, list[str]]] = [
     *_row("train blind", TRAIN, "--size-jitter", ("0.5",)),
     *_row("train teacher", TRAIN, "--track-chain", ("nan", "0", "-1", "5", "1.5", "abc")),
     *_row("train blind", TRAIN, "--track-chain", ("2",)),
+    *_row("train teacher", TRAIN, "--track-torso", ("maybe", "", "END", "nan")),
+    *_row("train blind", TRAIN, "--track-torso", ("penalty",)),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--max-s", ("nan", "inf", "0", "-1")),
     *_row("sysid", ["{BAGDIR}", "--no-write"], "--iterations", ("0", "-1", "abc")),
     ("sysid missing runs", ["sysid", "missing-dir", "--no-write"]),

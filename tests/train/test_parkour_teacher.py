@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 pytest.importorskip("rsl_rl")
 
@@ -76,7 +77,8 @@ def test_an_unknown_term_or_a_non_finite_weight_is_refused(bad):
                                               ("pit_fall_z", 0.5), ("pit_fall_z", -2.0), ("revisit_p", -0.1),
                                               ("revisit_p", 1.5), ("revisit_p", math.nan), ("size_jitter", -0.1),
                                               ("size_jitter", 2.0), ("track_chain", (0, 1)),
-                                              ("track_chain", (1, 5)), ("track_chain", (3, 2))])  # fmt: skip
+                                              ("track_chain", (1, 5)), ("track_chain", (3, 2)),
+                                              ("track_torso", "graze"), ("track_torso", "")])  # fmt: skip
 def test_terrain_fields_of_the_recipe_are_range_checked(field, value):
     with pytest.raises(ValueError, match=field):
         TerrainConfig(**{field: value})
@@ -281,6 +283,43 @@ def test_jittered_sizes_lie_between_the_levels_and_only_with_jitter():
             kind, 1)
     cfg = resolve_config("teacher", None, None, None, None, recipe="parkour", size_jitter=0.5, track_chain=3)
     assert cfg.env.terrain.size_jitter == 0.5 and cfg.env.terrain.track_chain == (1, 3)
+
+
+def test_with_track_torso_penalty_a_torso_contact_on_a_track_is_penalised_and_elsewhere_ends_the_episode():
+    """``track_torso``: ``end`` ends every robot whose torso touches; ``penalty`` ends only those off tracks and
+    counts the contact in the track robots' collision penalty instead (the torso contact forced in the sensor data
+    of every robot, at the very same state in each run)."""
+    runs = {}
+    for mode, touch in (("end", False), ("end", True), ("penalty", True)):
+        env = _env(8, seed=3, level=3, track_p=0.5, track_torso=mode)
+        try:
+            track = env._track.copy()
+            assert track.any() and not track.all()
+            physics = env.physics
+            adr = env._torso_adr
+
+            def touching(target, physics=physics, adr=adr, touch=touch):
+                data = physics(target)
+                if touch:
+                    data[:, :, adr] = 1.0
+                return data
+
+            env.physics = touching
+            _, reward, done, extras = env.step(torch.zeros(8, 12))
+            runs[(mode, touch)] = (track, done.numpy() & ~extras["time_outs"].numpy(), reward.numpy())
+        finally:
+            env.close()
+    track, ended, calm = runs[("end", False)]
+    assert not ended.any()  # standing robots: nothing ends them in one step but the forced contact
+    assert runs[("end", True)][1].all()
+    track_p, ended_p, reward_p = runs[("penalty", True)]
+    np.testing.assert_array_equal(track_p, track)
+    np.testing.assert_array_equal(ended_p, ~track)
+    assert np.all(reward_p[track] < calm[track])  # the contact is paid for where it does not end the episode
+    with pytest.raises(UserError, match="--track-torso"):
+        resolve_config("blind", None, None, None, None, track_torso="penalty")
+    cfg = resolve_config("teacher", None, None, None, None, recipe="parkour", track_torso="penalty")
+    assert cfg.env.terrain.track_torso == "penalty"
 
 
 def test_training_gaps_have_floors_drawn_in_the_recipes_depths_and_the_trials_keep_1_m():

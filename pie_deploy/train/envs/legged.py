@@ -450,6 +450,10 @@ class LeggedEnv(VecEnv):
         self._last_contact = contact
         torso = np.any(sensordata[:, :, self._torso_adr] > 0, axis=1)
         limbs = np.sum(sensordata[:, -1, self._limb_adr] > 0, axis=1)
+        if cfg.terrain.track_torso == "penalty":  # on a track the torso's contact is penalised, not an end
+            grazed = torso & self._track
+            limbs = limbs + grazed
+            torso = torso & ~self._track
 
         lim = self._torque_limit
         torque = np.clip(self._kp * (target - k["q"]) - self._kd * k["dq"], -lim, lim)
