@@ -344,8 +344,6 @@ class RayCaster:
         return dist, geomid
 
 
-
-
 @dataclass(frozen=True)
 class TerrainGeoms:
     """What `RayCaster.cast` needs of a model's terrain geoms (group ``TERRAIN_GROUP``), read once: terrain is

@@ -21,7 +21,6 @@ from pie_deploy.policy.pie_net import BlindMLP
 from pie_deploy.train.config import (
     BLIND_CHECKPOINT,
     TEACHER_CHECKPOINT,
-    TRACK_TORSO,
     DaggerConfig,
     TerrainConfig,
     TrainConfig,
@@ -212,9 +211,10 @@ def resolve_config(
     if track_chain is not None:
         cfg = _obstacle_terrain(cfg, stage, "--track-chain", track_chain=(1, int(track_chain)))
     if track_torso is not None:
-        if track_torso not in TRACK_TORSO:
-            raise UserError(f"--track-torso {track_torso}: one of {', '.join(TRACK_TORSO)}")
-        cfg = _obstacle_terrain(cfg, stage, "--track-torso", track_torso=track_torso)
+        try:
+            cfg = _obstacle_terrain(cfg, stage, "--track-torso", track_torso=track_torso)
+        except ValueError as exc:
+            raise UserError(f"--track-torso {track_torso}: {exc}") from None
     if entropy_coef is not None:
         if stage == "pie":
             raise UserError("--entropy-coef is for train blind and train teacher (PPO; the student learns by DAgger)")
