@@ -67,17 +67,24 @@ class Cells:
         else:
             origin, far = np.zeros(2), np.full(2, CELL_M)
         nx, ny = (max(1, math.ceil((far[k] - origin[k]) / CELL_M)) for k in (0, 1))
-        cells: list[list[int]] = [[] for _ in range(nx * ny)]
-        for b in which:
-            x0, y0 = (int(math.floor((lo[b, k] - _BIN_MARGIN_M - origin[k]) / CELL_M)) for k in (0, 1))
-            x1, y1 = (int(math.floor((hi[b, k] + _BIN_MARGIN_M - origin[k]) / CELL_M)) for k in (0, 1))
-            for ix in range(max(0, x0), min(nx - 1, x1) + 1):
-                for iy in range(max(0, y0), min(ny - 1, y1) + 1):
-                    cells[ix * ny + iy].append(int(b))
+        # Every (cell, box) pair of a box's cell rectangle, boxes in ``which`` order: a stable sort by cell keeps
+        # that order within a cell. (Python lists per cell took 5-10 ms a renderer: 8 % of a 64-robot student run.)
+        which = np.asarray(which, dtype=np.int64)
+        first = np.maximum(np.floor((lo[which] - _BIN_MARGIN_M - origin) / CELL_M).astype(np.int64), 0)
+        last = np.minimum(np.floor((hi[which] + _BIN_MARGIN_M - origin) / CELL_M).astype(np.int64), [nx - 1, ny - 1])
+        span = np.maximum(last - first + 1, 0)  # (len(which), 2) cells along x, y
+        count = span[:, 0] * span[:, 1]
+        pair_box = np.repeat(np.arange(len(which)), count)
+        k = np.arange(len(pair_box)) - np.repeat(np.cumsum(count) - count, count)  # index within the box's rectangle
+        rows = span[pair_box, 1]
+        cell = (first[pair_box, 0] + k // rows) * ny + first[pair_box, 1] + k % rows
+        order = np.argsort(cell, kind="stable")
         start = np.zeros(nx * ny + 1, dtype=np.int64)
-        start[1:] = np.cumsum([len(c) for c in cells])
-        flat = np.array([b for c in cells for b in c], dtype=np.int64)
-        cell_top = np.array([max((top[b] for b in c), default=-math.inf) + _BIN_MARGIN_M for c in cells])
+        start[1:] = np.cumsum(np.bincount(cell, minlength=nx * ny))
+        flat = which[pair_box[order]]
+        cell_top = np.full(nx * ny, -math.inf)
+        np.maximum.at(cell_top, cell, top[which[pair_box]])
+        cell_top += _BIN_MARGIN_M
         top_z = float(top[which].max()) + _BIN_MARGIN_M if len(which) else -math.inf
         return cls(np.asarray(origin, dtype=np.float64), (nx, ny), start, flat, cell_top, top_z)
 

@@ -183,3 +183,44 @@ def test_one_box_of_any_pitch_is_hit_where_mj_ray_hits_it(centre, half, pitch, o
         if want > 1e3:  # the plane far off: beyond the walk's cutoff, either answer is out of range
             continue
         assert (hit[r], dist[r]) == ((0, want) if want >= 0 else (-1, -1.0))
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    boxes=st.lists(
+        st.tuples(_coord, _coord, st.floats(0.0, 1.5), st.floats(0.0, 1.5), st.floats(-1.0, 1.0), st.booleans()),
+        max_size=25,
+    )
+)
+def test_cells_list_the_boxes_whose_bounds_overlap_them_in_order(boxes):
+    """`Cells.of` by its definition: cell (ix, iy) lists, in ``which`` order, exactly the chosen boxes whose x-y
+    bounds grown by the margin overlap it, and its top is the highest of theirs (-inf for none)."""
+    from hal.sim.grid_caster import _BIN_MARGIN_M, CELL_M, Cells
+
+    centre = np.array([(b[0], b[1]) for b in boxes]).reshape(-1, 2)
+    half = np.array([(b[2], b[3]) for b in boxes]).reshape(-1, 2)
+    lo, hi, top = centre - half, centre + half, np.array([b[4] for b in boxes])
+    which = np.array([i for i, b in enumerate(boxes) if b[5]], dtype=np.int64)
+    cells = Cells.of(lo, hi, top, which)
+    nx, ny = cells.shape
+    assert len(cells.start) == nx * ny + 1 and cells.start[0] == 0 and cells.start[-1] == len(cells.boxes)
+    for ix in range(nx):
+        x0 = cells.origin_xy[0] + ix * CELL_M
+        for iy in range(ny):
+            y0 = cells.origin_xy[1] + iy * CELL_M
+            want = [int(b) for b in which
+                    if np.floor((lo[b, 0] - _BIN_MARGIN_M - cells.origin_xy[0]) / CELL_M) <= ix
+                    <= np.floor((hi[b, 0] + _BIN_MARGIN_M - cells.origin_xy[0]) / CELL_M)
+                    and np.floor((lo[b, 1] - _BIN_MARGIN_M - cells.origin_xy[1]) / CELL_M) <= iy
+                    <= np.floor((hi[b, 1] + _BIN_MARGIN_M - cells.origin_xy[1]) / CELL_M)]  # fmt: skip
+            c = ix * ny + iy
+            assert cells.boxes[cells.start[c] : cells.start[c + 1]].tolist() == want, (ix, iy)
+            assert cells.top[c] == (max(top[want]) + _BIN_MARGIN_M if want else -np.inf)
+            # every listed box's grown bounds meet the cell's square
+            for b in want:
+                assert lo[b, 0] - _BIN_MARGIN_M < x0 + CELL_M + 1e-9 and hi[b, 0] + _BIN_MARGIN_M > x0 - 1e-9
+                assert lo[b, 1] - _BIN_MARGIN_M < y0 + CELL_M + 1e-9 and hi[b, 1] + _BIN_MARGIN_M > y0 - 1e-9
+    # the grid covers every chosen box
+    for b in which:
+        assert cells.origin_xy[0] <= lo[b, 0] and cells.origin_xy[1] <= lo[b, 1]
+        assert hi[b, 0] <= cells.origin_xy[0] + nx * CELL_M and hi[b, 1] <= cells.origin_xy[1] + ny * CELL_M
