@@ -26,6 +26,19 @@ THIGH_OFFSET_Y = np.array([0.09735, -0.09735, 0.09735, -0.09735])
 THIGH_LENGTH = 0.20
 SHANK_LENGTH = 0.21012
 FOOT_RADIUS = 0.022
+#: Half the length of the torso's collision box (0.5 m long in the vendor URDF), m.
+TORSO_HALF_LENGTH = 0.25
+
+
+def torso_line_xy(base_xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """World x-y (..., 3, 2) of the torso's rear end, centre and front end along its heading (its collision box's
+    length, level), from the base position ``base_xy`` (..., 2) m and heading ``yaw`` (...) rad.
+
+    A fall by height is judged above the lowest terrain under these three points: a robot mid-climb over a step's
+    edge, or astride a hurdle, has the obstacle's top under its centre and the ground it climbs from under its rear,
+    and is no nearer falling than on the flat."""
+    ahead = TORSO_HALF_LENGTH * np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)[..., None, :]
+    return np.asarray(base_xy)[..., None, :] + np.array([-1.0, 0.0, 1.0])[:, None] * ahead
 
 
 # ---------------------------------------------------------------------------------------------------- rotations

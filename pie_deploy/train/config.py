@@ -323,7 +323,8 @@ class EnvConfig:
     decimation: int = 4
     episode_s: float = 20.0
     threads: int = 2
-    #: Fall: projected gravity z above this (tilt beyond about 60 deg), or base lower than ``min_height`` m.
+    #: Fall: projected gravity z above this (tilt beyond about 60 deg), or base lower than ``min_height`` m above
+    #: the lowest terrain under the torso's length (`hal.geometry.torso_line_xy`: its centre and both ends).
     fall_gravity_z: float = -0.5
     min_height: float = 0.12
     #: deg (roll, pitch): beyond either the episode ends as a fall, as the deployment's attitude cutoff

@@ -346,3 +346,29 @@ def test_init_from_starts_a_new_ppo_run_from_another_runs_weights(tmp_path: Path
                                   ("teacher", None, "no/such.pt")):  # fmt: skip
         with pytest.raises(UserError, match=r"--init-from|no checkpoint"):
             resolve_config(stage, None, None, None, resume, init_from=Path(source))
+
+
+def test_a_climber_over_a_steps_face_has_not_fallen_by_height():
+    """The fall by height is judged above the lowest terrain under the torso's length: a robot whose centre has
+    just passed a 0.375 m step's face, 0.09 m above its top with its rear over the ground, goes on (under its
+    centre alone, the rule ended every such climb of the 0.375 m step); as low with the whole torso over the step,
+    or over the approach, it has fallen. The state after the physics is replaced, the same for every run."""
+    env = _env(4, seed=3, level=5, track_p=1.0, track_kinds=("step",))
+    try:
+        assert env._track.all()
+        face = env._obstacle_start.copy()
+        real = env._kinematic_state
+
+        def placed():
+            k = {name: v.copy() for name, v in real().items()}
+            k["pos"][:, 0] = face + np.array([0.01, 0.6, -1.0, 0.01])
+            k["pos"][:, 2] = np.array([0.465, 0.455, 0.08, 0.375 + 0.30])
+            k["rpy"][:, 2] = 0.0  # along the track
+            return k
+
+        env._kinematic_state = placed
+        _, _, done, extras = env.step(torch.zeros(4, 12))
+        fell = done.numpy() & ~extras["time_outs"].numpy()
+        np.testing.assert_array_equal(fell, [False, True, True, False])
+    finally:
+        env.close()

@@ -3,8 +3,8 @@
 errors), then `trial_result` from what they saw.
 
 Termination reasons: ``fall_attitude`` (|roll| or |pitch| above the spec's limits), ``fall_height`` (base below the
-minimum height above the terrain under it), ``body_collision`` (a link the suite terminates on, by default the
-base, touches the terrain; other links' contacts are counted by `ContactCounter`),
+minimum height above the lowest terrain under the torso's length), ``body_collision`` (a link the suite terminates
+on, by default the base, touches the terrain; other links' contacts are counted by `ContactCounter`),
 ``stuck`` (under ``stuck_distance_m`` of forward progress within ``stuck_window_s`` while commanded forward),
 ``safety`` (the controller's guard left the policy for another reason), ``timeout`` (a phase's time limit ran out
 before its goal), ``completed`` (every phase met its goal).
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from hal.geometry import torso_line_xy
 from pie_deploy.simcheck.trial.results import ErrorStats, PhaseResult, TrialResult
 from pie_deploy.simcheck.trial.spec import CONTACT_LINKS, HOLD_MAX_WZ, Phase, TrialSpec, trial_id
 from pie_deploy.simcheck.trial.terrain import Track
@@ -272,6 +273,15 @@ class TrialObserver:
             command = (command[0], command[1], command[2] + hold)
         return command
 
+    def base_heights(self, truth: Any) -> tuple[float, float]:
+        """(base height above the terrain under its centre (the tracking's mean height), above the lowest terrain
+        under the torso's length (the fall by height: `hal.geometry.torso_line_xy`)), m."""
+        z = float(truth.base_pos[2])
+        if self.robot.terrain is None:
+            return z, z
+        under = self.robot.terrain_heights(torso_line_xy(truth.base_pos[:2], float(truth.rpy[2]))).tolist()
+        return z - under[1], z - min(under)
+
     def true_height_map(self, truth: Any) -> Any:
         """The card's height-map grid around the base (yaw frame), in metres: clip(base_z - offset - h, +-clip)."""
         hm = self.card.height_map
@@ -304,9 +314,7 @@ class TrialObserver:
         # Python floats from here on: the same IEEE arithmetic as on numpy scalars, without their per-operation cost
         rpy = truth.rpy.tolist()
         base = truth.base_pos.tolist()
-        terrain = self.robot.terrain
-        ground = 0.0 if terrain is None else float(self.robot.terrain_heights(truth.base_pos[None, :2])[0])
-        height = base[2] - ground
+        height, clearance = self.base_heights(truth)
         self.max_roll = max(self.max_roll, abs(math.degrees(rpy[0])))
         self.max_pitch = max(self.max_pitch, abs(math.degrees(rpy[1])))
         self._torques.append(truth.tau)  # a fresh array each period: its peak is taken at the end (`peak_torque`)
@@ -342,7 +350,7 @@ class TrialObserver:
             safety = record.mode_reason or "damping"
             fault = getattr(record.safety, "fault", None)
             fault = getattr(fault, "value", fault)
-        self.monitor.update(t, base[0], rpy, height, terminal_contact, safety, fault)
+        self.monitor.update(t, base[0], rpy, clearance, terminal_contact, safety, fault)
 
     def _keep_estimates(self, estimates: dict[str, Any], truth: Any) -> None:
         """This period's compared estimates with the truth they are compared to, kept for `estimate_errors` (at

@@ -136,7 +136,8 @@ class Termination:
     #: so a trial's fall by attitude and the guard's damping are one threshold.
     max_roll_deg: float | None = None
     max_pitch_deg: float | None = None
-    #: Base height above the terrain directly below it.
+    #: Base height above the lowest terrain under the torso's length (`hal.geometry.torso_line_xy`: its centre and
+    #: both ends; a climber over a step's edge has the step's top under its centre and the ground under its rear).
     min_base_height_m: float = 0.12
     #: False: no terrain contact ends the trial (contacts are still counted).
     body_collision: bool = True

@@ -36,7 +36,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from hal import geometry
-from hal.geometry import quat_to_rpy, rpy_to_matrix
+from hal.geometry import quat_to_rpy, rpy_to_matrix, torso_line_xy
 from hal.sim.model import FOOT_GEOMS
 from hal.sim.randomisation import Randomisation, draw, rng_for
 from hal.sim.terrain import (
@@ -492,7 +492,10 @@ class LeggedEnv(VecEnv):
         self._ep_len += 1
         self._ep_return += reward
         self._ep_track += track_err
-        fell = torso | (k["gravity"][:, 2] > cfg.fall_gravity_z) | (height < cfg.min_height)
+        # (above the lowest terrain under the torso's length, not under its centre alone: a climber whose centre has
+        # just passed a 0.375 m step's face is 0.07-0.12 m above the step's top, with its hind feet on the ground)
+        clearance = k["pos"][:, 2] - self.terrain_height(torso_line_xy(k["pos"][:, :2], k["rpy"][:, 2])).min(axis=1)
+        fell = torso | (k["gravity"][:, 2] > cfg.fall_gravity_z) | (clearance < cfg.min_height)
         if cfg.attitude_limits_deg is not None:
             roll, pitch = np.radians(cfg.attitude_limits_deg)
             fell |= (np.abs(k["rpy"][:, 0]) > roll) | (np.abs(k["rpy"][:, 1]) > pitch)

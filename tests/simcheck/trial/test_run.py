@@ -201,3 +201,30 @@ def test_a_heading_gain_out_of_range_is_refused(gain):
 
     with pytest.raises(FieldError, match="heading_gain"):
         Phase("track", (0.5, 0.0, 0.0), 5.0, heading_gain=gain)
+
+
+def test_a_fall_by_height_is_judged_above_the_lowest_terrain_under_the_torso():
+    """A climber whose centre has just passed a step's face, 0.09 m above the step's top with its rear over the
+    ground, has not fallen; the same height with the whole torso over the step, or over the flat, is a fall."""
+    from types import SimpleNamespace
+
+    from hal.sim.robot import SimRobot, Spawn
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.card import card_from_dict, pie_reference_card_dict
+
+    card = card_from_dict(pie_reference_card_dict())
+    ref = TerrainRef(kind="step", level=5)
+    track = build_terrain(ref)  # a 0.375 m block from x = 1.5
+    robot = SimRobot(load_profile(), track.terrain, spawn=Spawn("standing"))
+    observer = TrialObserver(_spec(terrain=ref), card, robot, track)
+    limit = observer.spec.termination.min_base_height_m
+
+    def heights(x: float, z: float, yaw: float = 0.0) -> tuple[float, float]:
+        return observer.base_heights(SimpleNamespace(base_pos=np.array([x, 0.0, z]), rpy=np.array([0.0, -0.3, yaw])))
+
+    centre, clearance = heights(1.51, 0.465)  # mid-climb: the old rule (centre) called this a fall
+    assert centre == pytest.approx(0.09) and clearance == pytest.approx(0.465) and clearance > limit > centre
+    assert heights(1.51, 0.465, math.pi) == pytest.approx((0.09, 0.465))  # facing back down: the front is the low end
+    assert heights(2.0, 0.455) == pytest.approx((0.08, 0.08))  # the whole torso over the step's top
+    assert heights(0.5, 0.08) == pytest.approx((0.08, 0.08))  # on the flat
+    assert heights(1.2, 0.3) == pytest.approx((0.3, 0.3))  # the torso short of the step
