@@ -401,7 +401,7 @@ def parkour_teacher_config(profile: RobotProfile) -> TrainConfig:
       per second; the spawn's heading within +-0.3 rad of it), as a suite holding heading commands it.
     * Terminations: the deployment's own attitude cutoff (the profile's roll and pitch limits, 30 and 45 deg on the
       Lite3: a climb that needs more would be cut by the guard on the robot, so training must not learn it), a fall
-      into a gap's pit.
+      into a gap's pit, leaving the track's width (a robot beside the obstacles walks around them).
     * Rewards on a track (`PARKOUR_ON_OBSTACLE`): progress towards the finish instead of body-frame velocity
       tracking, no base-height term, relaxed vertical-speed and orientation terms, thigh and shank collisions at
       -10, feet on edges, swing-foot clearance over the terrain ahead.

@@ -372,3 +372,30 @@ def test_a_climber_over_a_steps_face_has_not_fallen_by_height():
         np.testing.assert_array_equal(fell, [False, True, True, False])
     finally:
         env.close()
+
+
+def test_a_robot_beside_its_track_has_left_it_and_is_not_promoted():
+    """The obstacles span the track's width and flat ground lies beyond: a robot whose centre is beyond the half
+    width walks around them, and its episode ends without success (the curriculum does not promote it); one just
+    inside, past the finish line, has crossed and is promoted. The base is placed after the physics, the same for
+    every run."""
+    env = _env(4, seed=3, level=5, track_p=1.0, track_kinds=("step",))
+    try:
+        assert env._track.all()
+        half, finish, levels = env._half_width.copy(), env._finish.copy(), env.levels.copy()
+        physics = env.physics
+
+        def placed(target):
+            data = physics(target)
+            env.state[:, 1] = finish + 0.1  # past the finish line: a crossing, if it stayed on the track
+            env.state[:, 2] = half * np.array([1.05, -1.05, 0.95, -0.95])
+            env.state[:, 3] = 0.3
+            return data
+
+        env.physics = placed
+        _, _, done, extras = env.step(torch.zeros(4, 12))
+        np.testing.assert_array_equal(done.numpy(), [True] * 4)
+        np.testing.assert_array_equal(extras["time_outs"].numpy(), [False, False, True, True])
+        np.testing.assert_array_equal(env.levels, levels + np.array([-1, -1, 1, 1]))
+    finally:
+        env.close()

@@ -501,6 +501,9 @@ class LeggedEnv(VecEnv):
             fell |= (np.abs(k["rpy"][:, 0]) > roll) | (np.abs(k["rpy"][:, 1]) > pitch)
         if cfg.terrain.pit_fall_z is not None:
             fell |= self._track & (k["pos"][:, 2] < cfg.terrain.pit_fall_z)
+        # Beside its track (the obstacles span |y| <= half width, flat ground beyond) a robot walks around them: an
+        # end without success, or the curriculum promotes it (a specialist learnt to pass 0.6 m steps 1.4-2 m aside).
+        fell |= self._track & (np.abs(k["pos"][:, 1]) > self._half_width)
         timeout = self._ep_len >= self.max_episode_length
         if cfg.terrain.obstacle_end_m is not None:  # a climber past its obstacle starts again on a new patch
             walked = np.linalg.norm(k["pos"][:, :2], axis=1)  # from the spawn at (0, 0)
