@@ -5,6 +5,7 @@ errors), then `trial_result` from what they saw.
 Termination reasons: ``fall_attitude`` (|roll| or |pitch| above the spec's limits), ``fall_height`` (base below the
 minimum height above the lowest terrain under the torso's length), ``body_collision`` (a link the suite terminates
 on, by default the base, touches the terrain; other links' contacts are counted by `ContactCounter`),
+``off_track`` (the base beyond a track's width: beside the obstacles, it is walking around them),
 ``stuck`` (under ``stuck_distance_m`` of forward progress within ``stuck_window_s`` while commanded forward),
 ``safety`` (the controller's guard left the policy for another reason), ``timeout`` (a phase's time limit ran out
 before its goal), ``completed`` (every phase met its goal).
@@ -163,13 +164,17 @@ class TrialMonitor:
         body_collision: bool = False,
         safety_reason: str | None = None,
         safety_fault: str | None = None,
+        off_track: bool = False,
     ) -> bool:
         """Advance to simulated time ``t`` with base world x ``x``; True once the trial has ended. A guard fault
-        ``attitude`` is a fall by attitude (the same cutoff), any other damping ends it as ``safety``."""
+        ``attitude`` is a fall by attitude (the same cutoff), any other damping ends it as ``safety``; ``off_track``:
+        the base is beyond the track's width."""
         if self.done:
             return True
         self._t, self._x = t, x
         reason = self.fall_reason(rpy, height_above_terrain, body_collision)
+        if reason is None and off_track:
+            reason = "off_track"
         if reason is None and safety_reason:
             reason = "fall_attitude" if safety_fault == "attitude" else "safety"
         if reason is not None:
@@ -256,6 +261,9 @@ class TrialObserver:
         sdk_legs = ["FL", "FR", "HL", "HR"]
         self.foot_order = np.array([sdk_legs.index(leg) for leg in legs]) if sorted(legs) == sorted(sdk_legs) else None
         self.settle_end = spec.settle_s
+        # A track's obstacles span its width (flat ground beyond): a base beyond it walks around them
+        terrain = robot.terrain
+        self.half_width = terrain.width / 2 if terrain is not None and terrain.segments else float("inf")
         self.safety_detail = ""
         term = spec.termination
         self.contacts = ContactCounter(term.terminate_on if term.body_collision else ())
@@ -350,7 +358,7 @@ class TrialObserver:
             safety = record.mode_reason or "damping"
             fault = getattr(record.safety, "fault", None)
             fault = getattr(fault, "value", fault)
-        self.monitor.update(t, base[0], rpy, clearance, terminal_contact, safety, fault)
+        self.monitor.update(t, base[0], rpy, clearance, terminal_contact, safety, fault, abs(base[1]) > self.half_width)
 
     def _keep_estimates(self, estimates: dict[str, Any], truth: Any) -> None:
         """This period's compared estimates with the truth they are compared to, kept for `estimate_errors` (at

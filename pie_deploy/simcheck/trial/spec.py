@@ -29,12 +29,15 @@ from pie_deploy.errors import UserError
 #: Version of the trial-id encoding (first characters of the payload).
 ID_VERSION = "t1"
 
-TerminationReason = Literal["completed", "fall_attitude", "fall_height", "body_collision", "stuck", "safety", "timeout"]
+TerminationReason = Literal[
+    "completed", "fall_attitude", "fall_height", "body_collision", "off_track", "stuck", "safety", "timeout"
+]
 TERMINATION_REASONS: tuple[str, ...] = (
     "completed",
     "fall_attitude",
     "fall_height",
     "body_collision",
+    "off_track",
     "stuck",
     "safety",
     "timeout",

@@ -119,3 +119,16 @@ def test_the_fall_threshold_is_the_guards_cutoff_and_a_guard_attitude_fault_is_a
     other.start(0.0, 0.0)
     assert other.update(0.02, 0.0, (0.0, 0.0, 0.0), 0.3, False, "safety: state is 60 ms old", "stale_state")
     assert other.reason == "safety"
+
+
+def test_a_base_beyond_the_tracks_width_ends_the_trial_off_track_and_a_fall_comes_first():
+    spec = _spec()
+    mon = TrialMonitor(spec)
+    mon.start(0.0, 0.0)
+    assert not mon.update(0.02, 0.0, (0.0, 0.0, 0.0), 0.3, off_track=False)
+    assert mon.update(0.04, 0.01, (0.0, 0.0, 0.0), 0.3, off_track=True)
+    assert mon.reason == "off_track" and mon.phase_results[-1].success is False
+    fallen = TrialMonitor(spec)
+    fallen.start(0.0, 0.0)
+    assert fallen.update(0.02, 0.0, (0.0, 0.0, 0.0), 0.05, off_track=True)
+    assert fallen.reason == "fall_height"

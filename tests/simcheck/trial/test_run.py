@@ -228,3 +228,15 @@ def test_a_fall_by_height_is_judged_above_the_lowest_terrain_under_the_torso():
     assert heights(2.0, 0.455) == pytest.approx((0.08, 0.08))  # the whole torso over the step's top
     assert heights(0.5, 0.08) == pytest.approx((0.08, 0.08))  # on the flat
     assert heights(1.2, 0.3) == pytest.approx((0.3, 0.3))  # the torso short of the step
+
+
+def test_a_track_trial_knows_its_width_and_flat_ground_has_none():
+    from hal.sim.robot import SimRobot, Spawn
+    from pie_deploy.config.profile import load_profile
+    from pie_deploy.policy.card import card_from_dict, pie_reference_card_dict
+
+    card = card_from_dict(pie_reference_card_dict())
+    for ref, half in ((TerrainRef(kind="step", level=3), 1.0), (TerrainRef(kind="flat"), math.inf)):
+        track = build_terrain(ref)
+        robot = SimRobot(load_profile(), track.terrain, spawn=Spawn("standing"))
+        assert TrialObserver(_spec(terrain=ref), card, robot, track).half_width == half
