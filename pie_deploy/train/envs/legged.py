@@ -457,7 +457,11 @@ class LeggedEnv(VecEnv):
 
         lim = self._torque_limit
         torque = np.clip(self._kp * (target - k["q"]) - self._kd * k["dq"], -lim, lim)
-        height = k["pos"][:, 2] - self.terrain_height(k["pos"][:, None, :2])[:, 0]
+        # terrain under the torso's rear end, centre and front end: the centre's for the base-height term, the
+        # lowest for the fall (a climber just past a 0.375 m step's face is 0.07-0.12 m above the step's top under
+        # its centre, with its hind feet on the ground)
+        under = self.terrain_height(torso_line_xy(k["pos"][:, :2], k["rpy"][:, 2]))
+        height = k["pos"][:, 2] - under[:, 1]
         q = rewards.StepQuantities(
             command=self.commands,
             lin_vel=k["lin_vel"],
@@ -492,9 +496,7 @@ class LeggedEnv(VecEnv):
         self._ep_len += 1
         self._ep_return += reward
         self._ep_track += track_err
-        # (above the lowest terrain under the torso's length, not under its centre alone: a climber whose centre has
-        # just passed a 0.375 m step's face is 0.07-0.12 m above the step's top, with its hind feet on the ground)
-        clearance = k["pos"][:, 2] - self.terrain_height(torso_line_xy(k["pos"][:, :2], k["rpy"][:, 2])).min(axis=1)
+        clearance = k["pos"][:, 2] - under.min(axis=1)
         fell = torso | (k["gravity"][:, 2] > cfg.fall_gravity_z) | (clearance < cfg.min_height)
         if cfg.attitude_limits_deg is not None:
             roll, pitch = np.radians(cfg.attitude_limits_deg)
